@@ -1,0 +1,196 @@
+"""Every message on the bus, one dataclass per topic (schema name = topic, ``@version``).
+
+Units are in the field names; arrays state dtype and shape. All fields are keyword-only. Shapes with ``None`` vary per
+message (N candidates, K anchors, rows x cols of a grid). Structure-of-arrays everywhere: a
+candidate list is several arrays of equal length, not a list of maps.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from shared.schema import Header, Message, array, message
+
+__all__ = [
+    "Header", "SimFrame", "SimRgbd", "SimEpisode", "CmdVel", "NavStatus", "Detections",
+    "Observations", "AnchorsState", "MapOccupancy", "MapSemantic", "SchedulerGoal",
+    "SchedulerFrontiers", "Ping", "Pong",
+]
+
+F32 = "float32"
+F64 = "float64"
+
+
+@message("sim/frame", 1)
+class SimFrame(Message):
+    """Odometry, true pose and lidar for one tick (published every tick)."""
+
+    episode_id: str
+    pose_xyyaw: np.ndarray = array(F64, (3,))
+    odom_xyyaw: np.ndarray = array(F64, (3,))
+    velocity_vw: np.ndarray = array(F64, (2,))
+    scan_m: np.ndarray = array(F32, (None,), finite=False)  # beyond range is +inf, as ROS LaserScan
+    scan_angle_min_rad: float = 0.0
+    scan_angle_increment_rad: float = 0.0
+    scan_range_min_m: float = 0.0
+    scan_range_max_m: float = 0.0
+    collided: bool = False
+    collisions: int = 0
+    degraded: bool = False
+    camera_tick: bool = False
+
+
+@message("sim/rgbd", 1, max_bytes=32 * 1024 * 1024)
+class SimRgbd(Message):
+    """One RGB-D camera frame; ``T_world_cam`` maps OpenCV camera axes to the world."""
+
+    episode_id: str
+    rgb: np.ndarray = array("uint8", (None, None, 3))
+    depth_m: np.ndarray = array(F32, (None, None))
+    K: np.ndarray = array(F64, (3, 3))
+    T_world_cam: np.ndarray = array(F64, (4, 4))
+
+
+@message("sim/episode", 1)
+class SimEpisode(Message):
+    """Announces an episode: what layout, which seed, and the map extent for every grid."""
+
+    episode_id: str
+    state: str  # "running" | "ended"
+    layout_name: str
+    family: str
+    seed: int
+    start_index: int
+    window_s: float
+    tick_s: float
+    bounds_m: tuple[float, float, float, float]
+    lockstep: bool = True
+
+
+@message("nav/cmd_vel", 1)
+class CmdVel(Message):
+    """The velocity command for the tick in the header."""
+
+    v_mps: float
+    w_rps: float
+    goal_id: int = -1
+
+
+@message("nav/status", 1)
+class NavStatus(Message):
+    """NavigateToPose-like status of the current (or last) goal."""
+
+    goal_id: int
+    state: str  # idle | accepted | active | succeeded | aborted | canceled
+    reason: str
+    path_xy: np.ndarray = array(F64, (None, 2))
+    distance_remaining_m: float = 0.0
+    recoveries: int = 0
+    succeeded_total: int = 0
+    aborted_total: int = 0
+    canceled_total: int = 0
+
+
+@message("perception/detections", 1)
+class Detections(Message):
+    """Every detector candidate of a camera frame, with its heuristic outcome."""
+
+    boxes_xyxy: np.ndarray = array(F32, (None, 4))
+    scores: np.ndarray = array(F32, (None,))
+    heuristic: list[str]
+    camera_tick: bool = False
+
+
+@message("perception/observations", 1)
+class Observations(Message):
+    """Verified doorway observations o_i and the rejected candidates with reasons."""
+
+    points_xy: np.ndarray = array(F64, (None, 2))
+    s_det: np.ndarray = array(F32, (None,))
+    s_geo: np.ndarray = array(F32, (None,))
+    r_depth: np.ndarray = array(F32, (None,))
+    r_plane: np.ndarray = array(F32, (None,))
+    rejected_boxes_xyxy: np.ndarray = array(F32, (None, 4))
+    rejected_reasons: list[str]
+    camera_tick: bool = False
+
+
+@message("anchors/state", 1)
+class AnchorsState(Message):
+    """Every anchor after this tick's update cycle."""
+
+    ids: np.ndarray = array("int64", (None,))
+    labels: list[str]
+    p_xy: np.ndarray = array(F64, (None, 2))
+    q: np.ndarray = array(F64, (None,))
+    visible: np.ndarray = array("bool", (None,))
+    misses: np.ndarray = array("int32", (None,))
+    active: np.ndarray = array("bool", (None,))
+
+
+@message("map/occupancy", 1)
+class MapOccupancy(Message):
+    """ROS OccupancyGrid values: -1 unknown, 0..100; row = y, col = x."""
+
+    origin_xy_m: tuple[float, float]
+    resolution_m: float
+    grid: np.ndarray = array("int8", (None, None))
+
+
+@message("map/semantic", 1)
+class MapSemantic(Message):
+    """Semantic-support layer (eq. 15-16) quantised to uint8 by ``scale``."""
+
+    origin_xy_m: tuple[float, float]
+    resolution_m: float
+    scale: float
+    active_cells: int
+    updates: int
+    grid: np.ndarray = array("uint8", (None, None))
+
+
+@message("scheduler/goal", 1)
+class SchedulerGoal(Message):
+    """The scheduler's current decision."""
+
+    state: str  # "goal" | "idle" | "done"
+    goal_id: int
+    point_xy: tuple[float, float]
+    frontier_id: int
+    info: float
+    cost: float
+    anchor: float
+    utility: float
+    reference_utility: float
+    reason: str
+    strategy: str
+
+
+@message("scheduler/frontiers", 1)
+class SchedulerFrontiers(Message):
+    """All candidate frontiers with their utility terms."""
+
+    ids: np.ndarray = array("int64", (None,))
+    centroids_xy: np.ndarray = array(F64, (None, 2))
+    goals_xy: np.ndarray = array(F64, (None, 2))
+    size_m: np.ndarray = array(F64, (None,))
+    info: np.ndarray = array(F64, (None,))
+    cost: np.ndarray = array(F64, (None,))
+    anchor: np.ndarray = array(F64, (None,))
+    utility: np.ndarray = array(F64, (None,))
+
+
+@message("demo/ping", 1)
+class Ping(Message):
+    """A counter and a payload, for loopback tests and bus benchmarks."""
+
+    seq: int
+    data: np.ndarray = array("uint8", (None,))
+
+
+@message("demo/pong", 1)
+class Pong(Message):
+    """The echo service's answer to a :class:`Ping`."""
+
+    seq: int
+    data: np.ndarray = array("uint8", (None,))

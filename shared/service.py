@@ -1,0 +1,317 @@
+"""The base of every process on the bus: liveliness, status, config, reset, a work loop.
+
+Zenoh runs callbacks on its own threads. Here a subscriber callback only decodes, validates
+and enqueues; a queryable callback only enqueues. All work, replies included, happens on the
+service's own loop thread, so a service's state is never touched by two threads at once.
+A message that fails validation is counted under its reason and dropped; a handler that
+raises is logged and counted; neither stops the service.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import queue
+import signal
+import threading
+import time
+from collections import Counter
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any, ClassVar
+
+import zenoh
+
+from shared import keys
+from shared.bus import BusParams, open_session
+from shared.config import to_tree
+from shared.schema import Message, Rejected, decode, encode
+
+log = logging.getLogger(__name__)
+
+CONTROL_LEAVES = ("status", "config", "reset", "configure")
+
+
+@dataclass
+class _Item:
+    kind: str  # "msg" | "query"
+    topic: str
+    payload: Any
+    handler: Callable
+
+
+class LoopTimer:
+    """Running statistics of how long handler work takes, in milliseconds."""
+
+    def __init__(self) -> None:
+        self.count = 0
+        self.total_ms = 0.0
+        self.max_ms = 0.0
+        self.last_ms = 0.0
+
+    def add(self, ms: float) -> None:
+        self.count += 1
+        self.total_ms += ms
+        self.last_ms = ms
+        self.max_ms = max(self.max_ms, ms)
+
+    def to_dict(self) -> dict:
+        mean = self.total_ms / self.count if self.count else 0.0
+        return {"count": self.count, "mean_ms": round(mean, 3), "max_ms": round(self.max_ms, 3),
+                "last_ms": round(self.last_ms, 3)}
+
+
+class Service:
+    """Subclass, set ``NAME``, declare inputs in :meth:`setup`, do work in handlers.
+
+    Handlers registered with :meth:`subscribe` receive decoded, validated messages on the loop
+    thread. :meth:`on_tick_idle` runs whenever the queue is empty for ``idle_period_s``.
+    Control queries (``reset``, ``configure``) carry a JSON payload and get a JSON reply.
+    """
+
+    NAME: ClassVar[str] = ""
+    SESSION_AS_ROUTER: ClassVar[bool] = False
+    idle_period_s: float = 0.05
+
+    def __init__(self, params: Any, bus: BusParams, config_tree: dict | None = None):
+        if not self.NAME:
+            raise TypeError(f"{type(self).__name__} must set NAME")
+        self.params = params
+        self.bus = bus
+        self.config_tree = config_tree if config_tree is not None else {self.NAME: to_tree(params)}
+        self._queue: queue.Queue[_Item] = queue.Queue()
+        self._stop = threading.Event()
+        self._lock = threading.Lock()
+        self.received: Counter[str] = Counter()
+        self.published: Counter[str] = Counter()
+        self.rejected: Counter[str] = Counter()
+        self.rejected_by_topic: Counter[str] = Counter()
+        self.handler_errors = 0
+        self.last_tick = -1
+        self.timer = LoopTimer()
+        self.started_wall = time.time()
+        self.session: zenoh.Session | None = None
+        self._declared: list[Any] = []
+        self._publishers: dict[str, Any] = {}
+
+    # ----------------------------------------------------------------- wiring
+    def key(self, topic: str) -> str:
+        return keys.topic_key(topic, self.bus.robot, self.bus.prefix)
+
+    def subscribe(self, topic: str, msg_type: type[Message], handler: Callable[[Message], None]) -> None:
+        """Deliver validated ``msg_type`` messages on ``topic`` to ``handler`` in the loop."""
+        assert self.session is not None
+
+        def on_sample(sample: zenoh.Sample) -> None:
+            try:
+                msg = decode(sample.payload.to_bytes(), msg_type)
+            except Rejected as exc:
+                self._reject(topic, exc)
+                return
+            except Exception as exc:  # never let anything escape into Zenoh's thread
+                self._reject(topic, Rejected("malformed", repr(exc)))
+                return
+            self._queue.put(_Item("msg", topic, msg, handler))
+
+        self._declared.append(self.session.declare_subscriber(self.key(topic), on_sample))
+
+    def queryable(self, leaf: str, handler: Callable[[dict], Any]) -> None:
+        """Answer ``<prefix>/<robot>/<NAME>/<leaf>``; ``handler(request) -> dict | bytes``."""
+        assert self.session is not None
+        key = keys.service_key(self.NAME, leaf, self.bus.robot, self.bus.prefix)
+
+        def on_query(query: zenoh.Query) -> None:
+            self._queue.put(_Item("query", key, query, handler))
+
+        self._declared.append(self.session.declare_queryable(key, on_query))
+
+    def publish(self, topic: str, msg: Message) -> None:
+        assert self.session is not None
+        pub = self._publishers.get(topic)
+        if pub is None:
+            pub = self._publishers[topic] = self.session.declare_publisher(self.key(topic))
+        pub.put(encode(msg))
+        self.published[topic] += 1
+
+    def _reject(self, topic: str, exc: Rejected) -> None:
+        with self._lock:
+            self.rejected[exc.reason] += 1
+            self.rejected_by_topic[topic] += 1
+            n = self.rejected[exc.reason]
+        if n <= 3 or n % 100 == 0:
+            log.warning("%s: dropped a message on %s (%s, %d so far)", self.NAME, topic, exc, n)
+
+    # ------------------------------------------------------- subclass surface
+    def setup(self) -> None:
+        """Declare subscriptions, publishers and extra queryables."""
+
+    def on_reset(self, request: dict) -> dict:
+        """Start a new episode; returns a JSON-able reply."""
+        return {}
+
+    def on_configure(self, request: dict) -> dict:
+        """Apply a runtime configuration change; returns a JSON-able reply."""
+        raise ValueError(f"{self.NAME} does not accept runtime configuration")
+
+    def on_idle(self, now_wall_s: float) -> None:
+        """Periodic work when no input is pending (timeouts, free-run stepping)."""
+
+    def status_extra(self) -> dict:
+        """Service-specific status fields."""
+        return {}
+
+    def teardown(self) -> None:
+        """Release what :meth:`setup` acquired beyond Zenoh declarations."""
+
+    # ------------------------------------------------------------- status
+    def status(self) -> dict:
+        with self._lock:
+            rejected = dict(self.rejected)
+            rejected_topics = dict(self.rejected_by_topic)
+        return {
+            "service": self.NAME,
+            "robot": self.bus.robot,
+            "alive": True,
+            "uptime_s": round(time.time() - self.started_wall, 3),
+            "last_tick": self.last_tick,
+            "received": dict(self.received),
+            "published": dict(self.published),
+            "rejected": rejected,
+            "rejected_by_topic": rejected_topics,
+            "handler_errors": self.handler_errors,
+            "loop": self.timer.to_dict(),
+            **self.status_extra(),
+        }
+
+    # --------------------------------------------------------------- loop
+    def stop(self) -> None:
+        self._stop.set()
+
+    def _dispatch(self, item: _Item) -> None:
+        t0 = time.perf_counter()
+        if item.kind == "msg":
+            self.received[item.topic] += 1
+            try:
+                item.handler(item.payload)
+            except Exception:
+                self.handler_errors += 1
+                log.exception("%s: handler for %s failed", self.NAME, item.topic)
+        else:
+            self._answer(item)
+        self.timer.add((time.perf_counter() - t0) * 1000.0)
+
+    def _answer(self, item: _Item) -> None:
+        query: zenoh.Query = item.payload
+        try:
+            raw = query.payload.to_bytes() if query.payload is not None else b""
+            request = json.loads(raw) if raw.strip() else {}
+            if not isinstance(request, dict):
+                raise ValueError("request payload must be a JSON object")
+            reply = item.handler(request)
+            body = reply if isinstance(reply, (bytes, bytearray)) else json.dumps(reply, default=_json_default).encode()
+            query.reply(item.topic, bytes(body))
+        except Exception as exc:
+            self.handler_errors += 1
+            log.warning("%s: query %s failed: %s", self.NAME, item.topic, exc)
+            try:
+                query.reply_err(json.dumps({"error": str(exc)}).encode())
+            except Exception:
+                log.exception("%s: could not send the error reply", self.NAME)
+        finally:
+            query.drop()
+
+    def run(self) -> int:
+        """Open the session, serve until stopped, close everything. Returns an exit code."""
+        self.session = open_session(self.bus, as_router=self.SESSION_AS_ROUTER)
+        token = None
+        try:
+            self.queryable("status", lambda req: self.status())
+            self.queryable("config", lambda req: self.config_tree)
+            self.queryable("reset", self.on_reset)
+            self.queryable("configure", self.on_configure)
+            self.setup()
+            token = self.session.liveliness().declare_token(
+                keys.alive_key(self.NAME, self.bus.robot, self.bus.prefix)
+            )
+            log.info("%s alive as %s", self.NAME, keys.alive_key(self.NAME, self.bus.robot, self.bus.prefix))
+            while not self._stop.is_set():
+                try:
+                    item = self._queue.get(timeout=self.idle_period_s)
+                except queue.Empty:
+                    self._idle()
+                    continue
+                self._dispatch(item)
+                if self._queue.empty():
+                    self._idle()
+        finally:
+            self._close(token)
+        return 0
+
+    def _idle(self) -> None:
+        try:
+            self.on_idle(time.monotonic())
+        except Exception:
+            self.handler_errors += 1
+            log.exception("%s: idle work failed", self.NAME)
+
+    def _close(self, token: Any) -> None:
+        try:
+            self.teardown()
+        except Exception:
+            log.exception("%s: teardown failed", self.NAME)
+        for d in [token, *self._declared, *self._publishers.values()]:
+            if d is None:
+                continue
+            try:
+                d.undeclare()
+            except Exception:
+                log.debug("undeclare failed", exc_info=True)
+        self._declared.clear()
+        self._publishers.clear()
+        if self.session is not None:
+            self.session.close()
+            self.session = None
+        log.info("%s stopped", self.NAME)
+
+
+def _json_default(obj: Any) -> Any:
+    import numpy as np
+
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    if isinstance(obj, np.generic):
+        return obj.item()
+    raise TypeError(f"{type(obj).__name__} is not JSON serialisable")
+
+
+def add_common_args(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--config", help="YAML configuration file (default deploy/config/default.yaml)")
+    parser.add_argument("--variant", help="named overlay from deploy/config/variants.yaml")
+    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                        help="override one key, e.g. scheduler.lambda_anchor=0")
+    parser.add_argument("--log-level", default="INFO")
+
+
+def main(cls: type[Service], section: str | None = None, argv: list[str] | None = None) -> int:
+    """Entry point of a service process: parse arguments, load config, serve until signalled."""
+    from shared import config as cfg
+
+    parser = argparse.ArgumentParser(prog=f"python -m {cls.__module__.rsplit('.', 1)[0]}")
+    add_common_args(parser)
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=args.log_level.upper(),
+                        format=f"%(asctime)s {cls.NAME} %(levelname)s %(name)s: %(message)s")
+    section = section or cls.NAME
+    conf = cfg.load(args.config or cfg.DEFAULT_FILE, args.variant, args.set,
+                    sections=cfg.section_classes(dict.fromkeys(["bus", section])))
+    service = cls(conf[section], conf["bus"], conf.to_tree())
+    service.run_config = conf
+
+    def on_signal(signum, _frame):
+        log.info("%s: signal %d, stopping", cls.NAME, signum)
+        service.stop()
+
+    signal.signal(signal.SIGTERM, on_signal)
+    signal.signal(signal.SIGINT, on_signal)
+    return service.run()

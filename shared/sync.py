@@ -1,0 +1,105 @@
+"""Exact-time synchronisation of several topics by tick.
+
+A service that needs ``map/occupancy`` and ``sim/frame`` of the same tick feeds every message
+to :class:`TickSync`, which hands back each tick once all its inputs are in. A topic may be
+joined with a lag: ``{"nav/status": 1}`` pairs the navigator's status of tick k-1 with the
+other inputs of tick k (the loop's feedback edge), and is not required for ticks below its lag.
+Pure: time is passed in, so tests drive it without clocks.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+
+@dataclass(frozen=True)
+class Joined:
+    """All inputs of one tick, by topic."""
+
+    tick: int
+    msgs: dict[str, Any]
+
+
+@dataclass(frozen=True)
+class Gap:
+    """A tick given up on: which topics never arrived, and why."""
+
+    tick: int
+    missing: tuple[str, ...]
+    reason: str  # "timeout" | "superseded" | "overflow"
+
+
+@dataclass
+class _Pending:
+    first_seen_s: float
+    msgs: dict[str, Any] = field(default_factory=dict)
+
+
+class TickSync:
+    """Join N topics by tick; fire once per complete tick, in tick order.
+
+    ``topics`` maps each topic to its lag in ticks (0 for same-tick joins). A message whose
+    effective tick (tick + lag) is at or below the last fired tick is stale: dropped and
+    counted. When a later tick completes first, earlier incomplete ticks are reported as
+    ``superseded`` gaps; an incomplete tick older than ``timeout_s`` is a ``timeout`` gap.
+    """
+
+    def __init__(self, topics: Mapping[str, int], timeout_s: float, max_pending: int = 64):
+        if not topics:
+            raise ValueError("TickSync needs at least one topic")
+        if any(lag < 0 for lag in topics.values()):
+            raise ValueError(f"lags must be >= 0: {dict(topics)}")
+        self.topics = dict(topics)
+        self.timeout_s = float(timeout_s)
+        self.max_pending = int(max_pending)
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget everything (a new episode starts at tick 0 again)."""
+        self._pending: dict[int, _Pending] = {}
+        self.last_fired: int | None = None
+        self.fired = 0
+        self.stale = 0
+        self.gaps = 0
+
+    def _required(self, tick: int) -> tuple[str, ...]:
+        return tuple(t for t, lag in self.topics.items() if tick - lag >= 0)
+
+    def add(self, topic: str, tick: int, msg: Any, now_s: float) -> tuple[list[Joined], list[Gap]]:
+        """Feed one message; returns the ticks it completed and the gaps it caused."""
+        if topic not in self.topics:
+            raise KeyError(f"topic {topic!r} is not synchronised here ({sorted(self.topics)})")
+        eff = tick + self.topics[topic]
+        if self.last_fired is not None and eff <= self.last_fired:
+            self.stale += 1
+            return [], []
+        pend = self._pending.setdefault(eff, _Pending(now_s))
+        pend.msgs[topic] = msg
+        gaps: list[Gap] = []
+        if len(self._pending) > self.max_pending:
+            oldest = min(self._pending)
+            gaps.append(self._gap(oldest, "overflow"))
+        if not all(t in pend.msgs for t in self._required(eff)):
+            return [], gaps
+        for older in sorted(t for t in self._pending if t < eff):
+            gaps.append(self._gap(older, "superseded"))
+        del self._pending[eff]
+        self.last_fired = eff
+        self.fired += 1
+        return [Joined(eff, pend.msgs)], gaps
+
+    def expire(self, now_s: float) -> list[Gap]:
+        """Give up on incomplete ticks that have waited longer than the timeout."""
+        old = sorted(t for t, p in self._pending.items() if now_s - p.first_seen_s > self.timeout_s)
+        return [self._gap(t, "timeout") for t in old]
+
+    def _gap(self, tick: int, reason: str) -> Gap:
+        pend = self._pending.pop(tick)
+        self.gaps += 1
+        missing = tuple(t for t in self._required(tick) if t not in pend.msgs)
+        return Gap(tick, missing, reason)
+
+    def pending_ticks(self) -> list[int]:
+        return sorted(self._pending)

@@ -1,0 +1,1 @@
+"""Indoor layouts as data: the model, procedural families, importers and ground truth."""

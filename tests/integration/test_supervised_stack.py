@@ -1,0 +1,99 @@
+"""Two real processes under supervisord on loopback, driven through the ``doorway`` CLI."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from shared import supervisor
+from shared.bus import BusParams, open_session
+from shared.messages import Header, Ping, Pong
+from shared.schema import decode, encode
+
+
+def doorway(*args, timeout=60):
+    return subprocess.run([sys.executable, "-m", "shared.cli", *args], capture_output=True, text=True,
+                          timeout=timeout)
+
+
+@pytest.fixture
+def up(tmp_path, free_port):
+    run = tmp_path / "run"
+    res = doorway("up", "--only", "router,echo", "--run-dir", str(run), "--router-port", str(free_port))
+    assert res.returncode == 0, res.stdout + res.stderr
+    yield run, free_port
+    doorway("down", "--run", str(run))
+    assert not supervisor.is_up(run)
+
+
+def test_exchange_status_kill_and_restart(up):
+    run, port = up
+    assert (run / "supervisor.sock").stat().st_mode & 0o777 == 0o700
+    bus = BusParams().with_router_port(port)
+    client = open_session(bus, settle_s=0.2)
+    tokens: list[tuple[str, str]] = []
+    cond = threading.Condition()
+
+    def on_token(sample):
+        with cond:
+            tokens.append((str(sample.key_expr), str(sample.kind).rsplit(".", 1)[-1]))
+            cond.notify_all()
+
+    pongs = []
+    live = client.liveliness().declare_subscriber("doorway/tb3/echo/alive", on_token)
+    sub = client.declare_subscriber("doorway/tb3/demo/pong", lambda s: pongs.append(decode(s.payload.to_bytes(), Pong).seq))
+    try:
+        time.sleep(0.3)
+        for i in range(5):
+            client.put("doorway/tb3/demo/ping", encode(Ping(header=Header(tick=i), seq=i, data=np.zeros(8, np.uint8))))
+        deadline = time.monotonic() + 5
+        while len(pongs) < 5 and time.monotonic() < deadline:
+            time.sleep(0.02)
+        assert pongs == [0, 1, 2, 3, 4]
+
+        res = doorway("state", "--run", str(run), "doorway/tb3/echo/status")
+        assert res.returncode == 0, res.stderr
+        status = json.loads(res.stdout)["value"]
+        assert status["echoed"] == 5 and status["last_tick"] == 4
+
+        res = doorway("status", "--run", str(run), "--json")
+        report = json.loads(res.stdout)
+        assert report["alive"] == ["echo", "router"]
+        assert report["supervisor"]["echo"]["state"] == "RUNNING"
+
+        pid = {p["name"]: p["pid"] for p in supervisor.processes(run)}["echo"]
+        os.kill(pid, signal.SIGKILL)
+        with cond:
+            assert cond.wait_for(lambda: ("doorway/tb3/echo/alive", "DELETE") in tokens, timeout=10)
+            assert cond.wait_for(lambda: tokens[-1] == ("doorway/tb3/echo/alive", "PUT"), timeout=20)
+        new_pid = {p["name"]: p for p in supervisor.processes(run)}["echo"]
+        assert new_pid["pid"] != pid and new_pid["statename"] in ("STARTING", "RUNNING")
+        # The restarted process serves again, with fresh counters.
+        res = doorway("state", "--run", str(run), "doorway/tb3/echo/status")
+        assert json.loads(res.stdout)["value"]["echoed"] == 0
+    finally:
+        sub.undeclare()
+        live.undeclare()
+        client.close()
+
+
+def test_placeholder_for_unbuilt_services_and_cli_help(tmp_path):
+    res = doorway("--help")
+    for cmd in ("up", "down", "status", "state"):
+        assert cmd in res.stdout
+    progs = supervisor.programs()
+    assert {p.name for p in progs} >= {"router", "sim_bridge", "perception", "anchors", "mapping",
+                                        "scheduler", "navigator", "recorder"}
+    conf = supervisor.render(tmp_path, [p for p in progs if p.name in ("router", "recorder")], "tb3")
+    text = conf.read_text()
+    assert "stopasgroup=true" in text and "killasgroup=true" in text and "chmod=0700" in text
+    recorder = supervisor.Program("recorder", "services.not_built_yet", 50, issue=7)
+    assert not recorder.built()

@@ -1,0 +1,87 @@
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from shared import codec
+from shared.messages import AnchorsState, CmdVel, Header, MapOccupancy, SimFrame
+from shared.schema import REASONS, Rejected, decode, encode
+
+
+def frame(**over):
+    kw = dict(header=Header(tick=4, sim_time_s=0.4), episode_id="e1",
+              pose_xyyaw=np.array([1.0, 2.0, 0.5]), odom_xyyaw=np.array([1.0, 2.0, 0.5]),
+              velocity_vw=np.array([0.1, 0.0]), scan_m=np.full(360, np.inf, np.float32))
+    kw.update(over)
+    return SimFrame(**kw)
+
+
+def tree_of(msg):
+    return codec.unpack(encode(msg))
+
+
+def repack(tree):
+    return codec.pack(tree)
+
+
+def reason(payload, expected=None):
+    with pytest.raises(Rejected) as info:
+        decode(payload, expected)
+    return info.value.reason
+
+
+def test_round_trip_keeps_header_and_values():
+    m = frame()
+    out = decode(encode(m), SimFrame)
+    assert out.header.schema == "sim/frame@1" and out.header.tick == 4
+    np.testing.assert_array_equal(out.pose_xyyaw, m.pose_xyyaw)
+    assert np.isinf(out.scan_m).all()  # scan_m declares non-finite allowed (ROS out of range)
+
+
+def test_anchors_round_trip_with_lists_and_bools():
+    m = AnchorsState(header=Header(tick=1), ids=np.array([3, 7]), labels=["doorway", "doorway"],
+                     p_xy=np.zeros((2, 2)), q=np.array([0.2, 0.7]), visible=np.array([True, False]),
+                     misses=np.array([0, 4], np.int32), active=np.array([False, True]))
+    out = decode(encode(m), AnchorsState)
+    assert out.labels == ["doorway", "doorway"] and out.active.tolist() == [False, True]
+
+
+def test_every_reason_is_reachable():
+    seen = set()
+    seen.add(reason(b"\xc1"))  # malformed
+    seen.add(reason(b"\x00" * (SimFrame.MAX_BYTES + 1), SimFrame))  # oversize
+    t = tree_of(frame())
+    t["header"]["schema"] = "sim/nothing@9"
+    seen.add(reason(repack(t)))  # unknown_schema
+    seen.add(reason(encode(frame()), CmdVel))  # wrong_schema
+    t = tree_of(frame())
+    del t["episode_id"]
+    seen.add(reason(repack(t)))  # missing_field
+    t = tree_of(frame())
+    t["surprise"] = 1
+    seen.add(reason(repack(t)))  # unknown_field
+    t = tree_of(frame())
+    t["collisions"] = "many"
+    seen.add(reason(repack(t)))  # wrong_type
+    seen.add(reason(encode(frame(pose_xyyaw=np.zeros(3, np.float32)))))  # bad_dtype
+    seen.add(reason(encode(frame(pose_xyyaw=np.zeros(4)))))  # bad_shape
+    seen.add(reason(encode(frame(pose_xyyaw=np.array([0.0, np.nan, 0.0])))))  # non_finite
+    assert seen == set(REASONS)
+
+
+def test_non_finite_scalar_and_bool_as_int_are_refused():
+    t = tree_of(CmdVel(header=Header(), v_mps=0.1, w_rps=0.0))
+    t["v_mps"] = float("inf")
+    assert reason(repack(t)) == "non_finite"
+    t["v_mps"] = 0.1
+    t["goal_id"] = True
+    assert reason(repack(t)) == "wrong_type"
+
+
+def test_grid_shape_limits():
+    big = MapOccupancy(header=Header(), origin_xy_m=(0.0, 0.0), resolution_m=0.05,
+                       grid=np.zeros((3000, 3000), np.int8))
+    assert reason(encode(big)) == "bad_shape"  # over the element limit
+    ok = MapOccupancy(header=Header(), origin_xy_m=(0.0, 0.0), resolution_m=0.05,
+                      grid=np.full((40, 30), -1, np.int8))
+    assert decode(encode(ok), MapOccupancy).grid.shape == (40, 30)

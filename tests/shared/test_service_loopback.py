@@ -1,0 +1,109 @@
+"""The Service base over real Zenoh on loopback: a router and the echo service in threads."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from shared.bus import BusParams, open_session
+from shared.echo import EchoParams, EchoService
+from shared.messages import CmdVel, Header, Ping, Pong
+from shared.router import RouterService
+from shared.schema import decode, encode
+
+
+@pytest.fixture
+def stack(free_port):
+    bus = BusParams().with_router_port(free_port)
+    services = [RouterService(bus, bus), EchoService(EchoParams(), bus)]
+    threads = [threading.Thread(target=s.run, daemon=True) for s in services]
+    for t in threads:
+        t.start()
+        time.sleep(0.2)
+    client = open_session(bus, settle_s=0.3)
+    yield bus, client, services[1]
+    client.close()
+    for s in reversed(services):
+        s.stop()
+    for t in threads:
+        t.join(timeout=3)
+        assert not t.is_alive()
+
+
+def get_json(client, key, payload=None):
+    replies = list(client.get(key, payload=payload, timeout=3.0))
+    assert len(replies) == 1
+    r = replies[0]
+    return (json.loads(r.ok.payload.to_bytes()), None) if r.ok else (None, json.loads(r.err.payload.to_bytes()))
+
+
+def test_ping_pong_rejections_and_status(stack):
+    bus, client, echo = stack
+    pongs = []
+    sub = client.declare_subscriber("doorway/tb3/demo/pong", lambda s: pongs.append(decode(s.payload.to_bytes(), Pong)))
+    time.sleep(0.2)
+    data = np.arange(100, dtype=np.uint8)
+    for i in range(20):
+        client.put("doorway/tb3/demo/ping", encode(Ping(header=Header(tick=i), seq=i, data=data)))
+    client.put("doorway/tb3/demo/ping", b"\xc1 not msgpack")
+    client.put("doorway/tb3/demo/ping", encode(CmdVel(header=Header(), v_mps=0.1, w_rps=0.0)))
+    deadline = time.monotonic() + 5
+    while len(pongs) < 20 and time.monotonic() < deadline:
+        time.sleep(0.02)
+    sub.undeclare()
+    assert [p.seq for p in pongs] == list(range(20))
+    assert all(np.array_equal(p.data, data) for p in pongs)
+    status, err = get_json(client, "doorway/tb3/echo/status")
+    assert err is None
+    assert status["received"] == {"demo/ping": 20} and status["echoed"] == 20
+    assert status["rejected"] == {"malformed": 1, "wrong_schema": 1}
+    assert status["last_tick"] == 19 and status["handler_errors"] == 0
+
+
+def test_bad_query_payload_gets_an_error_and_the_service_survives(stack):
+    _, client, echo = stack
+    value, err = get_json(client, "doorway/tb3/echo/reset", payload=b"{not json")
+    assert value is None and "error" in err
+    value, err = get_json(client, "doorway/tb3/echo/reset", payload=b"{}")
+    assert value == {"reset": True}
+    config, _ = get_json(client, "doorway/tb3/echo/config")
+    assert config == {"echo": {"reply": True}}
+    assert get_json(client, "doorway/tb3/echo/status")[0]["handler_errors"] == 1
+
+
+def test_sigterm_stops_within_two_seconds(free_port):
+    bus = BusParams().with_router_port(free_port)
+    ep = f"tcp/127.0.0.1:{free_port}"
+    sets = ["--set", f"bus.connect=[{ep}]", "--set", f"bus.router_listen=[{ep}]"]
+    router = RouterService(bus, bus)
+    t = threading.Thread(target=router.run, daemon=True)
+    t.start()
+    proc = subprocess.Popen([sys.executable, "-m", "shared.echo", *sets], stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True)
+    try:
+        client = open_session(bus, settle_s=0.1)
+        deadline = time.monotonic() + 20
+        alive = []
+        while not alive and time.monotonic() < deadline:
+            alive = [r for r in client.liveliness().get("doorway/tb3/echo/alive", timeout=0.5) if r.ok]
+            time.sleep(0.1)
+        assert alive, "echo never came alive"
+        t0 = time.monotonic()
+        os.kill(proc.pid, signal.SIGTERM)
+        rc = proc.wait(timeout=5)
+        assert time.monotonic() - t0 < 2.0 and rc == 0
+        assert "echo stopped" in proc.stdout.read()
+        client.close()
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        router.stop()
+        t.join(3)

@@ -1,0 +1,69 @@
+from __future__ import annotations
+
+import pytest
+
+from shared.sync import TickSync
+
+
+def test_fires_once_per_complete_tick_in_order():
+    s = TickSync({"a": 0, "b": 0}, timeout_s=1.0)
+    assert s.add("a", 0, "a0", 0.0) == ([], [])
+    fired, gaps = s.add("b", 0, "b0", 0.01)
+    assert [(j.tick, j.msgs) for j in fired] == [(0, {"a": "a0", "b": "b0"})] and gaps == []
+    s.add("b", 1, "b1", 0.1)
+    fired, _ = s.add("a", 1, "a1", 0.1)
+    assert fired[0].tick == 1 and s.fired == 2
+
+
+def test_stale_messages_dropped_and_counted():
+    s = TickSync({"a": 0, "b": 0}, timeout_s=1.0)
+    s.add("a", 5, 1, 0.0)
+    s.add("b", 5, 1, 0.0)
+    assert s.add("a", 5, "again", 0.1) == ([], []) and s.add("b", 3, "old", 0.1) == ([], [])
+    assert s.stale == 2 and s.pending_ticks() == []
+
+
+def test_later_complete_tick_supersedes_earlier_incomplete():
+    s = TickSync({"a": 0, "b": 0}, timeout_s=1.0)
+    s.add("a", 2, 1, 0.0)
+    s.add("a", 3, 1, 0.0)
+    fired, gaps = s.add("b", 3, 1, 0.0)
+    assert fired[0].tick == 3
+    assert [(g.tick, g.missing, g.reason) for g in gaps] == [(2, ("b",), "superseded")]
+
+
+def test_timeout_reports_the_gap():
+    s = TickSync({"a": 0, "b": 0, "c": 0}, timeout_s=0.5)
+    s.add("a", 7, 1, 10.0)
+    s.add("c", 7, 1, 10.2)
+    assert s.expire(10.4) == []
+    gaps = s.expire(10.6)
+    assert [(g.tick, g.missing, g.reason) for g in gaps] == [(7, ("b",), "timeout")]
+    assert s.gaps == 1 and s.pending_ticks() == []
+
+
+def test_lagged_topic_joins_previous_tick_and_is_optional_at_start():
+    s = TickSync({"map": 0, "nav": 1}, timeout_s=1.0)
+    fired, _ = s.add("map", 0, "m0", 0.0)  # tick 0 has no nav of tick -1
+    assert fired[0].msgs == {"map": "m0"}
+    s.add("nav", 0, "n0", 0.0)  # nav of tick 0 is joined with map of tick 1
+    fired, _ = s.add("map", 1, "m1", 0.1)
+    assert fired[0].tick == 1 and fired[0].msgs == {"map": "m1", "nav": "n0"}
+
+
+def test_overflow_bounds_memory():
+    s = TickSync({"a": 0, "b": 0}, timeout_s=100.0, max_pending=3)
+    gaps = [g for t in range(5) for g in s.add("a", t, t, 0.0)[1]]
+    assert [g.tick for g in gaps] == [0, 1] and all(g.reason == "overflow" for g in gaps)
+    assert len(s.pending_ticks()) == 3
+
+
+def test_reset_and_bad_arguments():
+    s = TickSync({"a": 0}, timeout_s=1.0)
+    s.add("a", 9, 1, 0.0)
+    s.reset()
+    assert s.add("a", 0, 1, 0.0)[0][0].tick == 0  # tick 0 is not stale after a reset
+    with pytest.raises(KeyError):
+        s.add("zzz", 0, 1, 0.0)
+    with pytest.raises(ValueError):
+        TickSync({}, 1.0)
