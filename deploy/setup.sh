@@ -31,12 +31,12 @@ Signed-By: /usr/share/keyrings/debian-archive-keyring.gpg
 SRC
     fi
     log "installing mesa-vulkan-drivers (lavapipe) from bookworm-backports"
-    as_root apt-get update -qq || true
+    as_root apt-get update -qq >/dev/null 2>&1 || true
     as_root env DEBIAN_FRONTEND=noninteractive apt-get install -y -qq -t bookworm-backports \
       mesa-vulkan-drivers libvulkan1 >/dev/null
   else
     log "installing mesa-vulkan-drivers (lavapipe)"
-    as_root apt-get update -qq || true
+    as_root apt-get update -qq >/dev/null 2>&1 || true
     as_root env DEBIAN_FRONTEND=noninteractive apt-get install -y -qq mesa-vulkan-drivers libvulkan1 >/dev/null
   fi
   if need_mesa; then
@@ -52,10 +52,13 @@ if [ ! -x .venv/bin/python ]; then
   "$PY" -m venv .venv
 fi
 if [ ! -f "$stamp" ] || [ pyproject.toml -nt "$stamp" ]; then
-  log "installing Python packages into .venv"
-  .venv/bin/python -m pip install -q --upgrade pip
+  log "installing Python packages into .venv (log: .venv/setup.log)"
+  pip_log=.venv/setup.log
+  : >"$pip_log"
+  pip() { .venv/bin/python -m pip install -q --disable-pip-version-check "$@" >>"$pip_log" 2>&1 \
+          || { tail -n 40 "$pip_log" >&2; echo "setup: pip install $* failed" >&2; exit 1; }; }
   # Pinned first: the CPU build lies on this machine's disk; an unpinned torch pulls a CUDA build.
-  .venv/bin/python -m pip install -q "torch==2.13.0"
-  .venv/bin/python -m pip install -q -e ".[dev]"
+  pip "torch==2.13.0"
+  pip -e ".[dev]"
   touch "$stamp"
 fi

@@ -4,7 +4,7 @@
 # says so and exits, so nothing is faked.
 programs:
   - {name: router,     module: shared.router,        priority: 10}
-  - {name: sim_bridge, module: sim_bridge,           priority: 20, issue: 3}
+  - {name: sim_bridge, module: sim_bridge,           priority: 20, issue: 3, service: sim}
   - {name: perception, module: services.perception,  priority: 30, issue: 6}
   - {name: anchors,    module: services.anchors,     priority: 30, issue: 6}
   - {name: mapping,    module: services.mapping,     priority: 30, issue: 4}

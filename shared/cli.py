@@ -178,11 +178,11 @@ def cmd_up(args: argparse.Namespace) -> int:
     if LATEST.is_symlink() or LATEST.exists():
         LATEST.unlink()
     LATEST.symlink_to(run)
-    built = [p.name for p in progs if p.built()]
+    built = [p.service_name for p in progs if p.built()]
     missing = wait_alive(conf["bus"], built, args.timeout)
     print(f"stack up in {run}")
     for p in progs:
-        state = "not built yet" if not p.built() else ("alive" if p.name not in missing else "NOT ALIVE")
+        state = "not built yet" if not p.built() else ("alive" if p.service_name not in missing else "NOT ALIVE")
         print(f"  {p.name:<12} {state}")
     if missing:
         print(f"error: {', '.join(missing)} never came alive; see {run / 'logs'}", file=sys.stderr)

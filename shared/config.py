@@ -29,6 +29,11 @@ SECTIONS: dict[str, str] = {
     "bus": "shared.bus:BusParams",
     "run": "shared.run_params:RunParams",
     "echo": "shared.echo:EchoParams",
+    "sim": "sim_bridge.simulator:SimParams",
+    "perception": "services.perception.pipeline:PerceptionParams",
+    "anchors": "services.anchors.anchors:AnchorParams",
+    "mapping": "services.mapping.service:MappingParams",
+    "navigator": "services.navigator.navigator:NavigatorParams",
 }
 
 

@@ -25,7 +25,6 @@ F64 = "float64"
 class SimFrame(Message):
     """Odometry, true pose and lidar for one tick (published every tick)."""
 
-    episode_id: str
     pose_xyyaw: np.ndarray = array(F64, (3,))
     odom_xyyaw: np.ndarray = array(F64, (3,))
     velocity_vw: np.ndarray = array(F64, (2,))
@@ -44,7 +43,6 @@ class SimFrame(Message):
 class SimRgbd(Message):
     """One RGB-D camera frame; ``T_world_cam`` maps OpenCV camera axes to the world."""
 
-    episode_id: str
     rgb: np.ndarray = array("uint8", (None, None, 3))
     depth_m: np.ndarray = array(F32, (None, None))
     K: np.ndarray = array(F64, (3, 3))
@@ -53,9 +51,8 @@ class SimRgbd(Message):
 
 @message("sim/episode", 1)
 class SimEpisode(Message):
-    """Announces an episode: what layout, which seed, and the map extent for every grid."""
+    """Announces an episode (its id is the header's): layout, seed, extent for every grid."""
 
-    episode_id: str
     state: str  # "running" | "ended"
     layout_name: str
     family: str

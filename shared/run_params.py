@@ -18,4 +18,5 @@ class RunParams:
     window_s: float = param(300.0, "episode length in sim time")
     lockstep: bool = param(True, "step the sim only after the navigator answered each tick")
     lockstep_timeout_s: float = param(1.0, "wall time the sim waits for a command before a zero command")
+    realtime_factor: float = param(1.0, "free-run only: sim seconds per wall second")
     sync_timeout_s: float = param(2.0, "wall time a service waits for a tick's inputs before a gap")

@@ -87,6 +87,7 @@ class Header:
     tick: int = 0
     sim_time_s: float = 0.0
     frame_id: str = "map"
+    episode: str = ""
 
 
 M = TypeVar("M", bound="Message")
@@ -120,6 +121,14 @@ def message(name: str, version: int, *, max_bytes: int = DEFAULT_MAX_BYTES):
 
 def schema_of(name: str) -> type[Message]:
     return _REGISTRY[name]
+
+
+def for_topic(topic: str) -> type[Message]:
+    """The message type carried on ``topic`` (its schema name), newest version."""
+    found = [(int(k.rsplit("@", 1)[1]), c) for k, c in _REGISTRY.items() if k.rsplit("@", 1)[0] == topic]
+    if not found:
+        raise KeyError(f"no message schema for topic {topic!r}")
+    return max(found, key=lambda vc: vc[0])[1]
 
 
 def registered() -> dict[str, type[Message]]:

@@ -26,7 +26,9 @@ import zenoh
 from shared import keys
 from shared.bus import BusParams, open_session
 from shared.config import to_tree
-from shared.schema import Message, Rejected, decode, encode
+from shared.run_params import RunParams
+from shared.schema import Header, Message, Rejected, decode, encode, for_topic
+from shared.sync import Gap, TickSync
 
 log = logging.getLogger(__name__)
 
@@ -74,11 +76,14 @@ class Service:
     SESSION_AS_ROUTER: ClassVar[bool] = False
     idle_period_s: float = 0.05
 
-    def __init__(self, params: Any, bus: BusParams, config_tree: dict | None = None):
+    def __init__(self, params: Any, bus: BusParams, config_tree: dict | None = None,
+                 run: RunParams | None = None):
         if not self.NAME:
             raise TypeError(f"{type(self).__name__} must set NAME")
         self.params = params
         self.bus = bus
+        self.run_params = run if run is not None else RunParams()
+        self.sync_timeout_s = self.run_params.sync_timeout_s
         self.config_tree = config_tree if config_tree is not None else {self.NAME: to_tree(params)}
         self._queue: queue.Queue[_Item] = queue.Queue()
         self._stop = threading.Event()
@@ -94,6 +99,11 @@ class Service:
         self.session: zenoh.Session | None = None
         self._declared: list[Any] = []
         self._publishers: dict[str, Any] = {}
+        self.episode = ""
+        self.other_episode = 0
+        self.gaps: Counter[str] = Counter()
+        self._sync: TickSync | None = None
+        self._join_handler: Callable[[int, dict[str, Message]], None] | None = None
 
     # ----------------------------------------------------------------- wiring
     def key(self, topic: str) -> str:
@@ -115,6 +125,40 @@ class Service:
             self._queue.put(_Item("msg", topic, msg, handler))
 
         self._declared.append(self.session.declare_subscriber(self.key(topic), on_sample))
+
+    def join(self, topics: dict[str, int], handler: Callable[[int, dict[str, Message]], None],
+             requires: Callable[[int, dict[str, Any]], Any] | None = None) -> None:
+        """Subscribe to ``topics`` (topic -> lag in ticks) and call ``handler(tick, msgs)``
+        once per tick whose inputs are all in (see :class:`shared.sync.TickSync`).
+
+        Messages of another episode than the current one are dropped and counted.
+        """
+        self._sync = TickSync(topics, self.sync_timeout_s, requires=requires)
+        self._join_handler = handler
+        for topic in topics:
+            self.subscribe(topic, for_topic(topic), lambda m, t=topic: self._on_joined_input(t, m))
+
+    def _on_joined_input(self, topic: str, msg: Message) -> None:
+        if msg.header.episode != self.episode:
+            self.other_episode += 1
+            return
+        assert self._sync is not None and self._join_handler is not None
+        fired, gaps = self._sync.add(topic, msg.header.tick, msg, time.monotonic())
+        self._count_gaps(gaps)
+        for joined in fired:
+            self.last_tick = joined.tick
+            self._join_handler(joined.tick, joined.msgs)
+
+    def _count_gaps(self, gaps: list[Gap]) -> None:
+        for g in gaps:
+            self.gaps[g.reason] += 1
+            if self.gaps[g.reason] <= 3:
+                log.warning("%s: gave up on tick %d (%s), missing %s", self.NAME, g.tick, g.reason, g.missing)
+
+    def header(self, tick: int, sim_time_s: float, frame_id: str = "map") -> Header:
+        """A header for an output of ``tick``, stamped with this robot and episode."""
+        return Header(robot=self.bus.robot, tick=tick, sim_time_s=sim_time_s, frame_id=frame_id,
+                      episode=self.episode)
 
     def queryable(self, leaf: str, handler: Callable[[dict], Any]) -> None:
         """Answer ``<prefix>/<robot>/<NAME>/<leaf>``; ``handler(request) -> dict | bytes``."""
@@ -180,6 +224,10 @@ class Service:
             "rejected": rejected,
             "rejected_by_topic": rejected_topics,
             "handler_errors": self.handler_errors,
+            "episode": self.episode,
+            "other_episode_dropped": self.other_episode,
+            "sync": ({"fired": self._sync.fired, "stale": self._sync.stale, "gaps": dict(self.gaps)}
+                     if self._sync is not None else None),
             "loop": self.timer.to_dict(),
             **self.status_extra(),
         }
@@ -228,7 +276,7 @@ class Service:
         try:
             self.queryable("status", lambda req: self.status())
             self.queryable("config", lambda req: self.config_tree)
-            self.queryable("reset", self.on_reset)
+            self.queryable("reset", self._reset)
             self.queryable("configure", self.on_configure)
             self.setup()
             token = self.session.liveliness().declare_token(
@@ -248,7 +296,17 @@ class Service:
             self._close(token)
         return 0
 
+    def _reset(self, request: dict) -> dict:
+        """Every reset names its episode; joined inputs of other episodes are ignored."""
+        self.episode = str(request.get("episode", ""))
+        self.last_tick = -1
+        if self._sync is not None:
+            self._sync.reset()
+        return self.on_reset(request)
+
     def _idle(self) -> None:
+        if self._sync is not None:
+            self._count_gaps(self._sync.expire(time.monotonic()))
         try:
             self.on_idle(time.monotonic())
         except Exception:
@@ -304,9 +362,8 @@ def main(cls: type[Service], section: str | None = None, argv: list[str] | None 
                         format=f"%(asctime)s {cls.NAME} %(levelname)s %(name)s: %(message)s")
     section = section or cls.NAME
     conf = cfg.load(args.config or cfg.DEFAULT_FILE, args.variant, args.set,
-                    sections=cfg.section_classes(dict.fromkeys(["bus", section])))
-    service = cls(conf[section], conf["bus"], conf.to_tree())
-    service.run_config = conf
+                    sections=cfg.section_classes(dict.fromkeys(["bus", "run", section])))
+    service = cls(conf[section], conf["bus"], conf.to_tree(), run=conf["run"])
 
     def on_signal(signum, _frame):
         log.info("%s: signal %d, stopping", cls.NAME, signum)

@@ -36,6 +36,11 @@ class Program:
     priority: int
     issue: int | None = None
     optional: bool = False
+    service: str = ""  # the name its liveliness token and queryables use, if not ``name``
+
+    @property
+    def service_name(self) -> str:
+        return self.service or self.name
 
     def built(self) -> bool:
         """Whether the module can run: a plain module, or a package with ``__main__``."""

@@ -9,7 +9,7 @@ Pure: time is passed in, so tests drive it without clocks.
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -44,9 +44,17 @@ class TickSync:
     effective tick (tick + lag) is at or below the last fired tick is stale: dropped and
     counted. When a later tick completes first, earlier incomplete ticks are reported as
     ``superseded`` gaps; an incomplete tick older than ``timeout_s`` is a ``timeout`` gap.
+    ``requires(tick, msgs_so_far)`` may narrow which topics a tick needs (a camera image only
+    on camera ticks, as the frame that has arrived says).
     """
 
-    def __init__(self, topics: Mapping[str, int], timeout_s: float, max_pending: int = 64):
+    def __init__(
+        self,
+        topics: Mapping[str, int],
+        timeout_s: float,
+        max_pending: int = 64,
+        requires: Callable[[int, dict[str, Any]], Iterable[str]] | None = None,
+    ):
         if not topics:
             raise ValueError("TickSync needs at least one topic")
         if any(lag < 0 for lag in topics.values()):
@@ -54,6 +62,7 @@ class TickSync:
         self.topics = dict(topics)
         self.timeout_s = float(timeout_s)
         self.max_pending = int(max_pending)
+        self.requires = requires
         self.reset()
 
     def reset(self) -> None:
@@ -64,8 +73,12 @@ class TickSync:
         self.stale = 0
         self.gaps = 0
 
-    def _required(self, tick: int) -> tuple[str, ...]:
-        return tuple(t for t, lag in self.topics.items() if tick - lag >= 0)
+    def _required(self, tick: int, msgs: dict[str, Any] | None = None) -> tuple[str, ...]:
+        base = tuple(t for t, lag in self.topics.items() if tick - lag >= 0)
+        if self.requires is None or msgs is None:
+            return base
+        narrowed = set(self.requires(tick, msgs))
+        return tuple(t for t in base if t in narrowed)
 
     def add(self, topic: str, tick: int, msg: Any, now_s: float) -> tuple[list[Joined], list[Gap]]:
         """Feed one message; returns the ticks it completed and the gaps it caused."""
@@ -81,7 +94,7 @@ class TickSync:
         if len(self._pending) > self.max_pending:
             oldest = min(self._pending)
             gaps.append(self._gap(oldest, "overflow"))
-        if not all(t in pend.msgs for t in self._required(eff)):
+        if not all(t in pend.msgs for t in self._required(eff, pend.msgs)):
             return [], gaps
         for older in sorted(t for t in self._pending if t < eff):
             gaps.append(self._gap(older, "superseded"))
@@ -98,7 +111,7 @@ class TickSync:
     def _gap(self, tick: int, reason: str) -> Gap:
         pend = self._pending.pop(tick)
         self.gaps += 1
-        missing = tuple(t for t in self._required(tick) if t not in pend.msgs)
+        missing = tuple(t for t in self._required(tick, pend.msgs) if t not in pend.msgs)
         return Gap(tick, missing, reason)
 
     def pending_ticks(self) -> list[int]:

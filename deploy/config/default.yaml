@@ -19,6 +19,189 @@ run:
   window_s: 300.0
   lockstep: true
   lockstep_timeout_s: 1.0
+  realtime_factor: 1.0
   sync_timeout_s: 2.0
 echo:
   reply: true
+sim:
+  tick_s: 0.1
+  sensors:
+    camera:
+      width_px: 320
+      height_px: 240
+      hfov_rad: 1.047
+      height_m: 0.2
+      forward_m: 0.064
+      every_n_ticks: 2
+      near_m: 0.05
+      far_m: 10.0
+      depth_sigma_a_m: 0.0012
+      depth_sigma_b_per_m: 0.0019
+      depth_sigma_z0_m: 0.4
+      shader: minimal
+    lidar:
+      beams: 360
+      angle_min_rad: 0.0
+      range_min_m: 0.12
+      range_max_m: 3.5
+      sigma_m: 0.01
+      height_m: 0.132
+  robot:
+    max_linear_mps: 0.26
+    max_angular_rps: 1.82
+    max_linear_accel_mps2: 2.5
+    max_linear_decel_mps2: 2.5
+    max_angular_accel_rps2: 3.2
+    footprint_radius_m: 0.22
+  odometry:
+    drift: false
+    linear_sigma_frac: 0.02
+    angular_sigma_frac: 0.05
+  scene:
+    leaf_shade: 0.8
+    floor_margin_m: 1.0
+    ambient_range:
+    - 0.25
+    - 0.4
+    sun_range:
+    - 1.5
+    - 3.0
+    point_lights_max: 2
+    point_range:
+    - 2.0
+    - 6.0
+    point_light_z_m: 2.3
+  collision_step_m: 0.005
+  render_device: auto
+perception:
+  detector:
+    confidence: 0.36
+    nms_iou: 0.45
+  heuristics:
+    min_aspect_ratio: 0.5
+    max_aspect_ratio: 6.0
+    min_width_ratio: 0.04
+    max_width_ratio: 0.85
+    edge_margin_px: 2.0
+    reject_side_touch: true
+    reject_top_touch: false
+    reject_bottom_touch: false
+  gate:
+    depth_min_m: 0.35
+    depth_max_m: 10.0
+    patch_scale: 0.68
+    patch_min_px: 9
+    patch_max_px: 81
+    min_valid_samples: 4
+    eta_d: 0.08
+    plane_residual_m: 0.05
+    eta_p: 0.2
+    eta_g: 0.18
+    w_plane: 0.4
+    w_rmse: 0.3
+    w_depth: 0.2
+    w_orient: 0.1
+    min_orient_score: 0.5
+  position:
+    band_top_frac: 0.2
+    band_bottom_frac: 0.55
+    strip_frac: 0.15
+    strip_min_px: 3
+    strip_max_px: 16
+    near_percentile: 20.0
+    min_column_samples: 3
+    near_tol_m: 0.25
+    near_tol_rel: 0.05
+    min_wall_columns: 2
+    min_jamb_separation_m: 0.4
+    max_jamb_separation_m: 3.0
+    wall_offset_m: 0.06
+  max_candidates: 20
+anchors:
+  w_det: 0.6
+  w_geo: 0.4
+  match_radius_m: 0.5
+  lambda_: 0.7
+  beta: 0.3
+  gamma: 0.98
+  decay_after_misses: 5
+  recent_misses: 20
+  active_q: 0.6
+  remove_after_misses: 80
+mapping:
+  occupancy:
+    resolution_m: 0.05
+    margin_m: 1.0
+    p_hit: 0.7
+    p_miss: 0.4
+    clamp_min_logodds: -2.0
+    clamp_max_logodds: 3.5
+    ray_step_fraction: 0.5
+    clear_on_max_range: true
+  semantic:
+    rho: 0.2
+    delta: 0.99
+    conflict_occupancy: 0.7
+    conflict_reset_value: 0.5
+    footprint_radius_cells: 0
+    active_threshold: 0.001
+  semantic_enabled: true
+navigator:
+  costmap:
+    robot_radius_m: 0.22
+    inflation_radius_m: 0.55
+    cost_scaling_factor: 3.0
+    occupied_threshold: 65
+    unknown_traversable: true
+    unknown_cost: 2.0
+    neutral_cost: 50.0
+    cost_factor: 0.8
+  planner:
+    goal_tolerance_search_m: 0.5
+    start_escape_search_m: 0.5
+    coarse_factor: 4
+    corridor_halfwidth_blocks: 1
+  rpp:
+    desired_linear_vel_m_s: 0.26
+    lookahead_time_s: 1.5
+    min_lookahead_m: 0.3
+    max_lookahead_m: 0.9
+    use_velocity_scaled_lookahead: true
+    use_rotate_to_heading: true
+    rotate_to_heading_min_angle_rad: 0.785
+    rotate_to_heading_angular_vel_rad_s: 1.8
+    max_angular_accel_rad_s2: 3.2
+    max_angular_vel_rad_s: 1.82
+    use_regulated_linear_velocity_scaling: true
+    regulated_linear_scaling_min_radius_m: 0.9
+    regulated_linear_scaling_min_speed_m_s: 0.25
+    use_cost_regulated_linear_velocity_scaling: true
+    cost_scaling_dist_m: 0.6
+    cost_scaling_gain: 1.0
+    approach_velocity_scaling_dist_m: 0.6
+    min_approach_linear_velocity_m_s: 0.05
+    use_collision_detection: true
+    max_allowed_time_to_collision_s: 1.0
+    max_robot_pose_search_dist_m: 2.0
+  recovery:
+    sequence:
+    - spin
+    - wait
+    - backup
+    spin_dist_rad: 1.57
+    spin_max_vel_rad_s: 1.0
+    spin_min_vel_rad_s: 0.4
+    spin_accel_rad_s2: 3.2
+    wait_duration_s: 5.0
+    backup_dist_m: 0.3
+    backup_speed_m_s: 0.05
+    backup_check_ahead_s: 2.0
+    time_allowance_s: 10.0
+  replan_period_s: 1.0
+  goal_tolerance_m: 0.25
+  progress_required_movement_m: 0.5
+  progress_time_allowance_s: 10.0
+  max_recoveries: 6
+  controller_failure_tolerance_s: 0.3
+  goal_timeout_s: 300.0
+  default_dt_s: 0.1

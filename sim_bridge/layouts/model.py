@@ -163,9 +163,10 @@ class Layout:
             xs += [w.x0, w.x1]
             ys += [w.y0, w.y1]
         for b in self.furniture + self.distractors:
-            r = 0.5 * (b.sx_m**2 + b.sy_m**2) ** 0.5
-            xs += [b.cx - r, b.cx + r]
-            ys += [b.cy - r, b.cy + r]
+            c, s = abs(math.cos(b.yaw_rad)), abs(math.sin(b.yaw_rad))
+            ex, ey = 0.5 * (b.sx_m * c + b.sy_m * s), 0.5 * (b.sx_m * s + b.sy_m * c)
+            xs += [b.cx - ex, b.cx + ex]
+            ys += [b.cy - ey, b.cy + ey]
         for c in self.cylinders:
             xs += [c.cx - c.radius_m, c.cx + c.radius_m]
             ys += [c.cy - c.radius_m, c.cy + c.radius_m]

@@ -9,7 +9,7 @@ from shared.schema import REASONS, Rejected, decode, encode
 
 
 def frame(**over):
-    kw = dict(header=Header(tick=4, sim_time_s=0.4), episode_id="e1",
+    kw = dict(header=Header(tick=4, sim_time_s=0.4, episode="e1"),
               pose_xyyaw=np.array([1.0, 2.0, 0.5]), odom_xyyaw=np.array([1.0, 2.0, 0.5]),
               velocity_vw=np.array([0.1, 0.0]), scan_m=np.full(360, np.inf, np.float32))
     kw.update(over)
@@ -55,7 +55,7 @@ def test_every_reason_is_reachable():
     seen.add(reason(repack(t)))  # unknown_schema
     seen.add(reason(encode(frame()), CmdVel))  # wrong_schema
     t = tree_of(frame())
-    del t["episode_id"]
+    del t["scan_m"]
     seen.add(reason(repack(t)))  # missing_field
     t = tree_of(frame())
     t["surprise"] = 1

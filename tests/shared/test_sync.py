@@ -67,3 +67,19 @@ def test_reset_and_bad_arguments():
         s.add("zzz", 0, 1, 0.0)
     with pytest.raises(ValueError):
         TickSync({}, 1.0)
+
+
+def test_requires_narrows_a_tick_to_what_its_first_input_announces():
+    def needs(tick, msgs):
+        frame = msgs.get("frame")
+        return ("frame", "image") if frame is None or frame["camera"] else ("frame",)
+
+    s = TickSync({"frame": 0, "image": 0}, timeout_s=1.0, requires=needs)
+    fired, _ = s.add("frame", 0, {"camera": False}, 0.0)
+    assert fired[0].msgs == {"frame": {"camera": False}}
+    assert s.add("frame", 1, {"camera": True}, 0.1) == ([], [])
+    fired, _ = s.add("image", 1, "img", 0.1)
+    assert fired[0].msgs == {"frame": {"camera": True}, "image": "img"}
+    s.add("image", 2, "img2", 0.2)  # the image may come first; it waits for its frame
+    fired, _ = s.add("frame", 2, {"camera": True}, 0.2)
+    assert fired[0].tick == 2

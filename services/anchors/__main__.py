@@ -1,0 +1,4 @@
+from services.anchors.service import AnchorsService
+from shared.service import main
+
+raise SystemExit(main(AnchorsService))

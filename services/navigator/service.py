@@ -1,0 +1,74 @@
+"""The navigator service: scheduler/goal + map/occupancy + sim/frame in, nav/cmd_vel + nav/status out.
+
+Once per tick, joined by tick, so that in lockstep the sim's wait for ``nav/cmd_vel`` of tick k
+ends exactly when this service has seen tick k's goal, map and pose. A new goal id preempts
+the current goal (canceled, as Nav2's NavigateToPose); a ``done`` or ``idle`` decision cancels.
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+
+import numpy as np
+
+from services.navigator.navigator import Navigator, NavigatorParams
+from shared.grid import GridSpec
+from shared.messages import CmdVel, MapOccupancy, NavStatus, SchedulerGoal, SimFrame
+from shared.service import Service, main
+
+
+class NavigatorService(Service):
+    NAME = "navigator"
+    params: NavigatorParams
+
+    def setup(self) -> None:
+        self.nav = Navigator(self.params)
+        self.outcomes: Counter[str] = Counter()
+        self.last_status: dict = {}
+        self._map_stamp: tuple | None = None
+        self.join({"scheduler/goal": 0, "map/occupancy": 0, "sim/frame": 0}, self.on_tick)
+
+    def on_reset(self, request: dict) -> dict:
+        self.nav.reset()
+        self.outcomes.clear()
+        self.last_status = {}
+        return {}
+
+    def on_tick(self, tick: int, msgs: dict) -> None:
+        goal: SchedulerGoal = msgs["scheduler/goal"]
+        occ: MapOccupancy = msgs["map/occupancy"]
+        frame: SimFrame = msgs["sim/frame"]
+        if goal.state == "goal":
+            self.nav.set_goal(goal.goal_id, goal.point_xy)
+        else:
+            self.nav.cancel()
+        spec = GridSpec(tuple(occ.origin_xy_m), occ.resolution_m, occ.grid.shape)
+        out = self.nav.tick(frame.header.sim_time_s, frame.odom_xyyaw, np.asarray(occ.grid), spec)
+        was = self.last_status.get("state")
+        for done in out.finished:
+            self.outcomes[done["state"]] += 1
+        st = out.status
+        if st["state"] in ("succeeded", "aborted", "canceled") and (
+                was != st["state"] or self.last_status.get("goal_id") != st["goal_id"]):
+            self.outcomes[st["state"]] += 1
+        self.last_status = st
+        hdr = self.header(tick, frame.header.sim_time_s)
+        gid = int(st["goal_id"]) if st.get("goal_id") is not None else -1
+        self.publish("nav/cmd_vel", CmdVel(header=hdr, v_mps=float(out.cmd_v), w_rps=float(out.cmd_w),
+                                           goal_id=gid))
+        path = np.asarray(st.get("path_xy", np.zeros((0, 2))), np.float64).reshape(-1, 2)
+        self.publish("nav/status", NavStatus(
+            header=self.header(tick, frame.header.sim_time_s), goal_id=gid, state=st["state"],
+            reason=str(st.get("reason") or ""), path_xy=path,
+            distance_remaining_m=float(st.get("distance_remaining_m") or 0.0),
+            recoveries=int(st.get("recoveries") or 0),
+            succeeded_total=self.outcomes["succeeded"], aborted_total=self.outcomes["aborted"],
+            canceled_total=self.outcomes["canceled"]))
+
+    def status_extra(self) -> dict:
+        st = {k: v for k, v in self.last_status.items() if k != "path_xy"}
+        return {"goal": st, "outcomes": dict(self.outcomes)}
+
+
+if __name__ == "__main__":
+    raise SystemExit(main(NavigatorService))

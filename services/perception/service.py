@@ -1,0 +1,97 @@
+"""The perception service: sim/rgbd in, perception/detections and perception/observations out.
+
+Runs the learned detector, then the pure pipeline (heuristics, geometry gate, position).
+Publishes on every tick (empty on ticks without a camera image), stamped with the input tick.
+"""
+
+from __future__ import annotations
+
+import time
+from collections import Counter
+
+import numpy as np
+
+from services.perception.pipeline import PerceptionParams, process_frame
+from shared.messages import Detections, Observations, SimFrame
+from shared.service import LoopTimer, Service, main
+
+F32 = np.float32
+
+
+def _needs(tick: int, msgs: dict) -> tuple[str, ...]:
+    frame: SimFrame | None = msgs.get("sim/frame")
+    return ("sim/frame", "sim/rgbd") if frame is None or frame.camera_tick else ("sim/frame",)
+
+
+class PerceptionService(Service):
+    NAME = "perception"
+    params: PerceptionParams
+
+    def setup(self) -> None:
+        from services.perception.detector import Detector
+
+        self.detector = Detector.load(thresholds=self.params.detector)
+        self.frames = 0
+        self.reasons: Counter[str] = Counter()
+        self.verified_total = 0
+        self.detector_timer = LoopTimer()
+        self.pipeline_timer = LoopTimer()
+        self.join({"sim/frame": 0, "sim/rgbd": 0}, self.on_tick, requires=_needs)
+
+    def on_reset(self, request: dict) -> dict:
+        self.frames = 0
+        self.verified_total = 0
+        self.reasons.clear()
+        return {}
+
+    def on_tick(self, tick: int, msgs: dict) -> None:
+        frame: SimFrame = msgs["sim/frame"]
+        rgbd = msgs.get("sim/rgbd")
+        hdr = self.header(tick, frame.header.sim_time_s)
+        if rgbd is None:
+            self._publish_empty(hdr)
+            return
+        t0 = time.perf_counter()
+        boxes, scores = self.detector.detect(rgbd.rgb)
+        t1 = time.perf_counter()
+        res = process_frame(boxes, scores, rgbd.depth_m, rgbd.K, rgbd.T_world_cam, self.params)
+        t2 = time.perf_counter()
+        self.detector_timer.add((t1 - t0) * 1e3)
+        self.pipeline_timer.add((t2 - t1) * 1e3)
+        self.frames += 1
+        self.reasons.update(c.reason for c in res.candidates)
+        cands = res.candidates
+        self.publish("perception/detections", Detections(
+            header=hdr, camera_tick=True,
+            boxes_xyxy=np.array([c.box for c in cands], F32).reshape(-1, 4),
+            scores=np.array([c.score for c in cands], F32),
+            heuristic=[c.heuristic or c.reason for c in cands]))
+        obs = res.observations
+        self.verified_total += len(obs)
+        rejected = [c for c in cands if not c.verified]
+        self.publish("perception/observations", Observations(
+            header=hdr, camera_tick=True,
+            points_xy=np.asarray(obs.p_xy, np.float64).reshape(-1, 2),
+            s_det=np.asarray(obs.s_det, F32), s_geo=np.asarray(obs.s_geo, F32),
+            r_depth=np.asarray(obs.r_depth, F32), r_plane=np.asarray(obs.r_plane, F32),
+            rejected_boxes_xyxy=np.array([c.box for c in rejected], F32).reshape(-1, 4),
+            rejected_reasons=[c.reason for c in rejected]))
+
+    def _publish_empty(self, hdr) -> None:
+        none4 = np.zeros((0, 4), F32)
+        none = np.zeros(0, F32)
+        self.publish("perception/detections", Detections(
+            header=hdr, boxes_xyxy=none4, scores=none, heuristic=[], camera_tick=False))
+        self.publish("perception/observations", Observations(
+            header=hdr, points_xy=np.zeros((0, 2)), s_det=none, s_geo=none, r_depth=none,
+            r_plane=none, rejected_boxes_xyxy=none4, rejected_reasons=[], camera_tick=False))
+
+    def status_extra(self) -> dict:
+        return {"frames": self.frames, "verified": self.verified_total,
+                "candidates_by_reason": dict(self.reasons),
+                "latency": {"detector": self.detector_timer.to_dict(),
+                            "pipeline": self.pipeline_timer.to_dict()}}
+
+
+if __name__ == "__main__":
+    raise SystemExit(main(PerceptionService))

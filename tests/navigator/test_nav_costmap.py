@@ -1,0 +1,97 @@
+"""Costmap: Nav2 inflation values and float traversal costs on hand-made grids."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy import ndimage
+
+from services.navigator.costmap import (
+    INSCRIBED,
+    LETHAL,
+    NO_INFORMATION,
+    CostmapParams,
+    build_costmap,
+    build_layers,
+    nav2_cost,
+)
+
+RES = 0.05
+NAV2 = CostmapParams(robot_radius_m=0.22, inflation_radius_m=0.55, cost_scaling_factor=3.0)
+
+
+def _single_obstacle() -> np.ndarray:
+    occ = np.zeros((41, 41), dtype=np.int8)
+    occ[20, 20] = 100
+    return occ
+
+
+def test_nav2_cost_matches_hand_computed_inflation():
+    c = nav2_cost(_single_obstacle(), RES, NAV2)
+    assert c[20, 20] == LETHAL
+    assert c[20, 24] == INSCRIBED  # 0.20 m
+    # 0.25 m: floor(252 exp(-3 * 0.03)) = floor(230.3)
+    assert c[20, 25] == 230
+    # 0.50 m: floor(252 exp(-3 * 0.28)) = floor(108.8)
+    assert c[20, 30] == 108
+    assert c[20, 32] == 0  # 0.60 m: beyond the inflation radius
+    # diagonal (3, 4) cells = 0.25 m: same cost as straight 0.25 m
+    assert c[23, 24] == 230
+
+
+def test_costs_fall_monotonically_away_from_obstacle():
+    c = nav2_cost(_single_obstacle(), RES, NAV2).astype(int)
+    row = c[20, 20:]
+    assert np.all(np.diff(row) <= 0)
+
+
+def test_float_costmap_free_inscribed_unknown():
+    occ = _single_obstacle()
+    occ[:, :3] = -1
+    p = CostmapParams()
+    cost = build_costmap(occ, RES, p)
+    assert cost[0, 40] == 1.0  # far from the obstacle
+    assert np.isinf(cost[20, 20]) and np.isinf(cost[20, 23])
+    assert cost[5, 1] == p.unknown_cost
+    inflated = cost[20, 25]
+    assert 1.0 < inflated < np.inf
+    blocked = build_costmap(occ, RES, CostmapParams(unknown_traversable=False))
+    assert np.isinf(blocked[5, 1])
+    assert blocked[0, 40] == 1.0
+
+
+def test_unknown_within_inscribed_radius_is_inscribed_else_no_information():
+    occ = _single_obstacle()
+    occ[20, 21:26] = -1
+    c = nav2_cost(occ, RES, NAV2)
+    assert c[20, 22] == INSCRIBED
+    assert c[20, 25] == NO_INFORMATION
+
+
+def test_distance_layer_equals_scipy_edt():
+    rng = np.random.default_rng(3)
+    occ = np.where(rng.random((80, 90)) < 0.02, 100, 0).astype(np.int8)
+    layers = build_layers(occ, RES, CostmapParams())
+    expected = ndimage.distance_transform_edt(occ < 65) * RES
+    np.testing.assert_allclose(layers.distance_m, expected, atol=1e-6)
+
+
+def test_empty_map_is_all_free():
+    cost = build_costmap(np.zeros((10, 12), np.int8), RES, CostmapParams())
+    assert np.all(cost == 1.0)
+
+
+@pytest.mark.parametrize(
+    "occ",
+    [np.zeros(10, np.int8), np.zeros((4, 4), np.float32), np.zeros((0, 3), np.int8)],
+)
+def test_bad_occupancy_is_a_value_error(occ):
+    with pytest.raises(ValueError, match="occupancy"):
+        build_costmap(occ, RES, CostmapParams())
+
+
+def test_bad_params_are_value_errors():
+    with pytest.raises(ValueError, match="inflation_radius_m"):
+        CostmapParams(robot_radius_m=0.3, inflation_radius_m=0.2)
+    with pytest.raises(ValueError, match="unknown_cost"):
+        CostmapParams(unknown_cost=0.5)
