@@ -34,6 +34,7 @@ SECTIONS: dict[str, str] = {
     "anchors": "services.anchors.anchors:AnchorParams",
     "mapping": "services.mapping.service:MappingParams",
     "navigator": "services.navigator.navigator:NavigatorParams",
+    "scheduler": "services.scheduler.scheduling:SchedulerParams",
 }
 
 

@@ -74,15 +74,17 @@ class Service:
 
     NAME: ClassVar[str] = ""
     SESSION_AS_ROUTER: ClassVar[bool] = False
+    EXTRA_SECTIONS: ClassVar[tuple[str, ...]] = ()  # other config sections this service reads
     idle_period_s: float = 0.05
 
     def __init__(self, params: Any, bus: BusParams, config_tree: dict | None = None,
-                 run: RunParams | None = None):
+                 run: RunParams | None = None, extra_params: dict[str, Any] | None = None):
         if not self.NAME:
             raise TypeError(f"{type(self).__name__} must set NAME")
         self.params = params
         self.bus = bus
         self.run_params = run if run is not None else RunParams()
+        self.extra_params = dict(extra_params or {})
         self.sync_timeout_s = self.run_params.sync_timeout_s
         self.config_tree = config_tree if config_tree is not None else {self.NAME: to_tree(params)}
         self._queue: queue.Queue[_Item] = queue.Queue()
@@ -361,9 +363,11 @@ def main(cls: type[Service], section: str | None = None, argv: list[str] | None 
     logging.basicConfig(level=args.log_level.upper(),
                         format=f"%(asctime)s {cls.NAME} %(levelname)s %(name)s: %(message)s")
     section = section or cls.NAME
+    names = dict.fromkeys(["bus", "run", section, *cls.EXTRA_SECTIONS])
     conf = cfg.load(args.config or cfg.DEFAULT_FILE, args.variant, args.set,
-                    sections=cfg.section_classes(dict.fromkeys(["bus", "run", section])))
-    service = cls(conf[section], conf["bus"], conf.to_tree(), run=conf["run"])
+                    sections=cfg.section_classes(names))
+    service = cls(conf[section], conf["bus"], conf.to_tree(), run=conf["run"],
+                  extra_params={n: conf[n] for n in cls.EXTRA_SECTIONS})
 
     def on_signal(signum, _frame):
         log.info("%s: signal %d, stopping", cls.NAME, signum)

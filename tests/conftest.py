@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import socket
 
+import numpy as np
+
 import pytest
 
 
@@ -106,3 +108,17 @@ class Collector:
 
     def close(self):
         self.sub.undeclare()
+
+
+def rect_room_scan(pose, bounds, beams=360, angle_min=-np.pi, range_max=3.5):
+    """Exact lidar ranges float32 ``(beams,)`` from ``pose`` (x, y, yaw) to the walls of the
+    rectangle ``bounds`` (x0, y0, x1, y1); beams at or past ``range_max`` read +inf."""
+    x0, y0, x1, y1 = bounds
+    x, y, yaw = pose
+    a = yaw + angle_min + (2 * np.pi / beams) * np.arange(beams)
+    c, s = np.cos(a), np.sin(a)
+    with np.errstate(divide="ignore"):
+        tx = np.where(c > 0, (x1 - x) / c, np.where(c < 0, (x0 - x) / c, np.inf))
+        ty = np.where(s > 0, (y1 - y) / s, np.where(s < 0, (y0 - y) / s, np.inf))
+    r = np.minimum(tx, ty)
+    return np.where(r >= range_max, np.inf, r).astype(np.float32)

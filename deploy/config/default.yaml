@@ -38,7 +38,7 @@ sim:
       depth_sigma_a_m: 0.0012
       depth_sigma_b_per_m: 0.0019
       depth_sigma_z0_m: 0.4
-      shader: minimal
+      shader: flat
     lidar:
       beams: 360
       angle_min_rad: 0.0
@@ -205,3 +205,29 @@ navigator:
   controller_failure_tolerance_s: 0.3
   goal_timeout_s: 300.0
   default_dt_s: 0.1
+scheduler:
+  replan_period_s: 1.0
+  switch_ratio: 1.3
+  goal_match_radius_m: 1.0
+  blacklist_radius_m: 0.5
+  blacklist_clear_radius_m: 1.5
+  return_to_start: false
+  frontier:
+    min_frontier_size_m: 0.75
+    free_threshold: 25
+  utility:
+    strategy: doorway
+    lambda_info: 1.0
+    lambda_cost: 0.5
+    lambda_anchor: 3.0
+    tau_d_m: 2.0
+    anchor_active_q: 0.6
+    sensor_radius_m: 3.5
+    retain_ratio: 1.2
+    ratio_floor: 0.05
+    potential_scale: 3.0
+    gain_scale: 1.0
+  path_cost:
+    downsample_cells: 4
+    crop_margin_m: 0.5
+    start_search_radius_m: 0.5

@@ -1,0 +1,32 @@
+# Named overlays on the configuration (`--variant NAME`). Each names only the keys it changes.
+
+# The paper's arms (Table 4): the baseline is eq. 13 with lambda_A = 0.
+baseline:
+  scheduler: {utility: {strategy: utility}}
+proposed:
+  scheduler: {utility: {strategy: doorway}}
+
+# The paper's reduced variants (Table 5).
+reduced_gate:     # depth validity only: no plane-fit, score or orientation thresholds
+  scheduler: {utility: {strategy: doorway}}
+  perception: {gate: {eta_p: 0.0, eta_g: 0.0, min_orient_score: 0.0}}
+reduced_anchor:   # no temporal fusion: q follows the latest fused score
+  scheduler: {utility: {strategy: doorway}}
+  anchors: {lambda_: 0.0, beta: 1.0}
+
+# Strict ablations.
+no_gate:          # every threshold off; a plane must still be fittable to place the doorway
+  scheduler: {utility: {strategy: doorway}}
+  perception: {gate: {min_valid_samples: 3, eta_d: 0.0, eta_p: 0.0, eta_g: 0.0, min_orient_score: 0.0}}
+no_anchor_memory: # anchors forget at the first cycle without a match
+  scheduler: {utility: {strategy: doorway}}
+  anchors: {lambda_: 0.0, beta: 1.0, decay_after_misses: 1, recent_misses: 0, remove_after_misses: 1}
+no_semantic_layer:
+  scheduler: {utility: {strategy: doorway}}
+  mapping: {semantic_enabled: false}
+
+# Classic strategies on the same stack.
+nearest:
+  scheduler: {utility: {strategy: nearest}}
+explore_lite:
+  scheduler: {utility: {strategy: explore_lite}}

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from conftest import rect_room_scan
 
 from services.mapping.occupancy import OccupancyGrid, OccupancyParams, logit
 from shared.grid import GridSpec
@@ -20,14 +21,7 @@ RMIN, RMAX = 0.12, 3.5
 
 def room_scan(pose) -> np.ndarray:
     """Exact ranges to the room walls; beams longer than RMAX read +inf (no return)."""
-    x, y, yaw = pose
-    a = yaw + ANGLE_MIN + INC * np.arange(BEAMS)
-    c, s = np.cos(a), np.sin(a)
-    with np.errstate(divide="ignore"):
-        tx = np.where(c > 0, (X1 - x) / c, np.where(c < 0, (X0 - x) / c, np.inf))
-        ty = np.where(s > 0, (Y1 - y) / s, np.where(s < 0, (Y0 - y) / s, np.inf))
-    r = np.minimum(tx, ty)
-    return np.where(r >= RMAX, np.inf, r).astype(np.float32)
+    return rect_room_scan(pose, (X0, Y0, X1, Y1), BEAMS, ANGLE_MIN, RMAX)
 
 
 def hit_cells(pose, ranges) -> np.ndarray:

@@ -1,0 +1,1 @@
+"""Scheduler: frontier extraction, doorway-aware utility (eq. 13-14) and goal scheduling."""

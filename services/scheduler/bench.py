@@ -1,0 +1,208 @@
+"""Benchmark: milliseconds per replan of the scheduler on a 400 x 400 grid.
+
+Run as ``python -m services.scheduler.bench``. A seeded synthetic house (5 x 5 rooms of 3.6 m,
+0.9 m doorways, furniture) fills a 20 m x 20 m grid at 0.05 m. Exploration is modelled as the
+cells within a geodesic distance of the start plus occlusion pockets left unknown: ``mid``
+(7 m reach, about 30 frontiers, the known area covers about half the grid's width) and ``late``
+(16 m reach, the known area spans the whole grid). 20 anchors, half of them active.
+
+A replan is one evaluating :meth:`Scheduler.tick`: crop, navigator costmap, cost-distance,
+frontiers, utilities, decision; its stages are also timed alone. Each figure is the median over
+repeated runs, as wall-clock and as process CPU time (on a shared machine the CPU time is the
+steadier of the two). The block transform's error against the exact one is given at the
+frontier goal cells, with whether both lead to the same goal. The last line is JSON.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import os
+import time
+
+import numpy as np
+from scipy import ndimage
+from skimage.graph import MCP_Geometric
+
+from services.navigator.costmap import CostmapParams, build_costmap
+from services.scheduler.costs import PathCostParams, cost_distance, path_costs
+from services.scheduler.frontiers import extract_frontiers
+from services.scheduler.scheduling import Scheduler, SchedulerParams
+from services.scheduler.utility import (
+    anchor_attraction,
+    choose_target,
+    information_gain,
+    score_candidates,
+)
+from shared.grid import FREE, OCCUPIED, UNKNOWN, GridSpec
+
+RES_M = 0.05
+SIZE_CELLS = 400
+BUDGET_MS = 10.0
+
+
+def synthetic_house(rng: np.random.Generator) -> np.ndarray:
+    """``(400, 400)`` int8 ground truth: 0 free, 100 occupied."""
+    n = SIZE_CELLS
+    occ = np.full((n, n), OCCUPIED, np.int8)
+    room, wall, door = 72, 2, 18
+    lo = (n - 5 * room) // 2
+    occ[lo : lo + 5 * room, lo : lo + 5 * room] = FREE
+    for k in range(6):
+        e = lo + k * room
+        occ[max(e - 1, 0) : e + 1, lo : lo + 5 * room] = OCCUPIED
+        occ[lo : lo + 5 * room, max(e - 1, 0) : e + 1] = OCCUPIED
+    # Doorways on every inner wall: a connected plan with loops, as houses have.
+    for i in range(5):
+        for j in range(5):
+            r0, c0 = lo + i * room, lo + j * room
+            if j < 4:
+                off = int(rng.integers(8, room - door - 8))
+                occ[r0 + off : r0 + off + door, c0 + room - 1 : c0 + room + wall - 1] = FREE
+            if i < 4 and rng.random() < 0.7:
+                off = int(rng.integers(8, room - door - 8))
+                occ[r0 + room - 1 : r0 + room + wall - 1, c0 + off : c0 + off + door] = FREE
+            for _ in range(2):  # furniture boxes away from the walls
+                h, w = rng.integers(8, 20, size=2)
+                rr = r0 + int(rng.integers(14, room - 14 - h))
+                cc = c0 + int(rng.integers(14, room - 14 - w))
+                occ[rr : rr + h, cc : cc + w] = OCCUPIED
+    return occ
+
+
+def partial_map(
+    truth: np.ndarray,
+    start_rc: tuple[int, int],
+    reach_m: float,
+    pockets: int,
+    rng: np.random.Generator,
+) -> np.ndarray:
+    """The truth seen within ``reach_m`` of geodesic distance from the start, with ``pockets``
+    occlusion pockets (discs of 0.3-0.6 m) left unknown."""
+    free = truth == FREE
+    acc, _ = MCP_Geometric(np.where(free, 1.0, np.inf), fully_connected=True).find_costs([start_rc])
+    seen = np.where(free, acc, np.inf) * RES_M <= reach_m
+    seen = ndimage.binary_dilation(seen, structure=np.ones((3, 3), bool), iterations=2)
+    occ = np.where(seen, truth, UNKNOWN).astype(np.int8)
+    rr, cc = np.nonzero(seen & free)
+    yy, xx = np.mgrid[0 : truth.shape[0], 0 : truth.shape[1]]
+    for k in rng.choice(rr.size, size=pockets, replace=False):
+        rad = rng.uniform(0.3, 0.6) / RES_M
+        occ[(yy - rr[k]) ** 2 + (xx - cc[k]) ** 2 <= rad**2] = UNKNOWN
+    return occ
+
+
+def median_ms(fn, repeats: int) -> tuple[float, float]:
+    """Median wall-clock and process CPU milliseconds of ``fn()`` over ``repeats`` runs."""
+    fn()
+    wall, cpu = [], []
+    for _ in range(repeats):
+        t0, c0 = time.perf_counter(), time.process_time()
+        fn()
+        wall.append(time.perf_counter() - t0)
+        cpu.append(time.process_time() - c0)
+    return float(np.median(wall) * 1e3), float(np.median(cpu) * 1e3)
+
+
+def measure(occ: np.ndarray, robot_xy: np.ndarray, anchors: np.ndarray, repeats: int) -> dict:
+    spec = GridSpec((0.0, 0.0), RES_M, occ.shape)
+    p = SchedulerParams()
+    pc = path_costs(occ, spec, robot_xy, CostmapParams(), p.path_cost)
+    if pc.start_rc is None:
+        raise SystemExit("benchmark start pose is not traversable: pick another seed")
+    r0, r1, c0, c1 = pc.window
+    crop = occ[r0:r1, c0:c1]
+    costmap = build_costmap(crop, RES_M, p.costmap)
+    start = (pc.start_rc[0] - r0, pc.start_rc[1] - c0)
+    fr = extract_frontiers(occ, spec, pc.cost_m, p.frontier)
+    unknown = occ < 0
+
+    def utilities():
+        info = information_gain(unknown, spec, fr.goal_rc, p.utility.sensor_radius_m)
+        a = anchor_attraction(fr.goal_xy_m, anchors, p.utility.tau_d_m, p.utility.anchor_active_q)
+        choose_target(score_candidates(info, fr.goal_cost_m, fr.size_m, a, p.utility), p.utility)
+
+    def replanner(params: SchedulerParams):
+        sched, clock = Scheduler(params), [0.0]
+
+        def replan():
+            clock[0] += params.replan_period_s  # every call is a due re-evaluation
+            return sched.tick(clock[0], occ, spec, np.array([*robot_xy, 0.0]), anchors, None)
+
+        return replan
+
+    # Accuracy of the block transform against the exact one, at the frontier goal cells.
+    block = p.path_cost.downsample_cells
+    exact_params = dataclasses.replace(p, path_cost=PathCostParams(downsample_cells=1))
+    exact = path_costs(occ, spec, robot_xy, CostmapParams(), exact_params.path_cost).cost_m
+    g = tuple(fr.goal_rc.T)
+    rel_err = np.abs(pc.cost_m[g] - exact[g]) / np.maximum(exact[g], RES_M)
+    same = replanner(p)().frontier_id == replanner(exact_params)().frontier_id
+
+    stages = {
+        "costmap": lambda: build_costmap(crop, RES_M, p.costmap),
+        "cost_distance": lambda: cost_distance(costmap, start, RES_M, block),
+        "path_costs": lambda: path_costs(occ, spec, robot_xy, CostmapParams(), p.path_cost),
+        "frontiers": lambda: extract_frontiers(occ, spec, pc.cost_m, p.frontier),
+        "utilities": utilities,
+        "replan": replanner(p),
+    }
+    out: dict = {"crop_cells": int(crop.size), "n_frontiers": len(fr)}
+    for name, fn in stages.items():
+        out[f"{name}_ms"], out[f"{name}_cpu_ms"] = median_ms(fn, repeats)
+    out["exact_cost_distance_ms"], _ = median_ms(
+        lambda: cost_distance(costmap, start, RES_M, 1), max(3, repeats // 5)
+    )
+    out["goal_cost_rel_err_median"] = float(np.median(rel_err))
+    out["goal_cost_rel_err_max"] = float(np.max(rel_err))
+    out["same_choice_as_exact"] = bool(same)
+    return out
+
+
+def main(argv: list[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--repeats", type=int, default=30)
+    ap.add_argument("--seed", type=int, default=0)
+    args = ap.parse_args(argv)
+    rng = np.random.default_rng(args.seed)
+    truth = synthetic_house(rng)
+    start_rc = (SIZE_CELLS // 2, SIZE_CELLS // 2)
+    while truth[start_rc] != FREE:
+        start_rc = (start_rc[0], start_rc[1] + 1)
+    robot_xy = np.array([(start_rc[1] + 0.5) * RES_M, (start_rc[0] + 0.5) * RES_M])
+    q = np.r_[rng.uniform(0.6, 1.0, 10), rng.uniform(0.1, 0.59, 10)]
+    anchors = np.column_stack([rng.uniform(1.0, 19.0, size=(20, 2)), q])
+    scenarios = {
+        "mid": partial_map(truth, start_rc, 7.0, 17, rng),
+        "late": partial_map(truth, start_rc, 16.0, 30, rng),
+    }
+    load = os.getloadavg()[0]
+    results = {
+        name: measure(occ, robot_xy, anchors, args.repeats) for name, occ in scenarios.items()
+    }
+    print(
+        f"scheduler replan, {SIZE_CELLS} x {SIZE_CELLS} grid at {RES_M} m, 20 anchors, "
+        f"median of {args.repeats} runs, {os.cpu_count()} CPUs, load average {load:.2f}"
+    )
+    print(f"{'figure':<28}" + "".join(f"{n:>12}" for n in results))
+    for k in results["mid"]:
+        cells = [results[n][k] for n in results]
+        if isinstance(cells[0], bool):
+            row = "".join(f"{str(v):>12}" for v in cells)
+        elif isinstance(cells[0], int):
+            row = "".join(f"{v:>12d}" for v in cells)
+        else:
+            row = "".join(f"{v:>12.3f}" for v in cells)
+        print(f"{k:<28}{row}")
+    verdict = "within" if results["mid"]["replan_ms"] <= BUDGET_MS else "OVER"
+    print(f"budget {BUDGET_MS:.0f} ms per replan (mid): {verdict}")
+    figures = dict(results["mid"])
+    figures.update({f"late_{k}": v for k, v in results["late"].items()})
+    figures["downsample_cells"] = PathCostParams().downsample_cells
+    figures["load_average_1min"] = load
+    print(json.dumps(figures))
+
+
+if __name__ == "__main__":
+    main()

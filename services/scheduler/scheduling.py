@@ -1,0 +1,474 @@
+"""The goal-scheduling state machine: which frontier the robot drives to, and when to change.
+
+One :class:`Scheduler` per robot. Each control tick the service calls :meth:`Scheduler.tick`
+with the latest map, pose, anchors and navigation status and publishes the returned
+:class:`Decision` (``scheduler/goal``) and its candidate table (``scheduler/frontiers``).
+
+Rules:
+
+* **New goal** when there is none, or when the current goal succeeded, aborted or was canceled
+  (a navigation status for the current goal id), or vanished: no candidate's goal point lies
+  within ``goal_match_radius_m`` of it at a re-evaluation.
+* **Re-evaluation** every ``replan_period_s`` of sim time. The current goal is matched to the
+  nearest candidate (its terms recomputed from the new map); the strategy's best candidate
+  replaces it only when its score (eq. 13 for ``doorway`` and ``utility``, ``-C`` for
+  ``nearest``, minus explore_lite's cost for ``explore_lite``) beats the current one's by
+  ``switch_ratio`` under :func:`~services.scheduler.utility.exceeds_by_ratio`, so a goal does not
+  flip before arrival for a marginally better one. An issued goal keeps its point and id while
+  it holds. Between re-evaluations a tick only applies navigation results and repeats the
+  decision (``reason`` ``hold``), which keeps a 10 Hz loop cheap.
+* **Blacklist**: an aborted goal's point is blacklisted; cells within ``blacklist_radius_m`` of a
+  blacklisted point cannot be goal points (their clusters may still offer another cell). A
+  success clears blacklisted points within ``blacklist_clear_radius_m`` of the succeeded goal:
+  reaching a nearby point shows the region is reachable after all. A canceled goal is not
+  blacklisted (cancellation says nothing about reachability).
+* **Done** when no reachable frontier remains; with ``return_to_start`` the scheduler then sends
+  one goal back to the first pose seen after :meth:`Scheduler.reset`.
+
+Goal ids increase by one for every goal issued since the last reset, starting at 1; ``-1`` means
+no goal. Everything is a function of the inputs, so a replay gives the same decisions.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from services.navigator.costmap import CostmapParams
+from services.scheduler.costs import PathCostParams, path_costs
+from services.scheduler.frontiers import FrontierParams, Frontiers, extract_frontiers
+from services.scheduler.utility import (
+    CandidateTerms,
+    UtilityParams,
+    anchor_attraction,
+    choose_target,
+    exceeds_by_ratio,
+    information_gain,
+    score_candidates,
+    validate_anchors,
+)
+from shared.grid import GridSpec
+from shared.params import param
+
+log = logging.getLogger(__name__)
+
+NAV_STATES = ("idle", "accepted", "active", "succeeded", "aborted", "canceled")  # nav/status@1
+_TERMINAL = ("succeeded", "aborted", "canceled")
+
+
+@dataclass(frozen=True)
+class SchedulerParams:
+    """Scheduling rules plus the parameters of the stages the scheduler runs."""
+
+    replan_period_s: float = param(
+        1.0, "sim time between re-evaluations of the current goal", source="issue 5 (1 Hz)"
+    )
+    switch_ratio: float = param(
+        1.3,
+        "a re-evaluation switches goals only if the best score beats the current goal's by this "
+        "ratio (exceeds_by_ratio)",
+        source="doorway-explorer: explore_lite goals flip before arrival",
+    )
+    goal_match_radius_m: float = param(
+        1.0,
+        "the current goal has vanished when no candidate goal point lies this close to it",
+        source="doorway-explorer",
+    )
+    blacklist_radius_m: float = param(
+        0.5, "no goal point within this distance of an aborted goal", source="issue 5"
+    )
+    blacklist_clear_radius_m: float = param(
+        1.5,
+        "a succeeded goal clears blacklisted points within this distance of it",
+        source="doorway-explorer",
+    )
+    return_to_start: bool = param(
+        False, "after exploration is complete, send one goal back to the start", source="issue 5"
+    )
+    frontier: FrontierParams = param(FrontierParams(), "frontier extraction")
+    utility: UtilityParams = param(UtilityParams(), "eq. 13-14 and the strategy")
+    path_cost: PathCostParams = param(PathCostParams(), "cost-distance transform")
+
+    def __post_init__(self) -> None:
+        if not self.replan_period_s >= 0.0:
+            raise ValueError(f"replan_period_s must be >= 0, got {self.replan_period_s}")
+        if not self.switch_ratio >= 1.0:
+            raise ValueError(f"switch_ratio must be >= 1, got {self.switch_ratio}")
+        for name in ("goal_match_radius_m", "blacklist_radius_m", "blacklist_clear_radius_m"):
+            if not getattr(self, name) >= 0.0:
+                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
+
+
+@dataclass(frozen=True)
+class Decision:
+    """What the scheduler wants now; published as ``scheduler/goal``.
+
+    ``reason`` says why the goal is what it is: ``new_goal:initial``, ``new_goal:succeeded``,
+    ``new_goal:aborted``, ``new_goal:canceled``, ``new_goal:vanished``, ``new_goal:reopened``
+    (frontiers again after done), ``hysteresis_switch``, ``keep`` (re-evaluated, still the best),
+    ``hysteresis_keep`` (re-evaluated, a better one not better by ``switch_ratio``), ``hold``
+    (no re-evaluation this tick), ``done``, ``done:return_to_start``, ``done:returning``,
+    ``robot_cell_blocked`` (no traversable cell at the robot; the current goal, if any, is held),
+    ``waiting_for_map`` (no known free cell yet, so no frontier and not done either).
+    ``choice`` says how the goal's frontier won among the candidates (``geometric``,
+    ``anchor_bonus_retained``, ``anchor_bonus_below_retain_ratio``, ``nearest``,
+    ``explore_lite``; ``""`` without a frontier goal). The terms (``info_m2`` .. ``utility``) are
+    the current goal's frontier's at the last evaluation (NaN without one); ``reference_utility``
+    is the geometric-only best utility among the candidates. Frontier ids number the candidates
+    of one evaluation (``frontiers``, ``terms``); they are not stable across evaluations.
+    """
+
+    t_s: float
+    goal_id: int
+    goal_xy_m: tuple[float, float] | None
+    frontier_id: int
+    info_m2: float
+    cost_m: float
+    anchor: float
+    utility: float
+    reference_utility: float
+    reason: str
+    choice: str
+    done: bool
+    evaluated: bool
+    strategy: str
+    frontiers: Frontiers | None
+    terms: CandidateTerms | None
+
+    @property
+    def state(self) -> str:
+        """``goal`` while a goal is held (the return to start included), else ``done`` or
+        ``idle`` (``scheduler/goal@1``'s state)."""
+        if self.goal_id >= 0:
+            return "goal"
+        return "done" if self.done else "idle"
+
+    def summary(self) -> dict:
+        """The scalar fields as plain Python values (JSON-ready; NaN where a term is absent)."""
+        skip = {"frontiers", "terms"}
+        out = {
+            f.name: getattr(self, f.name) for f in dataclasses.fields(self) if f.name not in skip
+        }
+        out["goal_xy_m"] = None if self.goal_xy_m is None else list(self.goal_xy_m)
+        out["n_candidates"] = 0 if self.frontiers is None else len(self.frontiers)
+        out["state"] = self.state
+        return out
+
+    def candidates(self) -> dict[str, np.ndarray]:
+        """Column table of all candidates with their terms (``scheduler/frontiers``); empty
+        columns when nothing was evaluated."""
+        f, t = self.frontiers, self.terms
+        if f is None or t is None:
+            n = 0
+            f = _empty_frontiers()
+            t = CandidateTerms(*(np.zeros(0) for _ in dataclasses.fields(CandidateTerms)))
+        else:
+            n = len(f)
+        return {
+            "id": f.id,
+            "goal_xy_m": f.goal_xy_m,
+            "centroid_xy_m": f.centroid_xy_m,
+            "size_cells": f.size_cells,
+            "size_m": f.size_m,
+            **{fld.name: getattr(t, fld.name) for fld in dataclasses.fields(CandidateTerms)},
+            "chosen": f.id == self.frontier_id if n else np.zeros(0, dtype=bool),
+        }
+
+
+def _empty_frontiers() -> Frontiers:
+    z = np.zeros(0)
+    return Frontiers(
+        np.zeros(0, np.int64),
+        np.zeros(0, np.int64),
+        z,
+        np.zeros((0, 2)),
+        np.zeros((0, 2), np.int64),
+        np.zeros((0, 2)),
+        z,
+        np.zeros((0, 0), np.int32),
+    )
+
+
+@dataclass(frozen=True)
+class _Goal:
+    goal_id: int
+    xy: np.ndarray  # (2,) float64
+    returning: bool = False  # the return-to-start goal, not a frontier
+
+
+class Scheduler:
+    """Frontier goal scheduling for one robot; see the module docstring for the rules."""
+
+    def __init__(self, params: SchedulerParams | None = None, costmap: CostmapParams | None = None) -> None:
+        """``costmap``: the navigator's traversal-cost rules (the service passes the navigator's
+        configured ones), so that C follows the planner that will drive the path."""
+        self.params = params if params is not None else SchedulerParams()
+        self.costmap = costmap if costmap is not None else CostmapParams()
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the goal, the blacklist, the start pose and the goal-id counter."""
+        self._goal: _Goal | None = None
+        self._next_id = 1
+        self._blacklist = np.zeros((0, 2))
+        self._start_xy: np.ndarray | None = None
+        self._last_eval_t: float | None = None
+        self._last: Decision | None = None
+        self._done = False
+        self._returned = False
+        self.counters = {
+            "ticks": 0,
+            "evaluations": 0,
+            "goals_issued": 0,
+            "succeeded": 0,
+            "aborted": 0,
+            "canceled": 0,
+            "vanished": 0,
+            "switches": 0,
+            "stale_nav_status": 0,
+        }
+
+    def status(self) -> dict:
+        """Counters, blacklist size and the last decision, for the service's ``status``."""
+        return {
+            "strategy": self.params.utility.strategy,
+            "counters": dict(self.counters),
+            "blacklist_size": int(self._blacklist.shape[0]),
+            "next_goal_id": self._next_id,
+            "last_decision": None if self._last is None else self._last.summary(),
+        }
+
+    @property
+    def blacklist_xy_m(self) -> np.ndarray:
+        """``(B, 2)`` float64 blacklisted goal points (m)."""
+        return self._blacklist.copy()
+
+    def tick(
+        self,
+        t_s: float,
+        occupancy: np.ndarray,
+        spec: GridSpec,
+        robot_xyyaw: np.ndarray,
+        anchors: np.ndarray,
+        nav_status: dict | None,
+    ) -> Decision:
+        """One control tick.
+
+        ``t_s``: sim time (s); ``occupancy``: ``(rows, cols)`` int8 ROS values on ``spec``;
+        ``robot_xyyaw``: ``(3,)`` world pose (m, m, rad); ``anchors``: ``(K, 3)`` float64
+        ``[x_m, y_m, q]``; ``nav_status``: ``{"goal_id": int, "state": one of NAV_STATES}`` (the
+        fields of ``nav/status@1``) or ``None``. A status for another goal id than the current
+        one is stale and ignored.
+        """
+        t_s = float(t_s)
+        if not math.isfinite(t_s):
+            raise ValueError(f"t_s must be finite, got {t_s}")
+        pose = np.asarray(robot_xyyaw, dtype=np.float64)
+        if pose.shape != (3,) or not np.all(np.isfinite(pose)):
+            raise ValueError(f"robot_xyyaw must be 3 finite numbers, got {robot_xyyaw!r}")
+        if not isinstance(occupancy, np.ndarray) or occupancy.dtype != np.int8:
+            raise ValueError("occupancy must be an int8 numpy array")
+        if occupancy.shape != tuple(spec.shape):
+            raise ValueError(
+                f"occupancy shape {occupancy.shape} differs from the grid spec {tuple(spec.shape)}"
+            )
+        anchors = validate_anchors(anchors)
+        self.counters["ticks"] += 1
+        if self._start_xy is None:
+            self._start_xy = pose[:2].copy()
+
+        event = self._apply_nav_status(nav_status)
+        # Sim times are sums of tick periods: the tolerance keeps 10 ticks of 0.1 s a period.
+        elapsed = math.inf if self._last_eval_t is None else t_s - self._last_eval_t
+        due = (
+            event is not None
+            or self._last is None
+            or (self._goal is None and not self._done)
+            or elapsed < 0.0
+            or elapsed >= self.params.replan_period_s - 1e-9
+        )
+        if not due:
+            self._last = dataclasses.replace(self._last, t_s=t_s, reason="hold", evaluated=False)
+            return self._last
+        self._last_eval_t = t_s
+        self._last = self._evaluate(t_s, occupancy, spec, pose[:2], anchors, event)
+        return self._last
+
+    # -- internals -------------------------------------------------------------------------
+
+    def _apply_nav_status(self, nav_status: dict | None) -> str | None:
+        if nav_status is None:
+            return None
+        try:
+            goal_id = int(nav_status["goal_id"])
+            state = str(nav_status["state"])
+        except (KeyError, TypeError, ValueError) as exc:
+            raise ValueError(
+                f"nav_status needs goal_id (int) and state, got {nav_status!r}"
+            ) from exc
+        if state not in NAV_STATES:
+            raise ValueError(f"nav_status state must be one of {NAV_STATES}, got {state!r}")
+        if self._goal is None or goal_id != self._goal.goal_id:
+            self.counters["stale_nav_status"] += 1
+            return None
+        if state not in _TERMINAL:
+            return None
+        goal = self._goal
+        self.counters[state] += 1
+        if goal.returning:
+            self._returned = True  # reached, or given up on: the start is not retried
+        if state == "aborted" and not goal.returning:
+            self._blacklist = np.vstack([self._blacklist, goal.xy[None, :]])
+        elif state == "succeeded":
+            d = np.linalg.norm(self._blacklist - goal.xy[None, :], axis=1)
+            self._blacklist = self._blacklist[d > self.params.blacklist_clear_radius_m]
+        self._goal = None
+        return state
+
+    def _mask_blacklist(self, cost: np.ndarray, spec: GridSpec) -> None:
+        """Set the path cost of cells near blacklisted points to inf, in place."""
+        res = spec.resolution_m
+        rad = self.params.blacklist_radius_m
+        rc = spec.world_to_cell(self._blacklist)
+        k = int(math.ceil(rad / res)) + 1
+        rows, cols = cost.shape
+        for (r, c), xy in zip(rc, self._blacklist, strict=True):
+            r0, r1 = max(r - k, 0), min(r + k + 1, rows)
+            c0, c1 = max(c - k, 0), min(c + k + 1, cols)
+            if r0 >= r1 or c0 >= c1:
+                continue
+            ox, oy = spec.origin_xy_m
+            xs = ox + (np.arange(c0, c1) + 0.5) * res
+            ys = oy + (np.arange(r0, r1) + 0.5) * res
+            near = (xs[None, :] - xy[0]) ** 2 + (ys[:, None] - xy[1]) ** 2 <= rad**2
+            cost[r0:r1, c0:c1][near] = np.inf
+
+    def _issue(self, xy: np.ndarray, returning: bool = False) -> _Goal:
+        goal = _Goal(self._next_id, np.asarray(xy, dtype=np.float64).copy(), returning)
+        self._next_id += 1
+        self.counters["goals_issued"] += 1
+        self._goal = goal
+        return goal
+
+    def _evaluate(
+        self,
+        t_s: float,
+        occupancy: np.ndarray,
+        spec: GridSpec,
+        robot_xy: np.ndarray,
+        anchors: np.ndarray,
+        event: str | None,
+    ) -> Decision:
+        p = self.params
+        self.counters["evaluations"] += 1
+        costs = path_costs(occupancy, spec, robot_xy, self.costmap, p.path_cost)
+        nan = float("nan")
+        base = {
+            "t_s": t_s,
+            "frontier_id": -1,
+            "info_m2": nan,
+            "cost_m": nan,
+            "anchor": nan,
+            "utility": nan,
+            "reference_utility": nan,
+            "choice": "",
+            "done": False,
+            "evaluated": True,
+            "strategy": p.utility.strategy,
+            "frontiers": None,
+            "terms": None,
+        }
+        if costs.start_rc is None:
+            log.warning("no traversable cell near the robot at %s; holding the goal", robot_xy)
+            return self._decision(base, "robot_cell_blocked")
+        cost = costs.cost_m
+        if self._blacklist.shape[0]:
+            self._mask_blacklist(cost, spec)
+        fr = extract_frontiers(occupancy, spec, cost, p.frontier)
+        if len(fr) == 0:
+            if not np.any((occupancy >= 0) & (occupancy <= p.frontier.free_threshold)):
+                return self._decision(base, "waiting_for_map")  # nothing known yet: not done
+            return self._finish(base)
+
+        info = information_gain(occupancy < 0, spec, fr.goal_rc, p.utility.sensor_radius_m)
+        attraction = anchor_attraction(
+            fr.goal_xy_m, anchors, p.utility.tau_d_m, p.utility.anchor_active_q
+        )
+        terms = score_candidates(info, fr.goal_cost_m, fr.size_m, attraction, p.utility)
+        idx, ref, choice = choose_target(terms, p.utility)
+        base.update(frontiers=fr, terms=terms, reference_utility=float(terms.utility_geo[ref]))
+
+        reopened = self._done
+        self._done = False
+        goal = self._goal
+        if goal is not None and goal.returning:
+            goal, reopened = None, True
+            self._goal = None
+        if goal is None:
+            trigger = event or ("reopened" if reopened else "initial")
+            self._issue(fr.goal_xy_m[idx])
+            return self._decision(base, f"new_goal:{trigger}", idx, idx, choice)
+
+        d = np.linalg.norm(fr.goal_xy_m - goal.xy[None, :], axis=1)
+        match = int(np.argmin(d))
+        if d[match] > p.goal_match_radius_m:
+            self.counters["vanished"] += 1
+            self._issue(fr.goal_xy_m[idx])
+            return self._decision(base, "new_goal:vanished", idx, idx, choice)
+        if idx == match:
+            return self._decision(base, "keep", idx, idx, choice)
+        if exceeds_by_ratio(
+            float(terms.score[idx]),
+            float(terms.score[match]),
+            p.switch_ratio,
+            p.utility.ratio_floor,
+        ):
+            self.counters["switches"] += 1
+            self._issue(fr.goal_xy_m[idx])
+            return self._decision(base, "hysteresis_switch", idx, idx, choice)
+        return self._decision(base, "hysteresis_keep", match, idx, choice)
+
+    def _finish(self, base: dict) -> Decision:
+        """No reachable frontier: exploration is complete (or returning to the start)."""
+        self._done = True
+        base["done"] = True
+        goal = self._goal
+        if goal is not None and goal.returning:
+            return self._decision(base, "done:returning")
+        self._goal = None
+        if self.params.return_to_start and not self._returned and self._start_xy is not None:
+            self._issue(self._start_xy, returning=True)
+            return self._decision(base, "done:return_to_start")
+        return self._decision(base, "done")
+
+    def _decision(
+        self,
+        base: dict,
+        reason: str,
+        shown: int | None = None,
+        chosen: int | None = None,
+        choice: str = "",
+    ) -> Decision:
+        """A Decision for the current goal; ``shown`` is the candidate whose terms describe it,
+        ``chosen`` the strategy's pick (their choice label only applies when they agree)."""
+        goal = self._goal
+        fields = dict(base)
+        if goal is not None:
+            fields.update(goal_id=goal.goal_id, goal_xy_m=(float(goal.xy[0]), float(goal.xy[1])))
+        else:
+            fields.update(goal_id=-1, goal_xy_m=None)
+        t: CandidateTerms | None = fields["terms"]
+        if shown is not None and t is not None:
+            fields.update(
+                frontier_id=int(fields["frontiers"].id[shown]),
+                info_m2=float(t.info_m2[shown]),
+                cost_m=float(t.cost_m[shown]),
+                anchor=float(t.anchor[shown]),
+                utility=float(t.utility[shown]),
+                choice=choice if shown == chosen else "",
+            )
+        return Decision(reason=reason, **fields)

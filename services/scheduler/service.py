@@ -1,0 +1,83 @@
+"""The scheduler service: map, anchors, pose and navigation status in; goals and frontiers out.
+
+Joins ``map/occupancy``, ``anchors/state`` and ``sim/frame`` of tick k with ``nav/status`` of
+tick k-1 (the loop's feedback edge: the navigator answers tick k only after this service has),
+runs the scheduling core and publishes ``scheduler/goal`` and ``scheduler/frontiers`` every tick.
+Path costs follow the navigator's own costmap section, so C is priced as the planner drives.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from services.navigator.costmap import CostmapParams
+from services.scheduler.scheduling import Scheduler, SchedulerParams
+from shared.grid import GridSpec
+from shared.messages import (
+    AnchorsState,
+    MapOccupancy,
+    NavStatus,
+    SchedulerFrontiers,
+    SchedulerGoal,
+    SimFrame,
+)
+from shared.service import Service, main
+
+
+def _finite(x: float | None) -> float:
+    """Terms absent from a decision are NaN in the core and 0 on the wire (state tells)."""
+    return float(x) if x is not None and math.isfinite(x) else 0.0
+
+
+class SchedulerService(Service):
+    NAME = "scheduler"
+    EXTRA_SECTIONS = ("navigator",)
+    params: SchedulerParams
+
+    def setup(self) -> None:
+        nav = self.extra_params.get("navigator")
+        self.core = Scheduler(self.params, nav.costmap if nav is not None else CostmapParams())
+        self.join({"map/occupancy": 0, "anchors/state": 0, "sim/frame": 0, "nav/status": 1}, self.on_tick)
+
+    def on_reset(self, request: dict) -> dict:
+        self.core.reset()
+        return {"strategy": self.params.utility.strategy}
+
+    def on_tick(self, tick: int, msgs: dict) -> None:
+        occ: MapOccupancy = msgs["map/occupancy"]
+        anchors: AnchorsState = msgs["anchors/state"]
+        frame: SimFrame = msgs["sim/frame"]
+        nav: NavStatus | None = msgs.get("nav/status")
+        spec = GridSpec(tuple(occ.origin_xy_m), occ.resolution_m, occ.grid.shape)
+        anchor_rows = np.column_stack([np.asarray(anchors.p_xy).reshape(-1, 2), np.asarray(anchors.q)])
+        nav_status = None if nav is None else {"goal_id": nav.goal_id, "state": nav.state}
+        d = self.core.tick(frame.header.sim_time_s, np.asarray(occ.grid), spec, frame.odom_xyyaw,
+                           anchor_rows, nav_status)
+        t = frame.header.sim_time_s
+        goal_xy = d.goal_xy_m if d.goal_xy_m is not None else (0.0, 0.0)
+        self.publish("scheduler/goal", SchedulerGoal(
+            header=self.header(tick, t), state=d.state, goal_id=int(d.goal_id),
+            point_xy=(float(goal_xy[0]), float(goal_xy[1])), frontier_id=int(d.frontier_id),
+            info=_finite(d.info_m2), cost=_finite(d.cost_m), anchor=_finite(d.anchor),
+            utility=_finite(d.utility), reference_utility=_finite(d.reference_utility),
+            reason=f"{d.reason}|{d.choice}" if d.choice else d.reason, strategy=d.strategy))
+        c = d.candidates()
+        n = len(c["id"])
+
+        def col(name: str) -> np.ndarray:
+            return np.nan_to_num(np.asarray(c[name], np.float64), nan=0.0, posinf=0.0, neginf=0.0)
+
+        self.publish("scheduler/frontiers", SchedulerFrontiers(
+            header=self.header(tick, t), ids=np.asarray(c["id"], np.int64),
+            centroids_xy=col("centroid_xy_m").reshape(n, 2), goals_xy=col("goal_xy_m").reshape(n, 2),
+            size_m=col("size_m"), info=col("info_m2"), cost=col("cost_m"), anchor=col("anchor"),
+            utility=col("utility")))
+
+    def status_extra(self) -> dict:
+        return self.core.status()
+
+
+if __name__ == "__main__":
+    raise SystemExit(main(SchedulerService))

@@ -1,0 +1,77 @@
+"""The scheduler service over real Zenoh on loopback: goals per tick, the lagged nav status,
+and its status through ``doorway state``."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import time
+
+import numpy as np
+from conftest import Collector
+from scheduler_grids import RES, corridor
+
+from services.scheduler.scheduling import SchedulerParams
+from services.scheduler.service import SchedulerService
+from shared.messages import (AnchorsState, Header, MapOccupancy, NavStatus, SchedulerFrontiers,
+                             SchedulerGoal, SimFrame)
+from shared.schema import encode
+
+EP = "sched-1"
+
+
+def hdr(tick):
+    return Header(tick=tick, sim_time_s=tick * 0.1, episode=EP)
+
+
+def publish_tick(client, tick, occ, robot, anchors, nav_state=None, goal_id=-1):
+    client.put("doorway/tb3/map/occupancy", encode(MapOccupancy(
+        header=hdr(tick), origin_xy_m=(0.0, 0.0), resolution_m=RES, grid=occ)))
+    client.put("doorway/tb3/anchors/state", encode(AnchorsState(
+        header=hdr(tick), ids=np.arange(len(anchors), dtype=np.int64), labels=["doorway"] * len(anchors),
+        p_xy=np.asarray(anchors, float).reshape(-1, 3)[:, :2].copy(),
+        q=np.asarray(anchors, float).reshape(-1, 3)[:, 2].copy(),
+        visible=np.ones(len(anchors), bool), misses=np.zeros(len(anchors), np.int32),
+        active=np.ones(len(anchors), bool))))
+    client.put("doorway/tb3/sim/frame", encode(SimFrame(
+        header=hdr(tick), pose_xyyaw=robot, odom_xyyaw=robot, velocity_vw=np.zeros(2),
+        scan_m=np.full(360, np.inf, np.float32))))
+    if nav_state is not None:
+        client.put("doorway/tb3/nav/status", encode(NavStatus(
+            header=hdr(tick), goal_id=goal_id, state=nav_state, reason="", path_xy=np.zeros((0, 2)))))
+
+
+def test_anchor_pulls_the_goal_and_status_is_queryable(loopback):
+    loopback.add(SchedulerService(SchedulerParams(), loopback.bus))
+    client = loopback.connect()
+    assert loopback.query("doorway/tb3/scheduler/reset", {"episode": EP}) == {"strategy": "doorway"}
+    goals = Collector(client, "doorway/tb3/scheduler/goal", SchedulerGoal)
+    fronts = Collector(client, "doorway/tb3/scheduler/frontiers", SchedulerFrontiers)
+    occ = corridor()
+    robot = np.array([(50 + 0.5) * RES, (15 + 0.5) * RES, 0.0])
+    right_end = [4.6, 0.8, 0.9]  # an active anchor beyond the right (east) frontier
+    publish_tick(client, 0, occ, robot, [right_end], nav_state="idle")
+    g0 = goals.wait(1)[0]
+    assert g0.header.tick == 0 and g0.state == "goal" and g0.goal_id == 1
+    assert g0.point_xy[0] > 2.5 and "anchor_bonus_retained" in g0.reason
+    assert g0.anchor > 0 and g0.utility > g0.reference_utility
+    f0 = fronts.wait(1)[0]
+    assert len(f0.ids) == 2 and f0.goals_xy.shape == (2, 2)
+    # Tick k joins the navigator's status of tick k-1: the goal is acknowledged and held.
+    publish_tick(client, 1, occ, robot, [right_end], nav_state="active", goal_id=1)
+    publish_tick(client, 2, occ, robot, [right_end])
+    g = goals.wait(3)
+    assert [x.header.tick for x in g] == [0, 1, 2] and {x.goal_id for x in g} == {1}
+    # Tick 2 published no nav status, so tick 3 cannot complete.
+    publish_tick(client, 3, occ, robot, [right_end])
+    time.sleep(0.5)
+    assert len(goals.items) == 3
+    goals.close()
+    fronts.close()
+    port = loopback.bus.connect[0].rsplit(":", 1)[1]
+    res = subprocess.run([sys.executable, "-m", "shared.cli", "state", "--router-port", port,
+                          "doorway/tb3/scheduler/status"], capture_output=True, text=True, timeout=60)
+    status = json.loads(res.stdout)["value"]
+    assert status["strategy"] == "doorway" and status["counters"]["goals_issued"] == 1
+    assert status["last_decision"]["goal_id"] == 1 and status["sync"]["fired"] == 3
