@@ -7,7 +7,7 @@ setup:
 	@bash deploy/setup.sh
 
 demo: setup
-	@$(PY) -m shared.cli run --demo
+	@$(VENV)/bin/doorway run --family house --seed 1 --out runs/demo
 
 test: setup
 	@$(PY) -m pytest -q

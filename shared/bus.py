@@ -7,6 +7,7 @@ scouts by multicast. A deployment across hosts overrides ``mode``, ``listen`` an
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import logging
 import time
@@ -32,6 +33,9 @@ class BusParams:
         [f"tcp/127.0.0.1:{DEFAULT_ROUTER_PORT}"], "endpoints this session connects to (the router)"
     )
     multicast_scouting: bool = param(False, "scout for peers by UDP multicast")
+    gossip_scouting: bool = param(
+        True, "let peers learn of each other through the router and link directly (off, peers "
+        "do not see each other's liveliness tokens through the router)")
     prefix: str = param("doorway", "first chunk of every key expression")
     robot: str = param("tb3", "robot namespace: one stack per robot name")
     router_listen: list = param(
@@ -41,7 +45,7 @@ class BusParams:
     def with_router_port(self, port: int) -> BusParams:
         """The same settings with the router (listen and connect) on another loopback port."""
         ep = [f"tcp/127.0.0.1:{port}"]
-        return BusParams(self.mode, list(self.listen), ep, self.multicast_scouting, self.prefix, self.robot, ep)
+        return dataclasses.replace(self, connect=ep, router_listen=ep)
 
 
 def zenoh_config(bus: BusParams, *, as_router: bool = False) -> zenoh.Config:
@@ -58,6 +62,7 @@ def zenoh_config(bus: BusParams, *, as_router: bool = False) -> zenoh.Config:
     conf.insert_json5("listen/endpoints", json.dumps(list(listen)))
     conf.insert_json5("connect/endpoints", json.dumps(list(connect)))
     conf.insert_json5("scouting/multicast/enabled", json.dumps(bool(bus.multicast_scouting)))
+    conf.insert_json5("scouting/gossip/enabled", json.dumps(bool(bus.gossip_scouting)))
     # Processes start together under the supervisor, and the router may restart: retry the
     # connection soon and often rather than Zenoh's default back-off of seconds.
     conf.insert_json5("connect/retry", json.dumps(CONNECT_RETRY))

@@ -34,7 +34,7 @@ EXTENSIONS = (
     "sim_bridge.layouts.cli",
     "services.mapping.cli",
     "services.perception.detector.cli",
-    "services.experiment.cli",
+    "services.runner.cli",
 )
 
 
@@ -112,17 +112,36 @@ def query(bus, selector: str, payload: dict | None = None, timeout_s: float = 3.
         session.close()
 
 
-def alive(bus, timeout_s: float = 2.0) -> list[str]:
-    """Names of the services whose liveliness token is present."""
+def alive(bus, timeout_s: float = 2.0, settle_s: float = 0.5) -> list[str]:
+    """Names of the services whose liveliness token is present.
+
+    A liveliness get right after opening can miss tokens of peers this session has not yet
+    linked to; a history subscriber sees them as they arrive, so collect for ``settle_s``.
+    """
+    import threading
+
     from shared.bus import open_session
+
+    names: set[str] = set()
+    lock = threading.Lock()
+
+    def on_token(sample) -> None:
+        with lock:
+            name = keys.split(str(sample.key_expr))[2]
+            (names.add if str(sample.kind).endswith("PUT") else names.discard)(name)
 
     session = open_session(bus, settle_s=CLIENT_SETTLE_S)
     try:
-        names = []
-        for reply in session.liveliness().get(keys.all_alive(bus.robot, bus.prefix), timeout=timeout_s):
+        sel = keys.all_alive(bus.robot, bus.prefix)
+        sub = session.liveliness().declare_subscriber(sel, on_token, history=True)
+        for reply in session.liveliness().get(sel, timeout=timeout_s):
             if reply.ok is not None:
-                names.append(keys.split(str(reply.ok.key_expr))[2])
-        return sorted(set(names))
+                with lock:
+                    names.add(keys.split(str(reply.ok.key_expr))[2])
+        time.sleep(settle_s)
+        sub.undeclare()
+        with lock:
+            return sorted(names)
     finally:
         session.close()
 
@@ -245,32 +264,6 @@ def cmd_config(args: argparse.Namespace) -> int:
     return 0
 
 
-def cmd_run(args: argparse.Namespace) -> int:
-    from shared import supervisor
-
-    progs = supervisor.select(supervisor.programs(), None)
-    missing = [p for p in progs if not p.built()]
-    if missing:
-        print("The closed loop is not complete yet. What exists:")
-        for p in progs:
-            print(f"  {p.name:<12} {'built' if p.built() else f'missing (issue {p.issue})'}")
-        if args.demo:
-            print("Bringing up what exists, showing its status, and taking it down again.")
-            up = argparse.Namespace(config=args.config, variant=args.variant, set=args.set, only=None,
-                                    run_dir=None, router_port=None, timeout=30.0)
-            rc = cmd_up(up)
-            try:
-                cmd_status(argparse.Namespace(run=None, router_port=None, timeout=2.0, json=False))
-            finally:
-                cmd_down(argparse.Namespace(run=None))
-            if rc:
-                return rc
-        print(f"Missing for a full episode: {', '.join(p.name for p in missing)}.")
-        return 0 if args.demo else 2
-    print("error: every service is built but the episode runner is not (issue 7)", file=sys.stderr)
-    return 2
-
-
 # ------------------------------------------------------------------------ main
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="doorway", description=__doc__.splitlines()[0])
@@ -313,11 +306,6 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("config", help="print the resolved configuration")
     conf_args(p)
     p.set_defaults(func=cmd_config)
-
-    p = sub.add_parser("run", help="run an episode (the main job)")
-    conf_args(p)
-    p.add_argument("--demo", action="store_true", help="the README's demo")
-    p.set_defaults(func=cmd_run)
 
     for mod in EXTENSIONS:
         try:

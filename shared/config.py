@@ -35,6 +35,7 @@ SECTIONS: dict[str, str] = {
     "mapping": "services.mapping.service:MappingParams",
     "navigator": "services.navigator.navigator:NavigatorParams",
     "scheduler": "services.scheduler.scheduling:SchedulerParams",
+    "recorder": "services.recorder.service:RecorderParams",
 }
 
 

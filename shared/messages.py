@@ -62,6 +62,7 @@ class SimEpisode(Message):
     tick_s: float
     bounds_m: tuple[float, float, float, float]
     lockstep: bool = True
+    end_reason: str = ""  # "window" | "done" | "stopped" once ended
 
 
 @message("nav/cmd_vel", 1)
@@ -81,7 +82,7 @@ class NavStatus(Message):
     state: str  # idle | accepted | active | succeeded | aborted | canceled
     reason: str
     path_xy: np.ndarray = array(F64, (None, 2))
-    distance_remaining_m: float = 0.0
+    distance_remaining_m: float = -1.0  # along the path; -1 without a path
     recoveries: int = 0
     succeeded_total: int = 0
     aborted_total: int = 0

@@ -12,11 +12,14 @@ class RunParams:
     """What episode to run and how the stack steps through it."""
 
     family: str = param("house", "procedural layout family when no layout file is given")
-    seed: int = param(1, "layout seed; also seeds start pose choice and sensor noise")
+    layout_seed: int = param(1, "seed of the procedural layout")
     layout_file: str = param("", "layout JSON, Gazebo SDF or map_server YAML instead of a family")
-    start_index: int = param(0, "which of the layout's start poses to use")
-    window_s: float = param(300.0, "episode length in sim time")
+    seed: int = param(1, "episode seed: the start pose (when start_index < 0) and all sensor noise")
+    start_index: int = param(-1, "which of the layout's start poses; negative: chosen by the seed")
+    window_s: float = param(300.0, "episode length in sim time", source="issue 7")
     lockstep: bool = param(True, "step the sim only after the navigator answered each tick")
     lockstep_timeout_s: float = param(1.0, "wall time the sim waits for a command before a zero command")
     realtime_factor: float = param(1.0, "free-run only: sim seconds per wall second")
-    sync_timeout_s: float = param(2.0, "wall time a service waits for a tick's inputs before a gap")
+    sync_timeout_s: float = param(
+        0.5, "wall time a service waits for a tick's inputs before a gap; below the lockstep "
+        "timeout, so that a stage that missed one tick's feedback goes on before the sim steps")

@@ -105,6 +105,7 @@ class Service:
         self.other_episode = 0
         self.gaps: Counter[str] = Counter()
         self._sync: TickSync | None = None
+        self._optional: tuple[str, ...] = ()
         self._join_handler: Callable[[int, dict[str, Message]], None] | None = None
 
     # ----------------------------------------------------------------- wiring
@@ -129,13 +130,16 @@ class Service:
         self._declared.append(self.session.declare_subscriber(self.key(topic), on_sample))
 
     def join(self, topics: dict[str, int], handler: Callable[[int, dict[str, Message]], None],
-             requires: Callable[[int, dict[str, Any]], Any] | None = None) -> None:
+             requires: Callable[[int, dict[str, Any]], Any] | None = None,
+             optional: tuple[str, ...] = ()) -> None:
         """Subscribe to ``topics`` (topic -> lag in ticks) and call ``handler(tick, msgs)``
         once per tick whose inputs are all in (see :class:`shared.sync.TickSync`).
 
-        Messages of another episode than the current one are dropped and counted.
+        A tick that times out lacking only ``optional`` topics is handled with what came
+        (the handler sees those keys absent). Messages of another episode are dropped and counted.
         """
         self._sync = TickSync(topics, self.sync_timeout_s, requires=requires)
+        self._optional = tuple(optional)
         self._join_handler = handler
         for topic in topics:
             self.subscribe(topic, for_topic(topic), lambda m, t=topic: self._on_joined_input(t, m))
@@ -147,6 +151,10 @@ class Service:
         assert self._sync is not None and self._join_handler is not None
         fired, gaps = self._sync.add(topic, msg.header.tick, msg, time.monotonic())
         self._count_gaps(gaps)
+        self._handle_joined(fired)
+
+    def _handle_joined(self, fired: list) -> None:
+        assert self._join_handler is not None
         for joined in fired:
             self.last_tick = joined.tick
             self._join_handler(joined.tick, joined.msgs)
@@ -228,7 +236,8 @@ class Service:
             "handler_errors": self.handler_errors,
             "episode": self.episode,
             "other_episode_dropped": self.other_episode,
-            "sync": ({"fired": self._sync.fired, "stale": self._sync.stale, "gaps": dict(self.gaps)}
+            "sync": ({"fired": self._sync.fired, "stale": self._sync.stale, "gaps": dict(self.gaps),
+                      "partial": self._sync.partial}
                      if self._sync is not None else None),
             "loop": self.timer.to_dict(),
             **self.status_extra(),
@@ -259,7 +268,7 @@ class Service:
             if not isinstance(request, dict):
                 raise ValueError("request payload must be a JSON object")
             reply = item.handler(request)
-            body = reply if isinstance(reply, (bytes, bytearray)) else json.dumps(reply, default=_json_default).encode()
+            body = reply if isinstance(reply, (bytes, bytearray)) else to_json(reply).encode()
             query.reply(item.topic, bytes(body))
         except Exception as exc:
             self.handler_errors += 1
@@ -308,7 +317,13 @@ class Service:
 
     def _idle(self) -> None:
         if self._sync is not None:
-            self._count_gaps(self._sync.expire(time.monotonic()))
+            fired, gaps = self._sync.expire(time.monotonic(), self._optional)
+            self._count_gaps(gaps)
+            try:
+                self._handle_joined(fired)
+            except Exception:
+                self.handler_errors += 1
+                log.exception("%s: handling a partial tick failed", self.NAME)
         try:
             self.on_idle(time.monotonic())
         except Exception:
@@ -335,14 +350,29 @@ class Service:
         log.info("%s stopped", self.NAME)
 
 
-def _json_default(obj: Any) -> Any:
+def _plain(obj: Any) -> Any:
+    """JSON-ready data: numpy values as Python ones, NaN and infinities as null (strict JSON,
+    which every client can parse)."""
+    import math
+
     import numpy as np
 
+    if isinstance(obj, dict):
+        return {str(k): _plain(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_plain(v) for v in obj]
     if isinstance(obj, np.ndarray):
-        return obj.tolist()
+        return _plain(obj.tolist())
     if isinstance(obj, np.generic):
-        return obj.item()
-    raise TypeError(f"{type(obj).__name__} is not JSON serialisable")
+        obj = obj.item()
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    return obj
+
+
+def to_json(obj: Any) -> str:
+    """Strict JSON of a reply (see :func:`_plain`)."""
+    return json.dumps(_plain(obj), allow_nan=False)
 
 
 def add_common_args(parser: argparse.ArgumentParser) -> None:

@@ -24,11 +24,12 @@ class Joined:
 
 @dataclass(frozen=True)
 class Gap:
-    """A tick given up on: which topics never arrived, and why."""
+    """A tick given up on: which topics never arrived, and why; ``msgs`` what did arrive."""
 
     tick: int
     missing: tuple[str, ...]
     reason: str  # "timeout" | "superseded" | "overflow"
+    msgs: dict[str, Any] = field(default_factory=dict)
 
 
 @dataclass
@@ -72,6 +73,7 @@ class TickSync:
         self.fired = 0
         self.stale = 0
         self.gaps = 0
+        self.partial = 0
 
     def _required(self, tick: int, msgs: dict[str, Any] | None = None) -> tuple[str, ...]:
         base = tuple(t for t, lag in self.topics.items() if tick - lag >= 0)
@@ -103,16 +105,32 @@ class TickSync:
         self.fired += 1
         return [Joined(eff, pend.msgs)], gaps
 
-    def expire(self, now_s: float) -> list[Gap]:
-        """Give up on incomplete ticks that have waited longer than the timeout."""
-        old = sorted(t for t, p in self._pending.items() if now_s - p.first_seen_s > self.timeout_s)
-        return [self._gap(t, "timeout") for t in old]
+    def expire(self, now_s: float, optional: Iterable[str] = ()) -> tuple[list[Joined], list[Gap]]:
+        """Give up on incomplete ticks that have waited longer than the timeout.
+
+        A timed-out tick that lacks only ``optional`` topics fires anyway with what it has
+        (counted in ``partial``): a stage that missed one tick's feedback must not stall the
+        loop for good. The others are gaps.
+        """
+        optional = set(optional)
+        fired: list[Joined] = []
+        gaps: list[Gap] = []
+        for t in sorted(t for t, p in self._pending.items() if now_s - p.first_seen_s > self.timeout_s):
+            gap = self._gap(t, "timeout")
+            if gap.msgs and set(gap.missing) <= optional and (self.last_fired is None or t > self.last_fired):
+                self.gaps -= 1
+                self.partial += 1
+                self.last_fired = t
+                fired.append(Joined(t, gap.msgs))
+            else:
+                gaps.append(gap)
+        return fired, gaps
 
     def _gap(self, tick: int, reason: str) -> Gap:
         pend = self._pending.pop(tick)
         self.gaps += 1
         missing = tuple(t for t in self._required(tick, pend.msgs) if t not in pend.msgs)
-        return Gap(tick, missing, reason)
+        return Gap(tick, missing, reason, pend.msgs)
 
     def pending_ticks(self) -> list[int]:
         return sorted(self._pending)

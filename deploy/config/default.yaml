@@ -13,14 +13,15 @@ bus:
   - tcp/127.0.0.1:7447
 run:
   family: house
-  seed: 1
+  layout_seed: 1
   layout_file: ''
-  start_index: 0
+  seed: 1
+  start_index: -1
   window_s: 300.0
   lockstep: true
   lockstep_timeout_s: 1.0
   realtime_factor: 1.0
-  sync_timeout_s: 2.0
+  sync_timeout_s: 0.5
 echo:
   reply: true
 sim:
@@ -60,6 +61,11 @@ sim:
   scene:
     leaf_shade: 0.8
     floor_margin_m: 1.0
+    ceiling: true
+    ceiling_color:
+    - 0.92
+    - 0.92
+    - 0.9
     ambient_range:
     - 0.25
     - 0.4
@@ -116,6 +122,7 @@ perception:
     min_jamb_separation_m: 0.4
     max_jamb_separation_m: 3.0
     wall_offset_m: 0.06
+  detector_weights: ''
   max_candidates: 20
 anchors:
   w_det: 0.6
@@ -209,6 +216,7 @@ scheduler:
   replan_period_s: 1.0
   switch_ratio: 1.3
   goal_match_radius_m: 1.0
+  finish_vanished_within_m: 1.5
   blacklist_radius_m: 0.5
   blacklist_clear_radius_m: 1.5
   return_to_start: false
@@ -231,3 +239,35 @@ scheduler:
     downsample_cells: 4
     crop_margin_m: 0.5
     start_search_radius_m: 0.5
+recorder:
+  metrics:
+    anchor_match_radius_m: 0.5
+    active_epsilon: 0.001
+    free_threshold: 25
+    coverage_thresholds:
+    - 0.5
+    - 0.8
+    - 0.9
+    - 0.95
+  mcap:
+    compression: zstd
+    chunk_size_bytes: 1048576
+    flush_period_s: 1.0
+    exclude_topics: []
+  foxglove:
+    enabled: true
+    map_period_s: 1.0
+    trajectory_period_s: 1.0
+    jpeg_quality: 80
+  ground_truth_timeout_s: 10.0
+  finish_wait_s: 10.0
+  status_timeout_s: 2.0
+  status_services:
+  - router
+  - sim
+  - perception
+  - anchors
+  - mapping
+  - scheduler
+  - navigator
+  slice_s: 0.05

@@ -42,7 +42,8 @@ class MappingService(Service):
         self.last_occupancy: MapOccupancy | None = None
         self.cycles = 0
         self.updates_last = 0
-        self.join({"sim/frame": 0, "perception/observations": 0}, self.on_tick)
+        self.join({"sim/frame": 0, "perception/observations": 0}, self.on_tick,
+                  optional=("perception/observations",))
         self.queryable("map", self.on_map)
 
     def on_reset(self, request: dict) -> dict:
@@ -65,12 +66,12 @@ class MappingService(Service):
         if self.grid is None or self.semantic is None:
             raise ValueError("mapping got data before a reset gave it the map extent")
         frame: SimFrame = msgs["sim/frame"]
-        obs: Observations = msgs["perception/observations"]
+        obs: Observations | None = msgs.get("perception/observations")
         self.grid.update(frame.odom_xyyaw, frame.scan_m, frame.scan_angle_min_rad,
                          frame.scan_angle_increment_rad, frame.scan_range_min_m, frame.scan_range_max_m)
         prob = self.grid.probability()
         self.updates_last = 0
-        if obs.camera_tick and self.params.semantic_enabled:
+        if obs is not None and obs.camera_tick and self.params.semantic_enabled:
             result = self.semantic.step(np.asarray(obs.points_xy), prob)
             self.updates_last = result.updates
             self.cycles += 1

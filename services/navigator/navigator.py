@@ -232,11 +232,13 @@ class Navigator:
     def set_goal(self, goal_id: str, xy) -> dict | None:
         """Accept a goal ``xy`` (world metres). A different goal preempts the current one, whose
         final status (``canceled``) is returned and reported in the next output's ``finished``.
-        Re-sending the current goal id is a no-op."""
+        Re-sending the current goal id is a no-op, also after that goal finished."""
         g = np.asarray(xy, dtype=np.float64)
         if g.shape != (2,) or not np.all(np.isfinite(g)):
             raise ValueError(f"goal xy must be 2 finite numbers, got {xy!r}")
-        if self.goal_id == goal_id and self.state in ("accepted", "active"):
+        # A goal id names one goal for good: re-sent ids (the scheduler repeats its decision
+        # every tick, and learns of an outcome a tick later) change nothing, even once finished.
+        if self.goal_id == str(goal_id):
             return None
         preempted = None
         if self.state in ("accepted", "active"):

@@ -17,6 +17,11 @@ from shared.messages import CmdVel, MapOccupancy, NavStatus, SchedulerGoal, SimF
 from shared.service import Service, main
 
 
+def _finite_or(x, default: float) -> float:
+    """A finite float, or ``default`` (no path, so no distance to go)."""
+    return float(x) if x is not None and np.isfinite(x) else default
+
+
 class NavigatorService(Service):
     NAME = "navigator"
     params: NavigatorParams
@@ -26,7 +31,8 @@ class NavigatorService(Service):
         self.outcomes: Counter[str] = Counter()
         self.last_status: dict = {}
         self._map_stamp: tuple | None = None
-        self.join({"scheduler/goal": 0, "map/occupancy": 0, "sim/frame": 0}, self.on_tick)
+        self.join({"scheduler/goal": 0, "map/occupancy": 0, "sim/frame": 0}, self.on_tick,
+                  optional=("scheduler/goal",))
 
     def on_reset(self, request: dict) -> dict:
         self.nav.reset()
@@ -35,12 +41,12 @@ class NavigatorService(Service):
         return {}
 
     def on_tick(self, tick: int, msgs: dict) -> None:
-        goal: SchedulerGoal = msgs["scheduler/goal"]
+        goal: SchedulerGoal | None = msgs.get("scheduler/goal")  # absent: keep the current goal
         occ: MapOccupancy = msgs["map/occupancy"]
         frame: SimFrame = msgs["sim/frame"]
-        if goal.state == "goal":
+        if goal is not None and goal.state == "goal":
             self.nav.set_goal(goal.goal_id, goal.point_xy)
-        else:
+        elif goal is not None:
             self.nav.cancel()
         spec = GridSpec(tuple(occ.origin_xy_m), occ.resolution_m, occ.grid.shape)
         out = self.nav.tick(frame.header.sim_time_s, frame.odom_xyyaw, np.asarray(occ.grid), spec)
@@ -53,14 +59,14 @@ class NavigatorService(Service):
             self.outcomes[st["state"]] += 1
         self.last_status = st
         hdr = self.header(tick, frame.header.sim_time_s)
-        gid = int(st["goal_id"]) if st.get("goal_id") is not None else -1
+        gid = int(st["goal_id"]) if st.get("goal_id") not in (None, "") else -1
         self.publish("nav/cmd_vel", CmdVel(header=hdr, v_mps=float(out.cmd_v), w_rps=float(out.cmd_w),
                                            goal_id=gid))
         path = np.asarray(st.get("path_xy", np.zeros((0, 2))), np.float64).reshape(-1, 2)
         self.publish("nav/status", NavStatus(
             header=self.header(tick, frame.header.sim_time_s), goal_id=gid, state=st["state"],
             reason=str(st.get("reason") or ""), path_xy=path,
-            distance_remaining_m=float(st.get("distance_remaining_m") or 0.0),
+            distance_remaining_m=_finite_or(st.get("distance_remaining_m"), -1.0),
             recoveries=int(st.get("recoveries") or 0),
             succeeded_total=self.outcomes["succeeded"], aborted_total=self.outcomes["aborted"],
             canceled_total=self.outcomes["canceled"]))

@@ -42,6 +42,7 @@ class PerceptionParams:
     heuristics: HeuristicParams = param(HeuristicParams(), "image heuristics")
     gate: GateParams = param(GateParams(), "geometry gate (eq. 3-6)")
     position: PositionParams = param(PositionParams(), "doorway position from the jambs")
+    detector_weights: str = param("", "detector weights file; empty: the weights shipped in the package")
     max_candidates: int = param(
         20, "most candidates examined per frame, highest scores first; the rest are counted "
         "as over_capacity", source="doorway-explorer",

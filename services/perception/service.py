@@ -28,9 +28,13 @@ class PerceptionService(Service):
     params: PerceptionParams
 
     def setup(self) -> None:
-        from services.perception.detector import Detector
+        import torch
 
-        self.detector = Detector.load(thresholds=self.params.detector)
+        from services.perception.detector.model import Detector
+
+        # One CPU thread per service process: the stack runs many processes on few cores.
+        torch.set_num_threads(1)
+        self.detector = Detector.load(self.params.detector_weights or None, thresholds=self.params.detector)
         self.frames = 0
         self.reasons: Counter[str] = Counter()
         self.verified_total = 0

@@ -78,6 +78,13 @@ class SchedulerParams:
         "the current goal has vanished when no candidate goal point lies this close to it",
         source="doorway-explorer",
     )
+    finish_vanished_within_m: float = param(
+        1.5,
+        "a vanished goal the robot is already this close to is driven to the end rather than "
+        "preempted (the lidar clears a frontier from metres away, so goals would otherwise "
+        "almost never complete)",
+        source="doorway-explorer",
+    )
     blacklist_radius_m: float = param(
         0.5, "no goal point within this distance of an aborted goal", source="issue 5"
     )
@@ -108,7 +115,8 @@ class Decision:
     """What the scheduler wants now; published as ``scheduler/goal``.
 
     ``reason`` says why the goal is what it is: ``new_goal:initial``, ``new_goal:succeeded``,
-    ``new_goal:aborted``, ``new_goal:canceled``, ``new_goal:vanished``, ``new_goal:reopened``
+    ``new_goal:aborted``, ``new_goal:canceled``, ``new_goal:vanished``, ``vanished_finishing``
+    (the goal's frontier vanished but the robot is close: driven to the end), ``new_goal:reopened``
     (frontiers again after done), ``hysteresis_switch``, ``keep`` (re-evaluated, still the best),
     ``hysteresis_keep`` (re-evaluated, a better one not better by ``switch_ratio``), ``hold``
     (no re-evaluation this tick), ``done``, ``done:return_to_start``, ``done:returning``,
@@ -416,6 +424,8 @@ class Scheduler:
         d = np.linalg.norm(fr.goal_xy_m - goal.xy[None, :], axis=1)
         match = int(np.argmin(d))
         if d[match] > p.goal_match_radius_m:
+            if float(np.hypot(*(robot_xy - goal.xy))) <= p.finish_vanished_within_m:
+                return self._decision(base, "vanished_finishing")
             self.counters["vanished"] += 1
             self._issue(fr.goal_xy_m[idx])
             return self._decision(base, "new_goal:vanished", idx, idx, choice)

@@ -39,7 +39,8 @@ class SchedulerService(Service):
     def setup(self) -> None:
         nav = self.extra_params.get("navigator")
         self.core = Scheduler(self.params, nav.costmap if nav is not None else CostmapParams())
-        self.join({"map/occupancy": 0, "anchors/state": 0, "sim/frame": 0, "nav/status": 1}, self.on_tick)
+        self.join({"map/occupancy": 0, "anchors/state": 0, "sim/frame": 0, "nav/status": 1}, self.on_tick,
+                  optional=("nav/status", "anchors/state"))
 
     def on_reset(self, request: dict) -> dict:
         self.core.reset()
@@ -47,11 +48,12 @@ class SchedulerService(Service):
 
     def on_tick(self, tick: int, msgs: dict) -> None:
         occ: MapOccupancy = msgs["map/occupancy"]
-        anchors: AnchorsState = msgs["anchors/state"]
+        anchors: AnchorsState | None = msgs.get("anchors/state")
         frame: SimFrame = msgs["sim/frame"]
         nav: NavStatus | None = msgs.get("nav/status")
         spec = GridSpec(tuple(occ.origin_xy_m), occ.resolution_m, occ.grid.shape)
-        anchor_rows = np.column_stack([np.asarray(anchors.p_xy).reshape(-1, 2), np.asarray(anchors.q)])
+        anchor_rows = (np.zeros((0, 3)) if anchors is None else
+                       np.column_stack([np.asarray(anchors.p_xy).reshape(-1, 2), np.asarray(anchors.q)]))
         nav_status = None if nav is None else {"goal_id": nav.goal_id, "state": nav.state}
         d = self.core.tick(frame.header.sim_time_s, np.asarray(occ.grid), spec, frame.odom_xyyaw,
                            anchor_rows, nav_status)

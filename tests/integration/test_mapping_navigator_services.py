@@ -17,9 +17,17 @@ from conftest import Collector, rect_room_scan
 from services.mapping.service import MappingParams, MappingService
 from services.navigator.navigator import NavigatorParams
 from services.navigator.service import NavigatorService
-from shared.messages import (CmdVel, Header, MapOccupancy, MapSemantic, NavStatus, Observations,
-                             SchedulerGoal, SimFrame)
 from shared.cli import main as cli_main
+from shared.messages import (
+    CmdVel,
+    Header,
+    MapOccupancy,
+    MapSemantic,
+    NavStatus,
+    Observations,
+    SchedulerGoal,
+    SimFrame,
+)
 from shared.schema import encode
 from sim_bridge.layouts.map_import import MapYamlParams, read_map_yaml
 

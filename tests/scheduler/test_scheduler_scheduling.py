@@ -149,15 +149,23 @@ def test_hysteresis_keeps_the_goal_for_a_slightly_better_one_and_switches_for_a_
     assert s.counters["switches"] == 1
 
 
-def test_vanished_goal_is_replaced():
+def test_vanished_goal_is_replaced_unless_the_robot_is_close():
     occ = corridor()
     spec = spec_for(occ)
+    closed = corridor(left_open=False)
     s = Scheduler()
     d = s.tick(0.0, occ, spec, pose(15, 40), NO_ANCHORS, None)
-    closed = corridor(left_open=False)
-    v = s.tick(SP.replan_period_s, closed, spec, pose(15, 40), NO_ANCHORS, None)
+    np.testing.assert_allclose(d.goal_xy_m, cell_xy(15, 10))  # the left end, 1.5 m away
+    # 2.5 m from the vanished goal: replaced by the other end.
+    v = s.tick(SP.replan_period_s, closed, spec, pose(15, 60), NO_ANCHORS, None)
     assert (v.goal_id, v.reason) == (d.goal_id + 1, "new_goal:vanished")
     np.testing.assert_allclose(v.goal_xy_m, cell_xy(15, 90))
+    # Within finish_vanished_within_m of it: driven to the end, same goal.
+    s = Scheduler()
+    d = s.tick(0.0, occ, spec, pose(15, 40), NO_ANCHORS, None)
+    near = 10 + round(0.9 * SP.finish_vanished_within_m / 0.05)
+    k = s.tick(SP.replan_period_s, closed, spec, pose(15, near), NO_ANCHORS, None)
+    assert (k.goal_id, k.reason) == (d.goal_id, "vanished_finishing")
 
 
 def test_done_without_reachable_frontiers_and_optional_return_to_start():

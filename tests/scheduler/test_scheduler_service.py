@@ -14,8 +14,15 @@ from scheduler_grids import RES, corridor
 
 from services.scheduler.scheduling import SchedulerParams
 from services.scheduler.service import SchedulerService
-from shared.messages import (AnchorsState, Header, MapOccupancy, NavStatus, SchedulerFrontiers,
-                             SchedulerGoal, SimFrame)
+from shared.messages import (
+    AnchorsState,
+    Header,
+    MapOccupancy,
+    NavStatus,
+    SchedulerFrontiers,
+    SchedulerGoal,
+    SimFrame,
+)
 from shared.schema import encode
 
 EP = "sched-1"

@@ -36,8 +36,8 @@ def test_timeout_reports_the_gap():
     s = TickSync({"a": 0, "b": 0, "c": 0}, timeout_s=0.5)
     s.add("a", 7, 1, 10.0)
     s.add("c", 7, 1, 10.2)
-    assert s.expire(10.4) == []
-    gaps = s.expire(10.6)
+    assert s.expire(10.4) == ([], [])
+    _, gaps = s.expire(10.6)
     assert [(g.tick, g.missing, g.reason) for g in gaps] == [(7, ("b",), "timeout")]
     assert s.gaps == 1 and s.pending_ticks() == []
 
@@ -83,3 +83,16 @@ def test_requires_narrows_a_tick_to_what_its_first_input_announces():
     s.add("image", 2, "img2", 0.2)  # the image may come first; it waits for its frame
     fired, _ = s.add("frame", 2, {"camera": True}, 0.2)
     assert fired[0].tick == 2
+
+
+def test_timeout_fires_a_tick_that_lacks_only_optional_topics():
+    s = TickSync({"map": 0, "nav": 1}, timeout_s=0.5)
+    s.add("map", 0, "m0", 0.0)
+    s.add("map", 1, "m1", 1.0)  # nav of tick 0 never comes
+    fired, gaps = s.expire(1.6, optional=("nav",))
+    assert [(j.tick, j.msgs) for j in fired] == [(1, {"map": "m1"})] and gaps == []
+    assert s.partial == 1 and s.gaps == 0
+    assert s.add("nav", 0, "late", 1.7) == ([], []) and s.stale == 1  # too late to join tick 1
+    s.add("nav", 1, "n1", 2.0)
+    _, gaps = s.expire(2.6, optional=("map",))  # only nav arrived: nothing to fire with
+    assert gaps == [] or all(g.reason == "timeout" for g in gaps)

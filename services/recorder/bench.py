@@ -1,0 +1,126 @@
+"""Recorder benchmark: ``python -m services.recorder.bench``.
+
+Times what the recorder does per message on a 400 x 400 map with about 60 000 reachable
+cells, so that its cost per tick can be compared with the tick (it must keep up on average):
+decoding, the metrics update, the raw MCAP write and the Foxglove views. Prints a table, then
+one JSON line of medians in milliseconds.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from services.recorder.foxglove import FoxgloveParams, FoxgloveViews
+from services.recorder.mcap_log import McapLog, sim_time_ns
+from services.recorder.metrics import EpisodeMetrics, GroundTruth
+from shared.grid import GridSpec
+from shared.messages import AnchorsState, Header, MapOccupancy, SimFrame, SimRgbd
+from shared.schema import decode, encode
+
+SPEC = GridSpec((-10.0, -10.0), 0.05, (400, 400))
+
+
+def _time_ms(fn, repeats: int) -> float:
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return float(np.median(times) * 1e3)
+
+
+def main(argv: list[str] | None = None) -> dict:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--repeats", type=int, default=100)
+    ap.add_argument("--seed", type=int, default=0)
+    args = ap.parse_args(argv)
+    rng = np.random.default_rng(args.seed)
+    reach = np.zeros(SPEC.shape, np.uint8)
+    reach[50:350, 50:250] = 1
+    gt = GroundTruth.of(SPEC, reach, rng.uniform(-8, 8, (12, 2)))
+    map_spec = GridSpec((-10.3, -9.8), 0.05, (410, 405))
+    occ = np.where(rng.random(map_spec.shape) < 0.5, 0, -1).astype(np.int8)
+    h = Header(tick=1, sim_time_s=0.1, episode="bench")
+    frame = encode(SimFrame(header=h, pose_xyyaw=np.zeros(3), odom_xyyaw=np.zeros(3),
+                            velocity_vw=np.zeros(2), scan_m=np.full(360, 2.0, np.float32)))
+    occ_msg = encode(MapOccupancy(header=h, origin_xy_m=map_spec.origin_xy_m,
+                                  resolution_m=map_spec.resolution_m, grid=occ))
+    rgbd = encode(SimRgbd(header=h, rgb=rng.integers(0, 255, (240, 320, 3), dtype=np.uint8),
+                          depth_m=rng.uniform(0.5, 5, (240, 320)).astype(np.float32), K=np.eye(3),
+                          T_world_cam=np.eye(4)))
+    k = 20
+    anchors = AnchorsState(header=h, ids=np.arange(k), labels=["door"] * k,
+                           p_xy=rng.uniform(-8, 8, (k, 2)), q=rng.random(k),
+                           visible=np.ones(k, bool), misses=np.zeros(k, np.int32),
+                           active=np.ones(k, bool))
+    metrics = EpisodeMetrics(gt)
+    views = FoxgloveViews(FoxgloveParams(map_period_s=0.0))
+    tick = iter(range(1, 10**9))
+    with tempfile.TemporaryDirectory() as tmp:
+        log = McapLog(Path(tmp) / "bench.mcap")
+        occ_decoded = decode(occ_msg, MapOccupancy)
+        rgbd_decoded = decode(rgbd, SimRgbd)
+
+        def occupancy_metrics():
+            metrics.on_occupancy(next(tick), 0.1, occ_decoded.grid, map_spec)
+
+        live = FoxgloveViews(FoxgloveParams())
+        t_s = iter(np.arange(1, 10**6) * 0.1)
+
+        def one_second():
+            # What the recorder does with one second of sim traffic, as in its loop.
+            for i in range(10):
+                t = float(next(t_s))
+                topics = [("sim/frame", SimFrame, frame), ("map/occupancy", MapOccupancy, occ_msg)]
+                if i % 2 == 0:
+                    topics.append(("sim/rgbd", SimRgbd, rgbd))
+                for topic, cls, payload in topics:
+                    msg = decode(payload, cls)
+                    msg.header.tick, msg.header.sim_time_s = int(round(t * 10)), t
+                    metrics.update(topic, msg)
+                    log.raw(topic, cls.SCHEMA, sim_time_ns(t), payload)
+                    for vt, vs, vo in live.on_message(topic, msg, sim_time_ns(t)):
+                        log.json(vt, vs, sim_time_ns(t), vo)
+            log.flush()
+
+        rows = [
+            ("decode sim/frame", _time_ms(lambda: decode(frame, SimFrame), args.repeats)),
+            ("decode map/occupancy (410 x 405)", _time_ms(lambda: decode(occ_msg, MapOccupancy),
+                                                          args.repeats)),
+            ("decode sim/rgbd (320 x 240)", _time_ms(lambda: decode(rgbd, SimRgbd), args.repeats)),
+            ("metrics: coverage of one map", _time_ms(occupancy_metrics, args.repeats)),
+            ("metrics: anchors P/R (20 anchors, 12 doorways)",
+             _time_ms(lambda: metrics.on_anchors(next(tick), anchors.p_xy, anchors.active),
+                      args.repeats)),
+            ("foxglove: map grid view + write", _time_ms(
+                lambda: [log.json(t, s, 0, o) for t, s, o in views._map_occupancy(occ_decoded, 0)],
+                args.repeats)),
+            ("foxglove: camera JPEG view + write", _time_ms(
+                lambda: [log.json(t, s, 0, o) for t, s, o in views._sim_rgbd(rgbd_decoded, 0)],
+                args.repeats)),
+            ("one sim second (10 ticks, 5 rgbd): all + flush",
+             _time_ms(one_second, max(args.repeats // 10, 3))),
+            ("metrics: final() after the ticks above", _time_ms(metrics.final, 10)),
+        ]
+        log.close()
+    print(f"recorder bench, {gt.reachable_cells} reachable cells, median of {args.repeats} runs")
+    print(f"load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} CPUs")
+    print(f"{'step':<50} {'ms':>9}")
+    for name, ms in rows:
+        print(f"{name:<50} {ms:9.3f}")
+    keys = ["decode_frame_ms", "decode_map_ms", "decode_rgbd_ms", "coverage_ms", "anchors_ms",
+            "fox_map_ms", "fox_camera_ms", "sim_second_ms", "final_ms"]
+    out = {k: round(ms, 3) for k, (_, ms) in zip(keys, rows)}
+    print(json.dumps(out))
+    return out
+
+
+if __name__ == "__main__":
+    main()

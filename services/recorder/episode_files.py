@@ -1,0 +1,51 @@
+"""The files an episode leaves in its folder, and how to read them back.
+
+``metrics.json`` (deterministic: sim-time quantities only, see
+:mod:`services.recorder.metrics`), ``coverage.csv`` (the coverage curve), ``runtime.json``
+(wall-clock figures: per-stage latency, real-time factor) and ``episode.mcap``.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+METRICS_FILE = "metrics.json"
+COVERAGE_FILE = "coverage.csv"
+RUNTIME_FILE = "runtime.json"
+MCAP_FILE = "episode.mcap"
+COVERAGE_HEADER = "sim_time_s,coverage"
+
+
+def write_json(path: str | Path, obj: Any) -> Path:
+    """Write ``obj`` as sorted, indented JSON (byte-identical for equal content)."""
+    p = Path(path)
+    p.parent.mkdir(parents=True, exist_ok=True)
+    p.write_text(json.dumps(obj, indent=1, sort_keys=True, allow_nan=False) + "\n")
+    return p
+
+
+def write_coverage_csv(path: str | Path, t_s: np.ndarray, coverage: np.ndarray) -> Path:
+    """The coverage curve, one ``sim_time_s,coverage`` row per sample, floats written exactly."""
+    t = np.asarray(t_s, dtype=np.float64).reshape(-1)
+    c = np.asarray(coverage, dtype=np.float64).reshape(-1)
+    if t.shape != c.shape:
+        raise ValueError(f"t_s {t.shape} and coverage {c.shape} differ in length")
+    rows = [COVERAGE_HEADER, *(f"{a!r},{b!r}" for a, b in zip(t.tolist(), c.tolist()))]
+    p = Path(path)
+    p.parent.mkdir(parents=True, exist_ok=True)
+    p.write_text("\n".join(rows) + "\n")
+    return p
+
+
+def read_coverage_csv(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
+    """``(t_s, coverage)`` float64 arrays of a file written by :func:`write_coverage_csv`."""
+    lines = Path(path).read_text().splitlines()
+    if not lines or lines[0].strip() != COVERAGE_HEADER:
+        raise ValueError(f"{path} is not a coverage curve (expected header {COVERAGE_HEADER!r})")
+    data = np.array([[float(v) for v in ln.split(",")] for ln in lines[1:] if ln.strip()],
+                    dtype=np.float64).reshape(-1, 2)
+    return data[:, 0], data[:, 1]

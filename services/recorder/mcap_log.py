@@ -1,0 +1,242 @@
+"""The episode log: an MCAP file of every bus message as recorded, plus Foxglove JSON views.
+
+Raw channels are named by their bus topic (``sim/frame``), message encoding ``msgpack``, one
+schema per message type named as on the wire (``sim/frame@1``) whose ``jsonschema`` data
+describes the fields (arrays are msgpack ext type 42, see :mod:`shared.codec`). View channels
+(``foxglove/...``) carry JSON in Foxglove's schemas (:mod:`services.recorder.foxglove`).
+
+Log time and publish time are sim time in nanoseconds, so two runs of one episode line up.
+Chunks are closed and written at least every ``flush_period_s`` of sim time: a crash loses at
+most that much; :func:`read_mcap` reads such a file without its summary up to the last
+complete record.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import logging
+import typing
+from collections import Counter
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, NamedTuple
+
+from mcap.records import Channel, Footer, Message, Schema
+from mcap.stream_reader import StreamReader
+from mcap.writer import CompressionType, Writer
+
+from services.recorder.foxglove import SCHEMAS as FOXGLOVE_SCHEMAS
+from shared.params import param
+from shared.schema import registered
+
+log = logging.getLogger(__name__)
+
+LIBRARY = "doorway-explorer recorder"
+_COMPRESSION = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4,
+                "none": CompressionType.NONE}
+
+
+@dataclass(frozen=True)
+class McapParams:
+    """How the episode log is written."""
+
+    compression: str = param("zstd", "chunk compression: zstd, lz4 or none", source="mcap")
+    chunk_size_bytes: int = param(
+        1024 * 1024, "a chunk is closed once its records exceed this size", source="mcap Writer")
+    flush_period_s: float = param(
+        1.0, "sim time between explicit chunk flushes: what a crash may lose at most",
+        source="issue 7")
+    exclude_topics: tuple[str, ...] = param(
+        (), "bus topics not logged raw (e.g. sim/rgbd to keep the file small)",
+        source="doorway-explorer")
+
+    def __post_init__(self) -> None:
+        if self.compression not in _COMPRESSION:
+            raise ValueError(f"compression must be one of {sorted(_COMPRESSION)}, "
+                             f"got {self.compression!r}")
+        if self.chunk_size_bytes <= 0 or self.flush_period_s <= 0:
+            raise ValueError("chunk_size_bytes and flush_period_s must be > 0")
+
+
+def sim_time_ns(sim_time_s: float) -> int:
+    """Log time of a message: its sim time in integer nanoseconds."""
+    return int(round(float(sim_time_s) * 1e9))
+
+
+def message_jsonschema(schema_name: str) -> dict:
+    """A JSON schema describing the fields of a registered bus message type (documentation for
+    readers of the log; the payload itself is msgpack)."""
+    cls = registered()[schema_name]
+    hints = typing.get_type_hints(cls)
+    props: dict[str, Any] = {}
+    for f in dataclasses.fields(cls):
+        spec = f.metadata.get("array")
+        if spec is not None:
+            props[f.name] = {
+                "type": "object", "x-ndarray": True, "x-dtypes": list(spec.dtypes),
+                "x-shape": [-1 if s is None else s for s in spec.shape],
+                "description": "numpy array: msgpack ext 42 holding msgpack [dtype, shape] and "
+                               "the C-order bytes"}
+        else:
+            props[f.name] = _json_type(hints[f.name])
+    return {"title": schema_name, "description": (cls.__doc__ or "").strip(), "type": "object",
+            "properties": props}
+
+
+def _json_type(hint: Any) -> dict:
+    origin, args = typing.get_origin(hint), typing.get_args(hint)
+    if dataclasses.is_dataclass(hint):
+        h = typing.get_type_hints(hint)
+        return {"type": "object", "properties": {f.name: _json_type(h[f.name])
+                                                 for f in dataclasses.fields(hint)}}
+    if origin in (list, tuple):
+        items = [_json_type(a) for a in args if a is not Ellipsis]
+        out: dict[str, Any] = {"type": "array"}
+        if origin is list and items:
+            out["items"] = items[0]
+        elif items:
+            out["prefixItems"] = items
+        return out
+    return {bool: {"type": "boolean"}, int: {"type": "integer"}, float: {"type": "number"},
+            str: {"type": "string"}, bytes: {"type": "string"}}.get(hint, {})
+
+
+class McapLog:
+    """Writes one episode's MCAP file; call :meth:`close` at the end (a crash keeps what the
+    last flush wrote)."""
+
+    def __init__(self, path: str | Path, params: McapParams | None = None):
+        self.params = params if params is not None else McapParams()
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._file = open(self.path, "wb")
+        self._writer = Writer(self._file, chunk_size=self.params.chunk_size_bytes,
+                              compression=_COMPRESSION[self.params.compression])
+        self._writer.start(profile="", library=LIBRARY)
+        self._schemas: dict[str, int] = {}
+        self._channels: dict[tuple[str, str], int] = {}
+        self._seq: Counter[int] = Counter()
+        self.counts: Counter[str] = Counter()
+        self.bytes: Counter[str] = Counter()
+        self.excluded: Counter[str] = Counter()
+        self.flushes = 0
+        self._next_flush_s: float | None = None
+        self.closed = False
+
+    # ------------------------------------------------------------------ writing
+    def raw(self, topic: str, schema_name: str, log_time_ns: int, data: bytes) -> bool:
+        """Log one bus message's payload as received; False when its topic is excluded."""
+        if topic in self.params.exclude_topics:
+            self.excluded[topic] += 1
+            return False
+        self._add(topic, schema_name, "msgpack", log_time_ns, data)
+        return True
+
+    def json(self, topic: str, schema_name: str, log_time_ns: int, obj: dict) -> None:
+        """Log one JSON message of a Foxglove schema."""
+        self._add(topic, schema_name, "json", log_time_ns,
+                  json.dumps(obj, separators=(",", ":")).encode())
+
+    def metadata(self, name: str, values: dict[str, Any]) -> None:
+        """A metadata record (string values), e.g. the episode's identity."""
+        self._writer.add_metadata(name, {str(k): str(v) for k, v in values.items()})
+
+    def tick(self, sim_time_s: float) -> bool:
+        """Flush when ``flush_period_s`` of sim time has passed since the last flush."""
+        if self._next_flush_s is None:
+            self._next_flush_s = sim_time_s + self.params.flush_period_s
+            return False
+        if sim_time_s < self._next_flush_s:
+            return False
+        self.flush()
+        self._next_flush_s = sim_time_s + self.params.flush_period_s
+        return True
+
+    def flush(self) -> None:
+        """Close the open chunk and write it to the file now."""
+        if not self.closed:
+            self._writer.flush()
+            self.flushes += 1
+
+    def close(self) -> None:
+        """Write the summary and close the file."""
+        if self.closed:
+            return
+        self._writer.finish()
+        self._file.close()
+        self.closed = True
+
+    def _add(self, topic: str, schema_name: str, encoding: str, t_ns: int, data: bytes) -> None:
+        if self.closed:
+            raise ValueError(f"MCAP log {self.path} is closed")
+        cid = self._channels.get((topic, schema_name))
+        if cid is None:
+            sid = self._schema(schema_name, encoding)
+            cid = self._writer.register_channel(topic=topic, message_encoding=encoding,
+                                                schema_id=sid)
+            self._channels[(topic, schema_name)] = cid
+        self._writer.add_message(channel_id=cid, log_time=int(t_ns), data=data,
+                                 publish_time=int(t_ns), sequence=self._seq[cid])
+        self._seq[cid] += 1
+        self.counts[topic] += 1
+        self.bytes[topic] += len(data)
+
+    def _schema(self, name: str, encoding: str) -> int:
+        sid = self._schemas.get(name)
+        if sid is None:
+            if encoding == "json":
+                body = FOXGLOVE_SCHEMAS[name]
+            elif name in registered():
+                body = message_jsonschema(name)
+            else:
+                body = {"title": name}
+            data = json.dumps(body, separators=(",", ":")).encode()
+            sid = self._writer.register_schema(name=name, encoding="jsonschema", data=data)
+            self._schemas[name] = sid
+        return sid
+
+
+# ---------------------------------------------------------------------------- reading
+class LoggedMessage(NamedTuple):
+    topic: str
+    schema: str
+    log_time_ns: int
+    data: bytes
+
+
+def read_mcap(path: str | Path, *, strict: bool = False) -> Iterator[LoggedMessage]:
+    """Every message of an MCAP file in file order (= the order recorded).
+
+    A file without its summary (the writer crashed) is read up to its last complete chunk;
+    ``strict`` raises instead.
+    """
+    with open(path, "rb") as f:
+        reader = StreamReader(f)
+        schemas: dict[int, str] = {}
+        channels: dict[int, tuple[str, str]] = {}
+        complete = False
+        n = 0
+        try:
+            for rec in reader.records:
+                if isinstance(rec, Schema):
+                    schemas[rec.id] = rec.name
+                elif isinstance(rec, Channel):
+                    channels[rec.id] = (rec.topic, schemas.get(rec.schema_id, ""))
+                elif isinstance(rec, Message):
+                    topic, schema = channels[rec.channel_id]
+                    n += 1
+                    yield LoggedMessage(topic, schema, rec.log_time, bytes(rec.data))
+                elif isinstance(rec, Footer):
+                    complete = True
+        except Exception as exc:  # a cut-off record or chunk fails in the parser or decompressor
+            if strict or complete:
+                raise
+            log.warning("%s ends early (%r) after %d messages: read up to the last complete chunk",
+                        path, exc, n)
+
+
+def topic_counts(path: str | Path) -> dict[str, int]:
+    """Messages per channel topic of an MCAP file."""
+    return dict(Counter(m.topic for m in read_mcap(path)))

@@ -1,0 +1,469 @@
+"""Episode metrics: what one exploration episode achieved, from the messages of the bus.
+
+Pure numpy (no Zenoh). :class:`EpisodeMetrics` is fed decoded messages (or plain arrays) tick
+by tick and keeps one small record per tick and topic, so that :meth:`EpisodeMetrics.final` can
+cut the episode at any final tick exactly. Every quantity is a function of sim-time data only
+(ticks, sim time, message content): the same messages give the same numbers, bit for bit.
+
+Definitions (each metric of ``metrics.json``; the README links here):
+
+``coverage``
+    Known-free reachable cells over all reachable cells. A ground-truth cell counts when it is
+    *reachable* (the sim's reachable free area: the cells the robot's centre can reach from the
+    start pose) and the ``map/occupancy`` cell containing the ground-truth cell's centre holds a
+    known-free value ``0..free_threshold`` (ROS map_saver's rule). Reachable cells outside the map
+    grid are never covered. The map and the ground truth may differ in origin and shape: every
+    reachable cell centre is looked up in the map by world coordinates (:func:`reachable_lookup`).
+    ``coverage_final`` is the value of the last map of the episode; the coverage curve is
+    ``(sim_time_s, coverage)`` of every ``map/occupancy`` message.
+``t50_s``, ``t80_s``, ``t90_s``, ``t95_s``
+    Sim time at which the coverage curve first reaches the threshold (:func:`time_to_coverage`:
+    linear interpolation between the last sample below and the first sample at or above it);
+    ``null`` when the episode never reaches it.
+``path_length_m``
+    Sum of the Euclidean displacements of the true pose (``sim/frame.pose_xyyaw`` x, y) between
+    consecutive frames in tick order (:func:`path_length`).
+``goals_succeeded``, ``goals_aborted``, ``goals_canceled``
+    The navigator's cumulative outcome totals of the last ``nav/status`` of the episode.
+    ``completed_goals`` (the paper's completed navigation goals) = ``goals_succeeded``.
+    ``goals_issued`` counts the distinct goal ids the scheduler published with state ``goal``.
+``collisions``
+    ``sim/frame.collisions`` (the sim's cumulative count) of the last frame.
+``degraded_ticks``
+    Frames flagged ``degraded`` (the sim applied a zero command because none came in time).
+``normal_termination``
+    The paper's: the episode ended by its window or because exploration was done
+    (``end_reason`` in :data:`NORMAL_END_REASONS`), not by an error or a timeout.
+``activation_ratio``
+    The paper's semantic-support activation ratio: the maximum over the episode of
+    ``map/semantic.active_cells`` over the semantic grid's cell count (the mapping service counts
+    cells with float support above its ``active_threshold``). ``activation_ratio_wire`` is the same
+    maximum recounted from the published uint8 grid as cells whose support ``level * scale``
+    exceeds ``active_epsilon``; the wire grid keeps every active cell at level 1 or more, so both
+    agree when ``active_epsilon`` equals the mapping's threshold.
+``verified_observations``
+    Sum of ``len(points_xy)`` of every ``perception/observations`` message.
+``semantic_updates``
+    Sum of ``map/semantic.updates`` (semantic-cell updates of eq. 15).
+``anchor_precision_final``, ``anchor_recall_final``
+    Of the last ``anchors/state``: active anchors matched one to one to true doorway centres
+    within ``anchor_match_radius_m`` by an optimal assignment (:func:`match_anchors`); precision
+    = matched / active anchors (``null`` with no active anchor), recall = matched / doorways
+    (``null`` in a layout without doorways).
+``anchor_precision_mean``, ``anchor_recall_mean``
+    The same, averaged over the camera ticks of the episode (ticks whose anchors may have
+    changed) where they are defined.
+
+Bookkeeping keys: ``schema`` (``metrics@1``), ``end_reason``, ``final_tick`` and ``sim_time_s``
+(of the last frame), ``ticks`` (frames), ``camera_ticks``, ``reachable_cells``,
+``reachable_area_m2``, ``covered_area_m2``, ``doorways``, ``anchors_active_final``,
+``anchors_matched_final``, ``max_active_cells``, ``semantic_grid_cells``. The recorder service
+adds ``complete`` (every per-tick topic reached the final tick), ``window_s``, ``meta`` (what
+the runner passed at reset) and ``messages`` (valid messages of the episode per topic).
+"""
+
+from __future__ import annotations
+
+import math
+from collections import Counter
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from scipy.optimize import linear_sum_assignment
+
+from services.mapping.semantic import SemanticParams
+from services.scheduler.frontiers import FrontierParams
+from shared.grid import GridSpec
+from shared.params import param
+
+NORMAL_END_REASONS = ("window", "done")
+METRICS_SCHEMA = "metrics@1"
+
+
+@dataclass(frozen=True)
+class MetricsParams:
+    """How the recorder scores an episode."""
+
+    anchor_match_radius_m: float = param(
+        0.5, "an active anchor within this distance of a true doorway centre matches it",
+        source="issue 7")
+    active_epsilon: float = param(
+        SemanticParams().active_threshold,
+        "support above which a wire-grid cell counts as active (recount of the activation ratio)",
+        source="Table 1 (mapping.semantic.active_threshold)")
+    free_threshold: int = param(
+        FrontierParams().free_threshold, "occupancy values 0..free_threshold count as known free",
+        source="ROS map_saver (scheduler.frontier.free_threshold)")
+    coverage_thresholds: tuple[float, ...] = param(
+        (0.5, 0.8, 0.9, 0.95), "coverage fractions whose first sim time is reported (t50_s ...)",
+        source="issue 7")
+
+    def __post_init__(self) -> None:
+        if not self.anchor_match_radius_m > 0:
+            raise ValueError(f"anchor_match_radius_m must be > 0, got {self.anchor_match_radius_m}")
+        if not 0 <= self.free_threshold <= 100:
+            raise ValueError(f"free_threshold must be in 0..100, got {self.free_threshold}")
+        th = tuple(self.coverage_thresholds)
+        if not th or any(not 0 < t <= 1 for t in th) or list(th) != sorted(set(th)):
+            raise ValueError(f"coverage_thresholds must be increasing fractions in (0, 1], "
+                             f"got {th}")
+
+
+def threshold_key(threshold: float) -> str:
+    """``metrics.json`` key of a coverage threshold: 0.9 -> ``"t90_s"``."""
+    pct = threshold * 100
+    return f"t{round(pct)}_s" if abs(pct - round(pct)) < 1e-9 else f"t{pct:g}_s".replace(".", "p")
+
+
+# ---------------------------------------------------------------------------- ground truth
+@dataclass(frozen=True)
+class GroundTruth:
+    """What the sim knows and the robot must find: reachable free area and doorways."""
+
+    spec: GridSpec
+    reachable: np.ndarray  # (rows, cols) bool
+    doorway_centres_xy: np.ndarray  # (N, 2) float64, metres
+
+    @classmethod
+    def from_payload(cls, tree: dict) -> GroundTruth:
+        """From the sim's ``ground_truth`` reply (unpacked msgpack: spec dict, reachable uint8
+        ``(rows, cols)``, doorway_centres_xy ``(N, 2)``); raises ValueError naming the problem."""
+        if not isinstance(tree, dict):
+            raise ValueError(f"ground truth must be a map, got {type(tree).__name__}")
+        for key in ("spec", "reachable", "doorway_centres_xy"):
+            if key not in tree:
+                raise ValueError(f"ground truth lacks {key!r}")
+        try:
+            spec = GridSpec.from_dict(tree["spec"])
+        except (KeyError, TypeError, ValueError) as exc:
+            raise ValueError(f"ground truth spec is malformed: {exc!r}") from exc
+        return cls.of(spec, tree["reachable"], tree["doorway_centres_xy"])
+
+    @classmethod
+    def of(cls, spec: GridSpec, reachable: Any, doorway_centres_xy: Any) -> GroundTruth:
+        reach = np.asarray(reachable)
+        if reach.shape != tuple(spec.shape):
+            raise ValueError(f"reachable has shape {reach.shape}, "
+                             f"the spec says {tuple(spec.shape)}")
+        doors = np.asarray(doorway_centres_xy, dtype=np.float64).reshape(-1, 2)
+        if not np.isfinite(doors).all():
+            raise ValueError("doorway centres hold NaN or infinity")
+        return cls(spec, reach.astype(bool), doors)
+
+    @property
+    def reachable_cells(self) -> int:
+        return int(np.count_nonzero(self.reachable))
+
+
+# ---------------------------------------------------------------------------- pure functions
+def reachable_lookup(gt: GroundTruth, map_spec: GridSpec) -> np.ndarray:
+    """Flat index into a map of ``map_spec`` of the cell holding each reachable ground-truth cell
+    centre; ``(n_reachable,)`` int64, -1 where the centre lies outside the map grid."""
+    rc = np.argwhere(gt.reachable)
+    centres = gt.spec.cell_to_world(rc)
+    mrc = map_spec.world_to_cell(centres)
+    inside = map_spec.inside(mrc)
+    flat = mrc[:, 0] * map_spec.cols + mrc[:, 1]
+    return np.where(inside, flat, -1).astype(np.int64)
+
+
+def covered_cells(occupancy: np.ndarray, lookup: np.ndarray, free_threshold: int) -> int:
+    """Reachable cells whose map cell is known free: ``occupancy`` int8 ``(rows, cols)`` ROS values,
+    ``lookup`` from :func:`reachable_lookup` for this map's spec."""
+    vals = np.asarray(occupancy).ravel()[lookup[lookup >= 0]]
+    return int(np.count_nonzero((vals >= 0) & (vals <= free_threshold)))
+
+
+def time_to_coverage(t_s: np.ndarray, coverage: np.ndarray, threshold: float) -> float | None:
+    """First sim time at which ``coverage`` (n,) sampled at ``t_s`` (n,) reaches ``threshold``.
+
+    Rule: with ``i`` the first sample at or above the threshold, the time is interpolated
+    linearly between sample ``i - 1`` (below) and sample ``i``; it is ``t_s[0]`` when the first
+    sample already reaches it, and ``None`` when no sample does.
+    """
+    t = np.asarray(t_s, dtype=np.float64)
+    c = np.asarray(coverage, dtype=np.float64)
+    if t.shape != c.shape or t.ndim != 1:
+        raise ValueError(f"t_s {t.shape} and coverage {c.shape} must be equal 1-D shapes")
+    hit = np.flatnonzero(c >= threshold)
+    if hit.size == 0:
+        return None
+    i = int(hit[0])
+    if i == 0:
+        return float(t[0])
+    frac = (threshold - c[i - 1]) / (c[i] - c[i - 1])
+    return float(t[i - 1] + frac * (t[i] - t[i - 1]))
+
+
+def path_length(xy_m: np.ndarray) -> float:
+    """Sum of Euclidean steps along ``(n, 2)`` positions in metres (0 for fewer than two)."""
+    xy = np.asarray(xy_m, dtype=np.float64).reshape(-1, 2)
+    if len(xy) < 2:
+        return 0.0
+    return float(np.hypot(*np.diff(xy, axis=0).T).sum())
+
+
+@dataclass(frozen=True)
+class AnchorMatch:
+    """Active anchors matched to true doorways: ``pairs`` (m, 2) int64 (anchor, doorway)."""
+
+    matched: int
+    anchors: int
+    doorways: int
+    pairs: np.ndarray
+
+    @property
+    def precision(self) -> float | None:
+        return self.matched / self.anchors if self.anchors else None
+
+    @property
+    def recall(self) -> float | None:
+        return self.matched / self.doorways if self.doorways else None
+
+
+def match_anchors(anchors_xy: np.ndarray, doorways_xy: np.ndarray, radius_m: float) -> AnchorMatch:
+    """One-to-one matching of anchors ``(K, 2)`` to doorway centres ``(N, 2)`` (metres).
+
+    An optimal assignment (Hungarian, ``scipy.optimize.linear_sum_assignment``) over distances,
+    where pairs farther than ``radius_m`` cost more than any set of feasible pairs could: it
+    maximises the number of matches within the radius, then minimises their total distance.
+    Each anchor and each doorway is matched at most once.
+    """
+    a = np.asarray(anchors_xy, dtype=np.float64).reshape(-1, 2)
+    d = np.asarray(doorways_xy, dtype=np.float64).reshape(-1, 2)
+    empty = np.zeros((0, 2), np.int64)
+    if len(a) == 0 or len(d) == 0:
+        return AnchorMatch(0, len(a), len(d), empty)
+    dist = np.hypot(a[:, None, 0] - d[None, :, 0], a[:, None, 1] - d[None, :, 1])
+    ok = dist <= radius_m
+    big = radius_m * (min(len(a), len(d)) + 1) + 1.0
+    rows, cols = linear_sum_assignment(np.where(ok, dist, big))
+    keep = ok[rows, cols]
+    pairs = np.stack([rows[keep], cols[keep]], axis=1).astype(np.int64)
+    return AnchorMatch(int(keep.sum()), len(a), len(d), pairs)
+
+
+# ---------------------------------------------------------------------------- the episode
+class _Series:
+    """Rows of one topic's per-tick record, in arrival order, first message per tick only."""
+
+    def __init__(self) -> None:
+        self.ticks: list[int] = []
+        self.rows: list[tuple] = []
+        self.last_tick = -1
+
+    def add(self, tick: int, row: tuple) -> bool:
+        if tick <= self.last_tick:
+            return False
+        self.last_tick = tick
+        self.ticks.append(tick)
+        self.rows.append(row)
+        return True
+
+    def upto(self, final_tick: int | None) -> list[tuple]:
+        if final_tick is None:
+            return self.rows
+        n = int(np.searchsorted(np.asarray(self.ticks, np.int64), final_tick, side="right"))
+        return self.rows[:n]
+
+    def ticks_upto(self, final_tick: int | None) -> list[int]:
+        return self.ticks[: len(self.upto(final_tick))]
+
+
+class EpisodeMetrics:
+    """The metrics of one episode, updated per message (any order of topics, any lag).
+
+    Feed it with :meth:`update` (decoded bus messages) or the ``on_*`` methods (plain values).
+    A message whose tick is not after the last one of its topic is counted in ``stale`` and
+    ignored, so a duplicate can never count twice.
+    """
+
+    def __init__(self, ground_truth: GroundTruth, params: MetricsParams | None = None):
+        self.gt = ground_truth
+        self.params = params if params is not None else MetricsParams()
+        self._lookup_spec: GridSpec | None = None
+        self._lookup = np.zeros(0, np.int64)
+        self.messages: Counter[str] = Counter()
+        self.stale: Counter[str] = Counter()
+        self._frames = _Series()  # (t, x, y, collisions, degraded)
+        self._coverage = _Series()  # (t, covered cells)
+        self._semantic = _Series()  # (active ratio, wire ratio, active cells, cells, updates)
+        self._observations = _Series()  # (count,)
+        self._anchors = _Series()  # (matched, anchors, doorways)
+        self._nav = _Series()  # (succeeded, aborted, canceled)
+        self._goals = _Series()  # (goal id or -1,)
+        self._camera_ticks: set[int] = set()
+
+    # ------------------------------------------------------------------ feeding
+    def update(self, topic: str, msg: Any) -> None:
+        """Feed one decoded message of ``topic`` (a :mod:`shared.messages` type)."""
+        self.messages[topic] += 1
+        h = msg.header
+        if topic == "sim/frame":
+            ok = self.on_frame(h.tick, h.sim_time_s, msg.pose_xyyaw, msg.collisions, msg.degraded,
+                               msg.camera_tick)
+        elif topic == "map/occupancy":
+            spec = GridSpec(tuple(msg.origin_xy_m), msg.resolution_m, tuple(msg.grid.shape))
+            ok = self.on_occupancy(h.tick, h.sim_time_s, msg.grid, spec)
+        elif topic == "map/semantic":
+            ok = self.on_semantic(h.tick, msg.active_cells, msg.updates, msg.grid, msg.scale)
+        elif topic == "perception/observations":
+            ok = self.on_observations(h.tick, len(msg.points_xy), msg.camera_tick)
+        elif topic == "anchors/state":
+            ok = self.on_anchors(h.tick, msg.p_xy, msg.active)
+        elif topic == "nav/status":
+            ok = self.on_nav_status(h.tick, msg.succeeded_total, msg.aborted_total,
+                                    msg.canceled_total)
+        elif topic == "scheduler/goal":
+            ok = self.on_goal(h.tick, msg.state, msg.goal_id)
+        else:
+            return
+        if not ok:
+            self.stale[topic] += 1
+
+    def on_frame(self, tick: int, sim_time_s: float, pose_xyyaw: np.ndarray, collisions: int,
+                 degraded: bool, camera_tick: bool) -> bool:
+        """One ``sim/frame``: true pose ``(3,)`` (x m, y m, yaw rad), cumulative collisions."""
+        p = np.asarray(pose_xyyaw, dtype=np.float64)
+        ok = self._frames.add(tick, (float(sim_time_s), float(p[0]), float(p[1]), int(collisions),
+                                     bool(degraded)))
+        if ok and camera_tick:
+            self._camera_ticks.add(tick)
+        return ok
+
+    def on_occupancy(self, tick: int, sim_time_s: float, grid: np.ndarray, spec: GridSpec) -> bool:
+        """One ``map/occupancy``: int8 ``(rows, cols)`` ROS values placed by ``spec``."""
+        g = np.asarray(grid)
+        if g.shape != tuple(spec.shape):
+            raise ValueError(f"occupancy grid has shape {g.shape}, "
+                             f"its spec says {tuple(spec.shape)}")
+        if spec != self._lookup_spec:
+            self._lookup = reachable_lookup(self.gt, spec)
+            self._lookup_spec = spec
+        covered = covered_cells(g, self._lookup, self.params.free_threshold)
+        return self._coverage.add(tick, (float(sim_time_s), covered))
+
+    def on_semantic(self, tick: int, active_cells: int, updates: int, grid: np.ndarray,
+                    scale: float) -> bool:
+        """One ``map/semantic``: the mapping's active-cell count, its update count, and the
+        uint8 ``(rows, cols)`` wire grid of support levels (support = level * scale)."""
+        g = np.asarray(grid)
+        cells = int(g.size)
+        wire = int(np.count_nonzero(g.astype(np.float64) * scale > self.params.active_epsilon))
+        ratio = active_cells / cells if cells else 0.0
+        return self._semantic.add(tick, (ratio, wire / cells if cells else 0.0, int(active_cells),
+                                         cells, int(updates)))
+
+    def on_observations(self, tick: int, count: int, camera_tick: bool) -> bool:
+        """One ``perception/observations``: how many verified observations it carries."""
+        ok = self._observations.add(tick, (int(count),))
+        if ok and camera_tick:
+            self._camera_ticks.add(tick)
+        return ok
+
+    def on_anchors(self, tick: int, p_xy: np.ndarray, active: np.ndarray) -> bool:
+        """One ``anchors/state``: positions ``(K, 2)`` metres and the active mask ``(K,)``."""
+        p = np.asarray(p_xy, dtype=np.float64).reshape(-1, 2)
+        act = np.asarray(active, dtype=bool).reshape(-1)
+        if len(act) != len(p):
+            raise ValueError(f"anchors: {len(p)} positions but {len(act)} active flags")
+        m = match_anchors(p[act], self.gt.doorway_centres_xy, self.params.anchor_match_radius_m)
+        return self._anchors.add(tick, (m.matched, m.anchors, m.doorways))
+
+    def on_nav_status(self, tick: int, succeeded_total: int, aborted_total: int,
+                      canceled_total: int) -> bool:
+        """One ``nav/status``: the navigator's cumulative goal outcome totals."""
+        return self._nav.add(tick, (int(succeeded_total), int(aborted_total), int(canceled_total)))
+
+    def on_goal(self, tick: int, state: str, goal_id: int) -> bool:
+        """One ``scheduler/goal``: its state and goal id."""
+        return self._goals.add(tick, (int(goal_id) if state == "goal" else -1,))
+
+    # ------------------------------------------------------------------ results
+    @property
+    def last_frame_tick(self) -> int:
+        return self._frames.last_tick
+
+    def curve(self, final_tick: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """The coverage curve: sim time ``(n,)`` s and coverage ``(n,)`` in [0, 1], float64."""
+        rows = self._coverage.upto(final_tick)
+        n = self.gt.reachable_cells
+        t = np.array([r[0] for r in rows], dtype=np.float64)
+        c = np.array([r[1] for r in rows], dtype=np.float64) / n if n else np.zeros(len(rows))
+        return t, c
+
+    def final(self, end_reason: str = "", final_tick: int | None = None) -> dict:
+        """Every metric (see the module docstring) over ticks up to ``final_tick`` (all by
+        default), JSON-ready and deterministic."""
+        frames = self._frames.upto(final_tick)
+        t, c = self.curve(final_tick)
+        cov_rows = self._coverage.upto(final_tick)
+        sem = self._semantic.upto(final_tick)
+        nav = self._nav.upto(final_tick)
+        anchors = self._anchors.upto(final_tick)
+        anchor_ticks = self._anchors.ticks_upto(final_tick)
+        cam = [a for a, k in zip(anchors, anchor_ticks) if k in self._camera_ticks]
+        prec = [m / n for m, n, _ in cam if n]
+        rec = [m / d for m, _, d in cam if d]
+        last_a = anchors[-1] if anchors else (0, 0, len(self.gt.doorway_centres_xy))
+        goals = {g[0] for g in self._goals.upto(final_tick) if g[0] >= 0}
+        cell_area = self.gt.spec.resolution_m**2
+        n_reach = self.gt.reachable_cells
+        best = max(sem, key=lambda r: r[0]) if sem else None
+        xy = np.array([(f[1], f[2]) for f in frames], dtype=np.float64).reshape(-1, 2)
+        out: dict[str, Any] = {
+            "schema": METRICS_SCHEMA,
+            "end_reason": end_reason,
+            "normal_termination": end_reason in NORMAL_END_REASONS,
+            "final_tick": self._frames.ticks_upto(final_tick)[-1] if frames else -1,
+            "sim_time_s": frames[-1][0] if frames else 0.0,
+            "ticks": len(frames),
+            "reachable_cells": n_reach,
+            "reachable_area_m2": n_reach * cell_area,
+            "coverage_final": float(c[-1]) if len(c) else 0.0,
+            "covered_area_m2": cov_rows[-1][1] * cell_area if cov_rows else 0.0,
+        }
+        for th in self.params.coverage_thresholds:
+            out[threshold_key(th)] = time_to_coverage(t, c, th)
+        out.update({
+            "path_length_m": path_length(xy),
+            "goals_issued": len(goals),
+            "goals_succeeded": nav[-1][0] if nav else 0,
+            "goals_aborted": nav[-1][1] if nav else 0,
+            "goals_canceled": nav[-1][2] if nav else 0,
+            "completed_goals": nav[-1][0] if nav else 0,
+            "collisions": frames[-1][3] if frames else 0,
+            "degraded_ticks": sum(1 for f in frames if f[4]),
+            "activation_ratio": best[0] if best else 0.0,
+            "activation_ratio_wire": max(r[1] for r in sem) if sem else 0.0,
+            "max_active_cells": best[2] if best else 0,
+            "semantic_grid_cells": best[3] if best else (sem[-1][3] if sem else 0),
+            "verified_observations": sum(o[0] for o in self._observations.upto(final_tick)),
+            "semantic_updates": sum(r[4] for r in sem),
+            "doorways": int(len(self.gt.doorway_centres_xy)),
+            "anchors_active_final": last_a[1],
+            "anchors_matched_final": last_a[0],
+            "anchor_precision_final": last_a[0] / last_a[1] if last_a[1] else None,
+            "anchor_recall_final": last_a[0] / last_a[2] if last_a[2] else None,
+            "anchor_precision_mean": _mean(prec),
+            "anchor_recall_mean": _mean(rec),
+            "camera_ticks": sum(1 for k in self._camera_ticks
+                                if final_tick is None or k <= final_tick),
+        })
+        return out
+
+    def live(self) -> dict:
+        """A compact subset of :meth:`final` for ``status`` and progress bars."""
+        f = self.final()
+        keys = ("ticks", "sim_time_s", "coverage_final", "path_length_m", "goals_succeeded",
+                "goals_aborted", "collisions", "degraded_ticks", "activation_ratio",
+                "anchors_active_final", "anchor_precision_final", "anchor_recall_final")
+        out = {k: f[k] for k in keys}
+        for th in self.params.coverage_thresholds:
+            out[threshold_key(th)] = f[threshold_key(th)]
+        return out
+
+
+def _mean(values: list[float]) -> float | None:
+    return math.fsum(values) / len(values) if values else None

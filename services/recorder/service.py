@@ -1,0 +1,358 @@
+"""The recorder service: every message of its robot in, the episode log and metrics out.
+
+Not part of the lockstep chain: it may lag, but processes every message. One wildcard
+subscriber on ``<prefix>/<robot>/**`` takes the raw payloads; its Zenoh callback only enqueues
+``(key, bytes)``. The loop decodes and validates each message (rejections are counted by
+reason, as everywhere), logs its raw bytes to the MCAP file, feeds the metrics and writes the
+Foxglove views, in slices of ``slice_s`` so that queries are answered meanwhile.
+
+Queryables besides the common ones:
+
+- ``reset`` ``{"episode", "out_dir", "window_s", "meta": {...}}``: fetches the sim's
+  ``ground_truth`` (the sim must be reset first), opens ``<out_dir>/episode.mcap``.
+- ``finish`` ``{"end_reason", "final_tick", "wait_s", "topics"}``: waits (bounded) until every
+  per-tick topic of the episode reached ``final_tick``, writes ``metrics.json``,
+  ``coverage.csv`` and ``runtime.json``, closes the log, and answers the metrics.
+- ``status``: live metrics (coverage, goals, anchors ...) besides the common fields.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import queue
+import time
+from collections import Counter
+from dataclasses import dataclass
+from pathlib import Path
+
+import zenoh
+
+from services.recorder import episode_files as ef
+from services.recorder.foxglove import FoxgloveParams, FoxgloveViews
+from services.recorder.mcap_log import McapLog, McapParams, sim_time_ns
+from services.recorder.metrics import EpisodeMetrics, GroundTruth, MetricsParams
+from shared import codec, keys
+from shared.params import param
+from shared.schema import Rejected, decode, for_topic
+from shared.service import LoopTimer, Service, main
+
+log = logging.getLogger(__name__)
+
+# Topics not published on every tick: finish does not wait for them.
+SPARSE_TOPICS = ("sim/rgbd", "sim/episode")
+
+
+@dataclass(frozen=True)
+class RecorderParams:
+    """The recorder service: metrics, the episode log and its Foxglove views."""
+
+    metrics: MetricsParams = param(MetricsParams(), "how an episode is scored")
+    mcap: McapParams = param(McapParams(), "the episode log")
+    foxglove: FoxgloveParams = param(FoxgloveParams(), "Foxglove views written into the log")
+    ground_truth_timeout_s: float = param(
+        10.0, "wall time reset waits for the sim's ground truth", source="doorway-explorer")
+    finish_wait_s: float = param(
+        10.0, "wall time finish waits at most for the final tick's messages", source="issue 7")
+    status_timeout_s: float = param(
+        2.0, "wall time finish waits for each service's status (runtime.json)",
+        source="doorway-explorer")
+    status_services: tuple[str, ...] = param(
+        ("router", "sim", "perception", "anchors", "mapping", "scheduler", "navigator"),
+        "services whose status finish asks for (besides those found alive)",
+        source="deploy/stack.yaml")
+    slice_s: float = param(
+        0.05, "wall time of message processing between two looks at the query queue",
+        source="doorway-explorer")
+
+
+class RecorderService(Service):
+    NAME = "recorder"
+    params: RecorderParams
+    idle_period_s = 0.005
+
+    def setup(self) -> None:
+        assert self.session is not None
+        self._raw: queue.SimpleQueue[tuple[str, bytes]] = queue.SimpleQueue()
+        self.state = "idle"
+        self.metrics: EpisodeMetrics | None = None
+        self.views: FoxgloveViews | None = None
+        self.log: McapLog | None = None
+        self.out_dir: Path | None = None
+        self.window_s: float | None = None
+        self.meta: dict = {}
+        self.last_ticks: dict[str, int] = {}
+        self.episode_messages: Counter[str] = Counter()
+        self.unknown_topics: Counter[str] = Counter()
+        self.after_finish = 0
+        self.processed = 0
+        self.max_pending = 0
+        self.reset_wall = 0.0
+        self.message_timer = LoopTimer()
+        selector = f"{self.bus.prefix}/{self.bus.robot}/**"
+
+        def on_sample(sample: zenoh.Sample) -> None:
+            self._raw.put((str(sample.key_expr), sample.payload.to_bytes()))
+
+        self._raw_sub = self.session.declare_subscriber(selector, on_sample)
+        self.queryable("finish", self.on_finish)
+
+    def teardown(self) -> None:
+        self._raw_sub.undeclare()
+        if self.log is not None and not self.log.closed:
+            log.warning("recorder stopping with episode %s unfinished: closing its log",
+                        self.episode)
+            self.log.close()
+
+    # ------------------------------------------------------------------ control
+    def on_reset(self, request: dict) -> dict:
+        if self.log is not None and not self.log.closed:
+            log.warning("reset while episode was still recording: its log is closed unfinished")
+            self.log.close()
+        self.state = "resetting"
+        self._drain_stale()
+        gt_tree = self._fetch_ground_truth()
+        gt = GroundTruth.from_payload(gt_tree)
+        sim_episode = str(gt_tree.get("episode", ""))
+        if not self.episode:
+            self.episode = sim_episode
+        elif sim_episode != self.episode:
+            raise ValueError(f"the sim holds episode {sim_episode!r}, not {self.episode!r}: "
+                             "reset the sim with the same episode first")
+        self.metrics = EpisodeMetrics(gt, self.params.metrics)
+        self.views = FoxgloveViews(self.params.foxglove)
+        window = request.get("window_s")
+        self.window_s = float(window) if window is not None else None
+        meta = request.get("meta", {})
+        if not isinstance(meta, dict):
+            raise ValueError("reset meta must be a JSON object")
+        self.meta = meta
+        self.last_ticks = {}
+        self.episode_messages = Counter()
+        self.after_finish = self.processed = self.max_pending = 0
+        self.reset_wall = time.monotonic()
+        out = request.get("out_dir")
+        self.out_dir = Path(out) if out else None
+        self.log = None
+        if self.out_dir is not None:
+            self.out_dir.mkdir(parents=True, exist_ok=True)
+            self.log = McapLog(self.out_dir / ef.MCAP_FILE, self.params.mcap)
+            self.log.metadata("episode", {"episode": self.episode,
+                                          **{k: json.dumps(v) for k, v in meta.items()}})
+            if self.params.foxglove.enabled:
+                static = self.views.ground_truth(gt.spec, gt.reachable, gt.doorway_centres_xy)
+                for topic, schema, obj in static:
+                    self.log.json(topic, schema, 0, obj)
+        self.state = "recording"
+        return {"episode": self.episode, "doorways": len(gt.doorway_centres_xy),
+                "reachable_cells": gt.reachable_cells,
+                "reachable_area_m2": gt.reachable_cells * gt.spec.resolution_m**2,
+                "mcap": str(self.log.path) if self.log else None}
+
+    def _fetch_ground_truth(self) -> dict:
+        assert self.session is not None
+        key = keys.service_key("sim", "ground_truth", self.bus.robot, self.bus.prefix)
+        errors = []
+        for reply in self.session.get(key, timeout=self.params.ground_truth_timeout_s):
+            if reply.ok is not None:
+                tree = codec.unpack(reply.ok.payload.to_bytes())
+                if not isinstance(tree, dict):
+                    raise ValueError(f"{key} answered {type(tree).__name__}, not a map")
+                return tree
+            errors.append(reply.err.payload.to_bytes().decode(errors="replace"))
+        if errors:
+            raise ValueError(f"{key} answered an error: {errors[0]}")
+        raise ValueError(f"no answer from {key} within {self.params.ground_truth_timeout_s} s: "
+                         "is the sim bridge up and reset?")
+
+    def on_finish(self, request: dict) -> dict:
+        if self.state != "recording" or self.metrics is None:
+            raise ValueError(f"finish in state {self.state!r}: reset an episode first")
+        end_reason = request.get("end_reason")
+        if not isinstance(end_reason, str) or not end_reason:
+            raise ValueError("finish needs end_reason, e.g. \"window\", \"done\", \"timeout\"")
+        final_tick = request.get("final_tick")
+        if final_tick is not None and (isinstance(final_tick, bool)
+                                       or not isinstance(final_tick, int)):
+            raise ValueError(f"final_tick must be an integer, got {final_tick!r}")
+        topics = request.get("topics")
+        wait_s = float(request.get("wait_s", self.params.finish_wait_s))
+        missing = self._wait_for(final_tick, topics, wait_s)
+        metrics = self.metrics.final(end_reason, final_tick)
+        metrics.update({"complete": not missing, "window_s": self.window_s, "meta": self.meta,
+                        "messages": dict(sorted(self.episode_messages.items()))})
+        runtime = self._runtime(missing)
+        files: dict[str, str] = {}
+        if self.out_dir is not None:
+            files["metrics"] = str(ef.write_json(self.out_dir / ef.METRICS_FILE, metrics))
+            t, c = self.metrics.curve(final_tick)
+            files["coverage"] = str(ef.write_coverage_csv(self.out_dir / ef.COVERAGE_FILE, t, c))
+        if self.log is not None:
+            self.log.close()
+            files["mcap"] = str(self.log.path)
+            runtime["recorder"]["mcap_bytes"] = self.log.path.stat().st_size
+        if self.out_dir is not None:
+            files["runtime"] = str(ef.write_json(self.out_dir / ef.RUNTIME_FILE, runtime))
+        self.state = "finished"
+        return {"metrics": metrics, "missing": missing, "files": files,
+                "runtime": {k: v for k, v in runtime.items() if k != "services"}}
+
+    def _wait_for(self, final_tick: int | None, topics: list | None, wait_s: float) -> dict:
+        """Process messages until every expected topic reached ``final_tick``; returns the
+        laggards ``{topic: last tick seen}`` (empty when complete)."""
+        deadline = time.monotonic() + max(wait_s, 0.0)
+        while True:
+            self._process_pending(budget_s=None)
+            want = (list(topics) if topics else
+                    [t for t in self.episode_messages if t not in SPARSE_TOPICS])
+            target = final_tick if final_tick is not None else self.last_ticks.get("sim/frame", -1)
+            missing = {t: self.last_ticks.get(t, -1) for t in sorted(want)
+                       if self.last_ticks.get(t, -1) < target}
+            if not missing or time.monotonic() >= deadline:
+                if missing:
+                    log.warning("finish: gave up waiting for tick %d of %s", target, missing)
+                return missing
+            try:
+                item = self._raw.get(timeout=0.02)
+            except queue.Empty:
+                continue
+            self._process(*item)
+
+    def _runtime(self, missing: dict) -> dict:
+        statuses = self._service_statuses()
+        stages = {}
+        for name, st in statuses.items():
+            stages[name] = {"loop": st.get("loop"), "handler_errors": st.get("handler_errors"),
+                            "rejected": st.get("rejected"), "sync": st.get("sync")}
+        perception = statuses.get("perception", {}).get("latency", {})
+        sim = statuses.get("sim", {})
+        return {
+            "episode": self.episode,
+            "wall_s": round(time.monotonic() - self.reset_wall, 3),
+            "real_time_factor": sim.get("real_time_factor"),
+            "sim_step_ms": sim.get("step_ms"),
+            "perception_detector_ms": perception.get("detector"),
+            "perception_pipeline_ms": perception.get("pipeline"),
+            "stages": stages,
+            "missing": missing,
+            "recorder": {"processed": self.processed, "max_pending": self.max_pending,
+                         "loop": self.timer.to_dict(), "messages": self.message_timer.to_dict(),
+                         "rejected": dict(self.rejected),
+                         "unknown_topics": dict(self.unknown_topics),
+                         "mcap_messages": dict(self.log.counts) if self.log else {},
+                         "mcap_flushes": self.log.flushes if self.log else 0},
+            "services": statuses,
+        }
+
+    def _service_statuses(self) -> dict[str, dict]:
+        """Every other live service's ``status`` reply, asked all at once.
+
+        The names are the configured stack's and those of the liveliness tokens found: a
+        liveliness query from a busy peer does not always see every token in time.
+        """
+        assert self.session is not None
+        timeout = self.params.status_timeout_s
+        names = set(self.params.status_services)
+        for reply in self.session.liveliness().get(keys.all_alive(self.bus.robot, self.bus.prefix),
+                                                   timeout=timeout):
+            if reply.ok is not None:
+                names.add(keys.split(str(reply.ok.key_expr))[2])
+        names.discard(self.NAME)
+        pending = {n: self.session.get(
+            keys.service_key(n, "status", self.bus.robot, self.bus.prefix), timeout=timeout)
+            for n in sorted(names)}
+        out = {}
+        for name, replies in pending.items():
+            for reply in replies:
+                if reply.ok is not None:
+                    try:
+                        out[name] = json.loads(reply.ok.payload.to_bytes())
+                    except ValueError:
+                        log.warning("status of %s is not JSON", name)
+        return out
+
+    # ------------------------------------------------------------------ messages
+    def on_idle(self, now_wall_s: float) -> None:
+        self._process_pending(budget_s=self.params.slice_s)
+
+    def _process_pending(self, budget_s: float | None) -> None:
+        end = time.perf_counter() + budget_s if budget_s is not None else None
+        self.max_pending = max(self.max_pending, self._raw.qsize())
+        while end is None or time.perf_counter() < end:
+            try:
+                item = self._raw.get_nowait()
+            except queue.Empty:
+                return
+            self._process(*item)
+
+    def _drain_stale(self) -> None:
+        """Messages queued before a reset belong to the previous episode or none."""
+        while True:
+            try:
+                self._process(*self._raw.get_nowait())
+            except queue.Empty:
+                return
+
+    def _process(self, key: str, payload: bytes) -> None:
+        parts = key.split("/")
+        if len(parts) != 4 or parts[2] == self.NAME:
+            return
+        topic = f"{parts[2]}/{parts[3]}"
+        try:
+            cls = for_topic(topic)
+        except KeyError:
+            self.unknown_topics[topic] += 1
+            return
+        try:
+            msg = decode(payload, cls)
+        except Rejected as exc:
+            self.rejected[exc.reason] += 1
+            self.rejected_by_topic[topic] += 1
+            return
+        if msg.header.episode != self.episode or self.state != "recording":
+            if self.state == "finished" and msg.header.episode == self.episode:
+                self.after_finish += 1
+            else:
+                self.other_episode += 1
+            return
+        t0 = time.perf_counter()
+        self.processed += 1
+        self.received[topic] += 1
+        self.episode_messages[topic] += 1
+        tick = msg.header.tick
+        self.last_ticks[topic] = max(self.last_ticks.get(topic, -1), tick)
+        t_ns = sim_time_ns(msg.header.sim_time_s)
+        try:
+            assert self.metrics is not None and self.views is not None
+            self.metrics.update(topic, msg)
+            if self.log is not None:
+                self.log.raw(topic, msg.header.schema, t_ns, payload)
+                for view_topic, schema, obj in self.views.on_message(topic, msg, t_ns):
+                    self.log.json(view_topic, schema, t_ns, obj)
+                if topic == "sim/frame":
+                    self.log.tick(msg.header.sim_time_s)
+        except Exception:
+            self.handler_errors += 1
+            log.exception("recorder: %s of tick %d failed", topic, tick)
+        if topic == "sim/frame":
+            self.last_tick = max(self.last_tick, tick)
+        self.message_timer.add((time.perf_counter() - t0) * 1e3)
+
+    def status_extra(self) -> dict:
+        return {
+            "state": self.state,
+            "pending": self._raw.qsize(),
+            "processed": self.processed,
+            "message_ms": self.message_timer.to_dict(),
+            "after_finish_dropped": self.after_finish,
+            "unknown_topics": dict(self.unknown_topics),
+            "last_ticks": dict(sorted(self.last_ticks.items())),
+            "live": self.metrics.live() if self.metrics is not None else None,
+            "mcap": ({"path": str(self.log.path), "messages": sum(self.log.counts.values()),
+                      "bytes_logged": sum(self.log.bytes.values()), "flushes": self.log.flushes,
+                      "closed": self.log.closed} if self.log is not None else None),
+        }
+
+
+if __name__ == "__main__":
+    raise SystemExit(main(RecorderService))

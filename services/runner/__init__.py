@@ -1,0 +1,1 @@
+"""The episode runner: ``doorway run`` (the main job) and the experiment harness's driver."""

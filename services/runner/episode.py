@@ -1,0 +1,201 @@
+"""Run one episode on a stack: bring it up (or attach), reset every service, step to the end,
+collect what the recorder measured, write the run folder, take the stack down.
+
+Nothing here computes a metric or draws a map from scratch: the recorder measures, the
+mapping service exports, :mod:`services.runner.report` draws from what was recorded.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import shutil
+import time
+from dataclasses import dataclass
+from datetime import datetime
+from pathlib import Path
+from typing import Any
+
+from shared import config as cfg
+from shared import keys, supervisor
+from shared.bus import BusParams, open_session
+from shared.cli import CLIENT_SETTLE_S, RUNS_DIR, wait_alive
+
+log = logging.getLogger(__name__)
+
+# Reset order: the recorder first (it fetches ground truth and must see tick 0), then the
+# consumers, the sim last so that nothing of the new episode is published before all listen.
+RESET_ORDER = ("recorder", "perception", "anchors", "mapping", "navigator", "scheduler")
+
+
+class EpisodeError(RuntimeError):
+    """The stack could not run the episode; the message says what to look at."""
+
+
+@dataclass
+class Episode:
+    """What one finished episode left behind."""
+
+    out_dir: Path
+    metrics: dict
+    end_reason: str
+    wall_s: float
+
+
+class Bus:
+    """One client session for the runner's queries."""
+
+    def __init__(self, bus: BusParams):
+        self.params = bus
+        self.session = open_session(bus, settle_s=CLIENT_SETTLE_S)
+
+    def key(self, service: str, leaf: str) -> str:
+        return keys.service_key(service, leaf, self.params.robot, self.params.prefix)
+
+    def ask(self, service: str, leaf: str, payload: dict | None = None, timeout_s: float = 30.0) -> Any:
+        """Query ``<service>/<leaf>``; JSON replies decoded, bytes returned as they are."""
+        body = json.dumps(payload).encode() if payload is not None else None
+        replies = list(self.session.get(self.key(service, leaf), payload=body, timeout=timeout_s))
+        if not replies:
+            raise EpisodeError(f"{service} did not answer {leaf} within {timeout_s:g} s")
+        r = replies[0]
+        if r.ok is None:
+            raise EpisodeError(f"{service}/{leaf} failed: {r.err.payload.to_bytes().decode(errors='replace')}")
+        raw = r.ok.payload.to_bytes()
+        try:
+            return json.loads(raw)
+        except (UnicodeDecodeError, json.JSONDecodeError):
+            return raw
+
+    def close(self) -> None:
+        self.session.close()
+
+
+def start_stack(conf: cfg.Config, run_dir: Path, timeout_s: float = 60.0) -> list[str]:
+    """Write the run folder's config, start supervisord, wait for every service; returns
+    the service names. Raises :class:`EpisodeError` naming those that never came alive."""
+    progs = supervisor.select(supervisor.programs(), None)
+    missing_code = [p.name for p in progs if not p.built()]
+    if missing_code:
+        raise EpisodeError(f"services not built yet: {', '.join(missing_code)}")
+    run_dir.mkdir(parents=True, exist_ok=True)
+    (run_dir / "config.yaml").write_text(conf.to_yaml())
+    supervisor.render(run_dir, progs, conf["bus"].robot)
+    supervisor.start(run_dir)
+    names = [p.service_name for p in progs]
+    missing = wait_alive(conf["bus"], names, timeout_s)
+    if missing:
+        supervisor.stop(run_dir)
+        raise EpisodeError(f"{', '.join(missing)} never came alive; see {run_dir / 'logs'}")
+    return names
+
+
+def episode_id(conf: cfg.Config) -> str:
+    run = conf["run"]
+    layout = Path(run.layout_file).stem if run.layout_file else f"{run.family}{run.layout_seed}"
+    return f"{conf.variant or 'default'}-{layout}-s{run.seed}"
+
+
+def run_episode(conf: cfg.Config, out_dir: Path, *, attach: Path | None = None, keep_up: bool = False,
+                progress: bool = True, wall_timeout_s: float = 3600.0) -> Episode:
+    """Run the episode ``conf['run']`` describes and write ``out_dir``; see the module doc."""
+    out_dir = Path(out_dir).resolve()
+    out_dir.mkdir(parents=True, exist_ok=True)
+    run_dir = attach if attach is not None else out_dir
+    if attach is None:
+        start_stack(conf, run_dir)
+    bus = Bus(conf["bus"])
+    t0 = time.monotonic()
+    try:
+        ep = _drive(bus, conf, out_dir, progress, wall_timeout_s)
+    finally:
+        bus.close()
+        if attach is None and not keep_up:
+            supervisor.stop(run_dir)
+        _collect_logs(run_dir, out_dir)
+    ep.wall_s = time.monotonic() - t0
+    return ep
+
+
+def _drive(bus: Bus, conf: cfg.Config, out_dir: Path, progress: bool, wall_timeout_s: float) -> Episode:
+    run = conf["run"]
+    eid = episode_id(conf)
+    (out_dir / "config.yaml").write_text(conf.to_yaml())
+    request = {"episode": eid, "family": run.family, "layout_seed": run.layout_seed, "seed": run.seed,
+               "layout_file": run.layout_file, "start_index": run.start_index,
+               "window_s": run.window_s, "lockstep": run.lockstep,
+               "lockstep_timeout_s": run.lockstep_timeout_s}
+    info = bus.ask("sim", "reset", request, timeout_s=120.0)
+    meta = {"variant": conf.variant or "default", "layout": info["layout_name"],
+            "family": info["family"], "layout_seed": info["layout_seed"], "seed": run.seed,
+            "start_index": info["start_index"]}
+    common = {**info, "episode": eid, "out_dir": str(out_dir), "meta": meta}
+    for name in RESET_ORDER:
+        bus.ask(name, "reset", common)
+    bus.ask("sim", "start", {})
+    t_wall = time.monotonic()
+    bar = _progress(run.window_s) if progress else None
+    try:
+        while True:
+            sim = bus.ask("sim", "status")
+            if bar is not None:
+                _advance(bar, sim, bus)
+            if sim["state"] == "ended":
+                break
+            if time.monotonic() - t_wall > wall_timeout_s:
+                bus.ask("sim", "stop", {})
+                raise EpisodeError(f"episode did not end within {wall_timeout_s:g} s of wall time")
+            time.sleep(0.5)
+    finally:
+        if bar is not None:
+            bar.close()
+    end_reason = sim["end_reason"]
+    done = bus.ask("recorder", "finish", {"end_reason": end_reason, "final_tick": sim["tick"]},
+                   timeout_s=60.0)
+    if done.get("missing"):
+        log.warning("recorder finished without the last ticks of %s", done["missing"])
+    _export_map(bus, out_dir)
+    from services.runner.report import write_report
+
+    write_report(out_dir, bus.ask("sim", "ground_truth"), title=eid)
+    return Episode(out_dir, done["metrics"], end_reason, 0.0)
+
+
+def _progress(window_s: float):
+    from tqdm import tqdm
+
+    return tqdm(total=round(window_s, 1), unit="sim s", bar_format="{l_bar}{bar}| {n:.1f}/{total:.0f} sim s {postfix}")
+
+
+def _advance(bar, sim: dict, bus: Bus) -> None:
+    try:
+        rec = bus.ask("recorder", "status", timeout_s=5.0)
+    except EpisodeError:
+        rec = {}
+    live = rec.get("live") or {}
+    bar.n = round(sim.get("sim_time_s", 0.0), 1)
+    bar.set_postfix_str(
+        f"coverage {100 * (live.get('coverage_final') or 0.0):.0f}% "
+        f"goals {live.get('goals_succeeded', 0)} anchors {live.get('anchors_active_final', 0)} "
+        f"rtf {sim.get('real_time_factor') or 0:.2f}")
+    bar.refresh()
+
+
+def _export_map(bus: Bus, out_dir: Path) -> None:
+    from shared.grid import GridSpec
+    from shared.messages import MapOccupancy
+    from shared.schema import decode
+    from sim_bridge.layouts.map_import import export_map_yaml
+
+    occ = decode(bus.ask("mapping", "map"), MapOccupancy)
+    export_map_yaml(occ.grid, GridSpec(tuple(occ.origin_xy_m), occ.resolution_m, occ.grid.shape), out_dir)
+
+
+def _collect_logs(run_dir: Path, out_dir: Path) -> None:
+    logs = Path(run_dir) / "logs"
+    if logs.is_dir() and Path(run_dir).resolve() != out_dir.resolve():
+        shutil.copytree(logs, out_dir / "logs", dirs_exist_ok=True)
+
+
+def default_out_dir(conf: cfg.Config) -> Path:
+    return RUNS_DIR / f"{datetime.now():%Y%m%d-%H%M%S}-{episode_id(conf)}"

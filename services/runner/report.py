@@ -1,0 +1,103 @@
+"""The run folder's pictures, drawn from what the recorder logged (``episode.mcap``) and the
+sim's ground truth: ``report.png`` (final map, path, anchors by confidence, true doorways,
+frontiers, goals) and ``coverage.png`` (coverage of the reachable area over sim time)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from services.recorder.episode_files import COVERAGE_FILE, MCAP_FILE, read_coverage_csv  # noqa: E402
+from services.recorder.mcap_log import read_mcap  # noqa: E402
+from shared import codec  # noqa: E402
+from shared.schema import decode  # noqa: E402
+
+WANTED = ("map/occupancy", "sim/frame", "anchors/state", "scheduler/frontiers", "scheduler/goal")
+
+
+def episode_summary(mcap_path: Path) -> dict:
+    """Last map, anchors and frontiers, the whole path and every goal, from the log."""
+    last: dict = {}
+    path: list[np.ndarray] = []
+    goals: dict[int, tuple[float, float]] = {}
+    for m in read_mcap(mcap_path):
+        if m.topic not in WANTED:
+            continue
+        if m.topic == "sim/frame":
+            path.append(np.array(decode(m.data).pose_xyyaw[:2]))
+        elif m.topic == "scheduler/goal":
+            g = decode(m.data)
+            if g.state == "goal":
+                goals[g.goal_id] = tuple(g.point_xy)
+        else:
+            last[m.topic] = m.data
+    return {
+        "map": decode(last["map/occupancy"]) if "map/occupancy" in last else None,
+        "anchors": decode(last["anchors/state"]) if "anchors/state" in last else None,
+        "frontiers": decode(last["scheduler/frontiers"]) if "scheduler/frontiers" in last else None,
+        "path": np.array(path).reshape(-1, 2),
+        "goals": np.array(list(goals.values())).reshape(-1, 2),
+    }
+
+
+def draw_report(summary: dict, ground_truth: dict, out_png: Path, title: str = "") -> None:
+    fig, ax = plt.subplots(figsize=(10, 7), dpi=110)
+    occ = summary["map"]
+    if occ is not None:
+        grid = np.asarray(occ.grid).astype(float)
+        shade = np.where(grid < 0, 0.75, 1.0 - grid / 100.0)
+        ox, oy = occ.origin_xy_m
+        rows, cols = grid.shape
+        ax.imshow(shade, cmap="gray", vmin=0, vmax=1, origin="lower",
+                  extent=(ox, ox + cols * occ.resolution_m, oy, oy + rows * occ.resolution_m))
+    p = summary["path"]
+    if len(p):
+        ax.plot(p[:, 0], p[:, 1], "-", color="tab:blue", lw=1.2, label="path")
+        ax.plot(*p[0], "o", color="tab:blue", ms=6)
+    d = np.asarray(ground_truth["doorway_centres_xy"]).reshape(-1, 2)
+    ax.plot(d[:, 0], d[:, 1], "x", color="tab:red", ms=9, mew=2, label="true doorways")
+    f = summary["frontiers"]
+    if f is not None and len(f.goals_xy):
+        ax.plot(f.goals_xy[:, 0], f.goals_xy[:, 1], ".", color="tab:orange", ms=7, label="frontiers")
+    g = summary["goals"]
+    if len(g):
+        ax.plot(g[:, 0], g[:, 1], "*", color="tab:green", ms=10, label="goals")
+    a = summary["anchors"]
+    if a is not None and len(a.q):
+        sc = ax.scatter(a.p_xy[:, 0], a.p_xy[:, 1], c=a.q, cmap="viridis", vmin=0, vmax=1, s=60,
+                        edgecolors=np.where(a.active, "k", "none"), label="anchors (edge: active)")
+        fig.colorbar(sc, ax=ax, shrink=0.7, label="anchor confidence q")
+    ax.set_aspect("equal")
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.set_title(title)
+    ax.legend(loc="upper right", fontsize=8)
+    fig.tight_layout()
+    fig.savefig(out_png)
+    plt.close(fig)
+
+
+def draw_coverage(csv_path: Path, out_png: Path, title: str = "") -> None:
+    t, cov = read_coverage_csv(csv_path)
+    fig, ax = plt.subplots(figsize=(6, 3.5), dpi=110)
+    ax.plot(t, 100 * np.asarray(cov), color="tab:blue")
+    ax.set_xlabel("sim time [s]")
+    ax.set_ylabel("coverage of reachable area [%]")
+    ax.set_ylim(0, 100)
+    ax.grid(alpha=0.3)
+    ax.set_title(title)
+    fig.tight_layout()
+    fig.savefig(out_png)
+    plt.close(fig)
+
+
+def write_report(out_dir: Path, ground_truth_bytes: bytes, title: str = "") -> None:
+    out_dir = Path(out_dir)
+    gt = codec.unpack(ground_truth_bytes)
+    draw_report(episode_summary(out_dir / MCAP_FILE), gt, out_dir / "report.png", title)
+    draw_coverage(out_dir / COVERAGE_FILE, out_dir / "coverage.png", title)

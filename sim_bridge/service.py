@@ -1,0 +1,222 @@
+"""The sim bridge service: the SAPIEN simulator on the bus.
+
+Publishes ``sim/frame`` every tick and ``sim/rgbd`` on camera ticks; takes ``nav/cmd_vel``.
+Lockstep (the default): after publishing tick k the sim waits for the command stamped k and
+for the scheduler's decision of tick k, then steps; a command that has not come within
+``run.lockstep_timeout_s`` of wall time becomes a zero command and the tick is counted as
+degraded, so the loop never deadlocks. The episode ends when the window is over or when the
+decision of a tick says exploration is done; joining that decision by tick makes the final
+tick the same in every run. Free-run: the sim steps at ``run.realtime_factor`` times
+wall-clock speed with the latest command.
+
+Queryables besides the common ones: ``start`` (begin ticking the episode prepared by
+``reset``), ``stop``, ``ground_truth`` (msgpack, for the recorder), ``render`` (PNG).
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+
+import numpy as np
+
+from shared import codec
+from shared.messages import CmdVel, SchedulerGoal, SimEpisode, SimFrame, SimRgbd
+from shared.service import Service, main
+from sim_bridge.simulator import Frame, SimParams, Simulator
+
+log = logging.getLogger(__name__)
+
+
+class SimBridgeService(Service):
+    NAME = "sim"
+    params: SimParams
+    idle_period_s = 0.001
+
+    def setup(self) -> None:
+        self.sim = Simulator(self.params)
+        self.state = "idle"
+        self.layout = None
+        self.lockstep = self.run_params.lockstep
+        self.timeout_s = self.run_params.lockstep_timeout_s
+        self.window_s = self.run_params.window_s
+        self.cmd: CmdVel | None = None
+        self.latest_cmd: CmdVel | None = None
+        self.goal_state: str | None = None  # the scheduler's decision state for the current tick
+        self.end_reason = ""
+        self.degraded_ticks = 0
+        self.stale_cmds = 0
+        self.episodes = 0
+        self.sim_seed = 0
+        self.published_wall = 0.0
+        self.step_ms = 0.0
+        self.run_wall_start = 0.0
+        self.subscribe("nav/cmd_vel", CmdVel, self.on_cmd)
+        self.subscribe("scheduler/goal", SchedulerGoal, self.on_goal)
+        self.queryable("start", self.on_start)
+        self.queryable("stop", self.on_stop)
+        self.queryable("ground_truth", self.on_ground_truth)
+        self.queryable("render", lambda req: self.sim.render_topdown_png())
+
+    def teardown(self) -> None:
+        self.sim.close()
+
+    # ------------------------------------------------------------------ control
+    def on_reset(self, request: dict) -> dict:
+        from sim_bridge.layouts.cli import load_layout_arg
+
+        rp = self.run_params
+        family = request.get("family", rp.family)
+        layout_seed = int(request.get("layout_seed", rp.layout_seed))
+        seed = int(request.get("seed", rp.seed))
+        layout_file = request.get("layout_file", rp.layout_file)
+        start_index = int(request.get("start_index", rp.start_index))
+        self.layout = load_layout_arg(family=None if layout_file else family, seed=layout_seed,
+                                      path=layout_file or None)
+        if start_index < 0:
+            start_index = seed % len(self.layout.start_poses)
+        self.window_s = float(request.get("window_s", rp.window_s))
+        self.lockstep = bool(request.get("lockstep", rp.lockstep))
+        self.timeout_s = float(request.get("lockstep_timeout_s", rp.lockstep_timeout_s))
+        self.sim.reset(self.layout, start_index=start_index, seed=seed)
+        self.sim_seed = seed
+        self.episodes += 1
+        if not self.episode:
+            self.episode = f"{self.layout.name}-{seed}-{self.episodes}"
+        self.cmd = self.latest_cmd = None
+        self.goal_state = None
+        self.end_reason = ""
+        self.degraded_ticks = self.stale_cmds = 0
+        self.state = "ready"
+        info = {
+            "episode": self.episode, "layout_name": self.layout.name, "family": self.layout.family,
+            "layout_seed": layout_seed, "seed": seed, "start_index": start_index,
+            "window_s": self.window_s, "tick_s": self.params.tick_s, "lockstep": self.lockstep,
+            "bounds_m": list(self.layout.bounds_m()),
+            "start_pose": list(map(float, self.layout.start_poses[start_index])),
+        }
+        self._announce("ready")
+        if request.get("start"):
+            self.on_start({})
+        return info
+
+    def on_start(self, request: dict) -> dict:
+        if self.state not in ("ready", "running"):
+            raise ValueError(f"cannot start in state {self.state!r}: reset an episode first")
+        if self.state == "ready":
+            self.state = "running"
+            self.run_wall_start = time.monotonic()
+            self._publish(self.sim.frame, degraded=False)
+        return {"state": self.state, "tick": self.sim.tick}
+
+    def on_stop(self, request: dict) -> dict:
+        if self.state == "running":
+            self._end("stopped")
+        return {"state": self.state, "tick": self.sim.tick if self.layout else -1}
+
+    def on_ground_truth(self, request: dict) -> bytes:
+        gt = self.sim.ground_truth()
+        return codec.pack({
+            "episode": self.episode, "spec": gt.spec.to_dict(),
+            "reachable": gt.reachable.astype(np.uint8), "occupied": gt.occupied.astype(np.uint8),
+            "doorway_centres_xy": gt.doorway_centres_xy, "doorway_widths_m": gt.doorway_widths_m,
+            "doorway_directions_rad": gt.doorway_directions_rad, "doorway_styles": list(gt.doorway_styles),
+        })
+
+    def on_cmd(self, msg: CmdVel) -> None:
+        if self.state != "running" or msg.header.episode != self.episode:
+            self.stale_cmds += 1
+            return
+        self.latest_cmd = msg
+        if msg.header.tick == self.sim.tick:
+            self.cmd = msg
+        elif self.lockstep:
+            self.stale_cmds += 1
+
+    def on_goal(self, msg: SchedulerGoal) -> None:
+        if self.state != "running" or msg.header.episode != self.episode:
+            return
+        if not self.lockstep or msg.header.tick == self.sim.tick:
+            self.goal_state = msg.state
+
+    # ------------------------------------------------------------------ stepping
+    def on_idle(self, now: float) -> None:
+        if self.state != "running":
+            return
+        if self.lockstep:
+            if self.cmd is not None and self.goal_state is not None:
+                if self.goal_state == "done":
+                    self._end("done")
+                else:
+                    self._step(self.cmd.v_mps, self.cmd.w_rps, degraded=False)
+            elif now - self.published_wall > self.timeout_s:
+                cmd = self.cmd
+                self._step(cmd.v_mps if cmd else 0.0, cmd.w_rps if cmd else 0.0, degraded=True)
+            return
+        due = self.run_wall_start + self.sim.tick * self.params.tick_s / self.run_params.realtime_factor
+        if now >= due:
+            if self.goal_state == "done":
+                self._end("done")
+                return
+            c = self.latest_cmd
+            self._step(c.v_mps if c else 0.0, c.w_rps if c else 0.0, degraded=c is None)
+
+    def _step(self, v: float, w: float, degraded: bool) -> None:
+        self.cmd = None
+        if self.lockstep:
+            self.goal_state = None
+        if degraded:
+            self.degraded_ticks += 1
+        t0 = time.perf_counter()
+        frame = self.sim.step(v, w)
+        self.step_ms = (time.perf_counter() - t0) * 1e3
+        self._publish(frame, degraded)
+        if frame.sim_time_s >= self.window_s - 1e-9:
+            self._end("window")
+
+    def _end(self, reason: str) -> None:
+        self.state = "ended"
+        self.end_reason = reason
+        self._announce("ended")
+
+    def _publish(self, f: Frame, degraded: bool) -> None:
+        self.last_tick = f.tick
+        lidar = self.params.sensors.lidar
+        hdr = self.header(f.tick, f.sim_time_s)
+        if f.camera is not None:
+            c = f.camera
+            self.publish("sim/rgbd", SimRgbd(header=self.header(f.tick, f.sim_time_s, "camera"),
+                                              rgb=c.rgb, depth_m=c.depth_m, K=c.K, T_world_cam=c.T_world_cam))
+        self.publish("sim/frame", SimFrame(
+            header=hdr, pose_xyyaw=f.pose_xyyaw, odom_xyyaw=f.odom_xyyaw, velocity_vw=f.velocity,
+            scan_m=f.scan, scan_angle_min_rad=lidar.angle_min_rad,
+            scan_angle_increment_rad=lidar.angle_increment_rad, scan_range_min_m=lidar.range_min_m,
+            scan_range_max_m=lidar.range_max_m, collided=f.collided, collisions=f.collisions,
+            degraded=degraded, camera_tick=f.camera is not None))
+        self.published_wall = time.monotonic()
+
+    def _announce(self, state: str) -> None:
+        lay = self.layout
+        self.publish("sim/episode", SimEpisode(
+            header=self.header(self.sim.tick, self.sim.tick * self.params.tick_s), state=state,
+            layout_name=lay.name, family=lay.family, seed=int(self.sim_seed),
+            start_index=int(self.sim.start_index), window_s=self.window_s,
+            tick_s=self.params.tick_s, bounds_m=tuple(map(float, lay.bounds_m())),
+            lockstep=self.lockstep, end_reason=self.end_reason))
+
+    def status_extra(self) -> dict:
+        wall = time.monotonic() - self.run_wall_start if self.state in ("running", "ended") else 0.0
+        sim_t = self.sim.tick * self.params.tick_s if self.layout else 0.0
+        return {
+            "state": self.state, "end_reason": self.end_reason,
+            "tick": self.sim.tick if self.layout else -1, "sim_time_s": sim_t,
+            "layout": self.layout.name if self.layout else None, "lockstep": self.lockstep,
+            "degraded_ticks": self.degraded_ticks, "stale_cmds": self.stale_cmds,
+            "collisions": self.sim.frame.collisions if self.sim.frame else 0,
+            "step_ms": round(self.step_ms, 3),
+            "real_time_factor": round(sim_t / wall, 3) if wall > 0 else None,
+        }
+
+
+if __name__ == "__main__":
+    raise SystemExit(main(SimBridgeService, section="sim"))

@@ -1,0 +1,89 @@
+"""The sim bridge as a service over real Zenoh on loopback, with real SAPIEN rendering.
+
+The test plays the navigator and the scheduler: it answers each frame with a command and a
+decision stamped with that frame's tick, as the stack does in lockstep."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+from conftest import Collector
+
+from shared import codec
+from shared.messages import CmdVel, Header, SchedulerGoal, SimEpisode, SimFrame, SimRgbd
+from shared.run_params import RunParams
+from shared.schema import encode
+from sim_bridge.service import SimBridgeService
+from sim_bridge.simulator import SimParams
+
+EP = "sim-test"
+
+
+def answer(client, tick, v=0.2, w=0.0, state="goal"):
+    hdr = Header(tick=tick, sim_time_s=tick * 0.1, episode=EP)
+    client.put("doorway/tb3/scheduler/goal", encode(SchedulerGoal(
+        header=hdr, state=state, goal_id=1, point_xy=(0.0, 0.0), frontier_id=0, info=0.0,
+        cost=0.0, anchor=0.0, utility=0.0, reference_utility=0.0, reason="test", strategy="test")))
+    client.put("doorway/tb3/nav/cmd_vel", encode(CmdVel(header=hdr, v_mps=v, w_rps=w, goal_id=1)))
+
+
+def test_lockstep_degraded_ticks_queryables_and_reset(loopback):
+    run = RunParams(lockstep_timeout_s=0.3)
+    sim = loopback.add(SimBridgeService(SimParams(), loopback.bus, run=run))
+    client = loopback.connect()
+    frames = Collector(client, "doorway/tb3/sim/frame", SimFrame)
+    rgbd = Collector(client, "doorway/tb3/sim/rgbd", SimRgbd)
+    episodes = Collector(client, "doorway/tb3/sim/episode", SimEpisode)
+    info = loopback.query("doorway/tb3/sim/reset", {"episode": EP, "family": "compact", "layout_seed": 2,
+                                                    "seed": 3, "window_s": 1.0}, timeout=90.0)
+    assert info["layout_name"] == "compact-2" and info["start_index"] == 3 % 4
+    assert loopback.query("doorway/tb3/sim/start", {}) == {"state": "running", "tick": 0}
+    for tick in range(4):
+        f = frames.wait(tick + 1)[-1]
+        assert f.header.tick == tick and f.header.episode == EP and not f.degraded
+        answer(client, tick)
+    # No answer for tick 4: after the lockstep timeout the sim steps anyway, with a zero command.
+    f5 = frames.wait(6, timeout=5.0)[5]
+    assert f5.degraded and f5.header.tick == 5
+    assert np.allclose(f5.velocity_vw, 0.0, atol=0.11)  # decelerating, not driven
+    st = loopback.query("doorway/tb3/sim/status")
+    assert st["degraded_ticks"] == 1 and st["state"] == "running"
+    # Camera every second tick, each frame with its RGB-D image of the same tick.
+    imgs = rgbd.wait(3)
+    assert [i.header.tick for i in imgs[:3]] == [0, 2, 4]
+    assert imgs[0].rgb.shape == (240, 320, 3) and imgs[0].depth_m.dtype == np.float32
+    assert [f.camera_tick for f in frames.items[:4]] == [True, False, True, False]
+    # A decision saying exploration is done ends the episode at that tick.
+    answer(client, 5, state="done")
+    deadline = time.monotonic() + 5
+    while loopback.query("doorway/tb3/sim/status")["state"] != "ended" and time.monotonic() < deadline:
+        time.sleep(0.05)
+    st = loopback.query("doorway/tb3/sim/status")
+    assert (st["state"], st["end_reason"], st["tick"]) == ("ended", "done", 5)
+    assert [e.state for e in episodes.wait(2)] == ["ready", "ended"]
+    # Ground truth (msgpack) and the top-down PNG.
+    gt = codec.unpack(client_get(client, "doorway/tb3/sim/ground_truth"))
+    assert gt["episode"] == EP and gt["reachable"].dtype == np.uint8 and gt["reachable"].sum() > 100
+    assert len(gt["doorway_centres_xy"]) == len(gt["doorway_styles"]) >= 1
+    assert client_get(client, "doorway/tb3/sim/render")[:8] == b"\x89PNG\r\n\x1a\n"
+    # A reset mid-episode starts clean: tick 0, no degraded ticks, same first frame as before.
+    first = frames.items[0]
+    loopback.query("doorway/tb3/sim/reset", {"episode": EP + "b", "family": "compact", "layout_seed": 2,
+                                             "seed": 3, "window_s": 1.0}, timeout=90.0)
+    st = loopback.query("doorway/tb3/sim/status")
+    assert (st["state"], st["tick"], st["degraded_ticks"], st["episode"]) == ("ready", 0, 0, EP + "b")
+    loopback.query("doorway/tb3/sim/start", {})
+    again = [f for f in frames.wait(len(frames.items) + 1) if f.header.episode == EP + "b"][0]
+    assert again.header.tick == 0 and not again.degraded
+    np.testing.assert_array_equal(again.scan_m, first.scan_m)
+    np.testing.assert_array_equal(again.pose_xyyaw, first.pose_xyyaw)
+    for c in (frames, rgbd, episodes):
+        c.close()
+    assert sim.handler_errors == 0
+
+
+def client_get(client, key):
+    replies = list(client.get(key, timeout=10.0))
+    assert replies and replies[0].ok is not None
+    return replies[0].ok.payload.to_bytes()

@@ -1,0 +1,167 @@
+"""The recorder service over real Zenoh on loopback: a fake sim's ground truth, a few ticks of
+synthetic messages, and a finish whose metrics agree with what the MCAP file holds."""
+
+from __future__ import annotations
+
+import json
+from collections import Counter
+
+import numpy as np
+import pytest
+
+from services.recorder import episode_files as ef
+from services.recorder.mcap_log import read_mcap
+from services.recorder.metrics import path_length
+from services.recorder.service import RecorderParams, RecorderService
+from shared import codec
+from shared.grid import GridSpec
+from shared.messages import (
+    AnchorsState,
+    Header,
+    MapOccupancy,
+    MapSemantic,
+    NavStatus,
+    Observations,
+    SchedulerGoal,
+    SimFrame,
+    SimRgbd,
+)
+from shared.schema import decode, encode
+from shared.service import Service
+
+SPEC = GridSpec((0.0, 0.0), 0.1, (10, 10))
+DOORS = np.array([[0.5, 0.5], [2.0, 2.0]])
+TICKS = 10
+
+
+class FakeSim(Service):
+    """Answers ``ground_truth`` like the sim bridge: 36 reachable cells, two doorways."""
+
+    NAME = "sim"
+
+    def setup(self) -> None:
+        reach = np.zeros(SPEC.shape, np.uint8)
+        reach[2:8, 2:8] = 1
+        self.queryable("ground_truth", lambda req: codec.pack({
+            "episode": self.episode, "spec": SPEC.to_dict(), "reachable": reach,
+            "occupied": np.zeros(SPEC.shape, np.uint8), "doorway_centres_xy": DOORS,
+            "doorway_widths_m": np.ones(2), "doorway_directions_rad": np.zeros(2),
+            "doorway_styles": ["open", "open"]}))
+
+    def status_extra(self) -> dict:
+        return {"real_time_factor": 2.5}
+
+
+def tick_messages(k: int, episode: str = "ep1") -> list[tuple[str, object]]:
+    def h(frame_id: str = "map") -> Header:
+        return Header(tick=k, sim_time_s=0.1 * k, episode=episode, frame_id=frame_id)
+
+    cam = k % 2 == 0
+    occ = np.full(SPEC.shape, -1, np.int8)
+    occ[:, : 2 + k // 3] = 0  # at tick 9 the free columns 0..4 hold 3 reachable columns
+    sem = np.zeros(SPEC.shape, np.uint8)
+    sem.flat[:k] = 3
+    pts = np.array([[0.55, 0.5]]) if cam else np.zeros((0, 2))
+    anchors = np.array([[0.5, 0.6], [5.0, 5.0]]) if k >= 4 else np.zeros((0, 2))
+    out: list[tuple[str, object]] = [
+        ("sim/frame", SimFrame(header=h(), pose_xyyaw=np.array([0.1 * k, 0.05 * k * k, 0.0]),
+                               odom_xyyaw=np.zeros(3), velocity_vw=np.zeros(2),
+                               scan_m=np.full(16, np.inf, np.float32), collisions=k // 5,
+                               degraded=k == 7, camera_tick=cam)),
+    ]
+    if cam:
+        out.append(("sim/rgbd", SimRgbd(header=h("camera"), rgb=np.full((24, 32, 3), 90, np.uint8),
+                                        depth_m=np.ones((24, 32), np.float32), K=np.eye(3),
+                                        T_world_cam=np.eye(4))))
+    n = len(pts)
+    out += [
+        ("perception/observations", Observations(
+            header=h(), points_xy=pts, s_det=np.ones(n, np.float32), s_geo=np.ones(n, np.float32),
+            r_depth=np.ones(n, np.float32), r_plane=np.ones(n, np.float32),
+            rejected_boxes_xyxy=np.zeros((0, 4), np.float32), rejected_reasons=[],
+            camera_tick=cam)),
+        ("anchors/state", AnchorsState(
+            header=h(), ids=np.arange(len(anchors), dtype=np.int64), labels=["door"] * len(anchors),
+            p_xy=anchors, q=np.full(len(anchors), 0.7), visible=np.ones(len(anchors), bool),
+            misses=np.zeros(len(anchors), np.int32), active=np.ones(len(anchors), bool))),
+        ("map/occupancy", MapOccupancy(header=h(), origin_xy_m=SPEC.origin_xy_m,
+                                       resolution_m=SPEC.resolution_m, grid=occ)),
+        ("map/semantic", MapSemantic(header=h(), origin_xy_m=SPEC.origin_xy_m,
+                                     resolution_m=SPEC.resolution_m, scale=1 / 255, active_cells=k,
+                                     updates=2 if cam else 0, grid=sem)),
+        ("scheduler/goal", SchedulerGoal(
+            header=h(), state="goal", goal_id=1 + k // 4, point_xy=(1.0, 2.0), frontier_id=0,
+            info=1.0, cost=1.0, anchor=0.0, utility=1.0, reference_utility=1.0, reason="",
+            strategy="proposed")),
+        ("nav/status", NavStatus(header=h(), goal_id=1 + k // 4, state="active", reason="",
+                                 path_xy=np.array([[0.0, 0.0], [1.0, 2.0]]),
+                                 succeeded_total=k // 4, aborted_total=int(k >= 8))),
+    ]
+    return out
+
+
+def test_finish_writes_metrics_that_agree_with_the_mcap(loopback, tmp_path):
+    loopback.add(FakeSim(None, loopback.bus))
+    loopback.add(RecorderService(RecorderParams(), loopback.bus))
+    client = loopback.connect()
+    assert loopback.query("doorway/tb3/sim/reset", {"episode": "ep1"}) == {}
+    reply = loopback.query("doorway/tb3/recorder/reset", {
+        "episode": "ep1", "out_dir": str(tmp_path), "window_s": 1.0, "meta": {"seed": 3}})
+    assert reply["doorways"] == 2 and reply["reachable_cells"] == 36
+    # Noise the recorder must count and drop: a message of another episode, a malformed one.
+    stale = tick_messages(0, episode="old")[0][1]
+    client.put("doorway/tb3/sim/frame", encode(stale))
+    client.put("doorway/tb3/sim/frame", b"\x93not msgpack of a frame")
+    sent: Counter[str] = Counter()
+    for k in range(TICKS):
+        for topic, msg in tick_messages(k):
+            client.put(f"doorway/tb3/{topic}", encode(msg))
+            sent[topic] += 1
+    out = loopback.query("doorway/tb3/recorder/finish",
+                         {"end_reason": "window", "final_tick": TICKS - 1}, timeout=20)
+    m = out["metrics"]
+    assert out["missing"] == {} and m["complete"]
+    assert m["messages"] == dict(sent)
+    assert m["meta"] == {"seed": 3} and m["window_s"] == 1.0
+    # Hand-computed from the synthetic messages.
+    assert m["coverage_final"] == 0.5 and m["t50_s"] == pytest.approx(0.9)
+    assert m["collisions"] == 1 and m["degraded_ticks"] == 1 and m["ticks"] == TICKS
+    assert m["goals_succeeded"] == 2 and m["goals_aborted"] == 1 and m["goals_issued"] == 3
+    assert m["verified_observations"] == 5 and m["semantic_updates"] == 10
+    assert m["activation_ratio"] == 0.09
+    assert m["anchor_precision_final"] == 0.5 and m["anchor_recall_final"] == 0.5
+    assert m["normal_termination"] and m["end_reason"] == "window"
+    # The files: metrics.json is the reply's metrics; the MCAP holds every message sent.
+    assert json.loads((tmp_path / ef.METRICS_FILE).read_text()) == m
+    t, c = ef.read_coverage_csv(tmp_path / ef.COVERAGE_FILE)
+    np.testing.assert_allclose(t, 0.1 * np.arange(TICKS))
+    assert c[-1] == 0.5
+    logged = list(read_mcap(tmp_path / ef.MCAP_FILE))
+    raw = Counter(x.topic for x in logged if not x.topic.startswith("foxglove/"))
+    assert raw == sent
+    frames = [decode(x.data, SimFrame) for x in logged if x.topic == "sim/frame"]
+    assert [f.header.tick for f in frames] == list(range(TICKS))
+    xy = np.array([f.pose_xyyaw[:2] for f in frames])
+    assert m["path_length_m"] == path_length(xy)
+    views = Counter(x.topic for x in logged if x.topic.startswith("foxglove/"))
+    assert views["foxglove/pose"] == TICKS and views["foxglove/camera"] == sent["sim/rgbd"]
+    assert views["foxglove/map"] >= 1 and views["foxglove/ground_truth/doorways"] == 1
+    runtime = json.loads((tmp_path / ef.RUNTIME_FILE).read_text())
+    assert runtime["real_time_factor"] == 2.5 and "sim" in runtime["services"]
+    status = loopback.query("doorway/tb3/recorder/status")
+    assert status["state"] == "finished"
+    assert status["rejected"] == {"malformed": 1} and status["other_episode_dropped"] == 1
+    assert status["live"]["coverage_final"] == 0.5
+
+
+def test_reset_without_a_sim_fails_with_a_clear_message(loopback, tmp_path):
+    params = RecorderParams(ground_truth_timeout_s=0.5)
+    loopback.add(RecorderService(params, loopback.bus))
+    client = loopback.connect()
+    replies = list(client.get("doorway/tb3/recorder/reset", payload=json.dumps(
+        {"episode": "x", "out_dir": str(tmp_path)}).encode(), timeout=5))
+    err = json.loads(replies[0].err.payload.to_bytes())["error"]
+    assert "no answer from doorway/tb3/sim/ground_truth" in err
+    replies = list(client.get("doorway/tb3/recorder/finish", payload=b'{"end_reason": "window"}',
+                              timeout=5))
+    assert "reset an episode first" in json.loads(replies[0].err.payload.to_bytes())["error"]
