@@ -193,10 +193,11 @@ def cmd_up(args: argparse.Namespace) -> int:
     progs = supervisor.select(supervisor.programs(), args.only.split(",") if args.only else None)
     supervisor.render(run, progs, robot)
     supervisor.start(run)
-    RUNS_DIR.mkdir(exist_ok=True)
-    if LATEST.is_symlink() or LATEST.exists():
-        LATEST.unlink()
-    LATEST.symlink_to(run)
+    if not args.run_dir:  # a folder the user named is theirs; runs/latest is for the default ones
+        RUNS_DIR.mkdir(exist_ok=True)
+        if LATEST.is_symlink() or LATEST.exists():
+            LATEST.unlink()
+        LATEST.symlink_to(run)
     built = [p.service_name for p in progs if p.built()]
     missing = wait_alive(conf["bus"], built, args.timeout)
     print(f"stack up in {run}")

@@ -123,8 +123,15 @@ def schema_of(name: str) -> type[Message]:
     return _REGISTRY[name]
 
 
+def _load_schemas() -> None:
+    """Register the project's messages: a process that only decodes (the recorder, a CLI)
+    may never have imported :mod:`shared.messages` itself."""
+    import shared.messages  # noqa: F401
+
+
 def for_topic(topic: str) -> type[Message]:
     """The message type carried on ``topic`` (its schema name), newest version."""
+    _load_schemas()
     found = [(int(k.rsplit("@", 1)[1]), c) for k, c in _REGISTRY.items() if k.rsplit("@", 1)[0] == topic]
     if not found:
         raise KeyError(f"no message schema for topic {topic!r}")
@@ -155,6 +162,7 @@ def decode(payload: bytes | bytearray | memoryview, expected: type[M] | None = N
     if not isinstance(tree, dict) or not isinstance(tree.get("header"), dict):
         raise Rejected("malformed", "payload is not a map with a header")
     name = tree["header"].get("schema")
+    _load_schemas()
     cls = _REGISTRY.get(name) if isinstance(name, str) else None
     if cls is None:
         raise Rejected("unknown_schema", f"schema {name!r} is not registered")

@@ -7,6 +7,7 @@ bus:
   connect:
   - tcp/127.0.0.1:7447
   multicast_scouting: false
+  gossip_scouting: true
   prefix: doorway
   robot: tb3
   router_listen:

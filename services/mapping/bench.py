@@ -10,10 +10,10 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import time
 
 import numpy as np
 
+from shared.bench import measure_ms
 from shared.grid import GridSpec
 
 from .occupancy import OccupancyGrid, OccupancyParams
@@ -26,12 +26,8 @@ RANGE_MIN_M, RANGE_MAX_M = 0.12, 3.5
 
 def _time_ms(fn, repeats: int) -> tuple[float, float]:
     """(median, fastest) milliseconds of ``repeats`` calls."""
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return float(np.median(times) * 1e3), float(np.min(times) * 1e3)
+    t = measure_ms(fn, repeats, warmup=0)
+    return t.median_ms, t.min_ms
 
 
 def main(argv: list[str] | None = None) -> dict:

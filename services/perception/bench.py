@@ -14,7 +14,6 @@ import argparse
 import importlib
 import json
 import sys
-import time
 from collections.abc import Callable
 
 import numpy as np
@@ -23,8 +22,11 @@ from services.perception import geometry_gate, heuristics, position
 from services.perception.camera import camera_to_world, intrinsics_from_hfov
 from services.perception.pipeline import PerceptionParams, process_frame
 from services.perception.synthetic import DoorwayScene, doorway_box, render_depth
+from shared.bench import measure_ms
+from sim_bridge.sensors import CameraParams
 
-WIDTH_PX, HEIGHT_PX, HFOV_RAD, CAMERA_HEIGHT_M = 320, 240, 1.047, 0.2
+# The sim's default camera, so the bench times the frames the stack really sees.
+CAM = CameraParams()
 
 Detector = Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]
 
@@ -32,10 +34,10 @@ Detector = Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]
 def bench_frame(seed: int = 0) -> dict:
     """A synthetic frame: rgb, depth_m, K, T_world_cam, five candidate boxes and scores."""
     rng = np.random.default_rng(seed)
-    K = intrinsics_from_hfov(WIDTH_PX, HEIGHT_PX, HFOV_RAD)
-    T = camera_to_world(0.0, 0.0, 0.1, CAMERA_HEIGHT_M)
+    K = intrinsics_from_hfov(CAM.width_px, CAM.height_px, CAM.hfov_rad)
+    T = camera_to_world(0.0, 0.0, 0.1, CAM.height_m)
     scene = DoorwayScene(3.2, 0.4, np.pi / 2 + 0.3)
-    shape = (HEIGHT_PX, WIDTH_PX)
+    shape = (CAM.height_px, CAM.width_px)
     depth = render_depth(scene, K, T, shape, noise_sigma_m=0.01, rng=rng)
     box = doorway_box(scene, K, T, shape)
     boxes = np.array(
@@ -54,13 +56,7 @@ def bench_frame(seed: int = 0) -> dict:
 
 
 def median_ms(fn: Callable[[], object], repeats: int) -> float:
-    fn()  # warm-up
-    times = np.empty(repeats)
-    for i in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        times[i] = time.perf_counter() - t0
-    return float(np.median(times) * 1e3)
+    return measure_ms(fn, repeats).median_ms
 
 
 def load_detector() -> tuple[Detector | None, str]:

@@ -12,7 +12,6 @@ import argparse
 import json
 import os
 import tempfile
-import time
 from pathlib import Path
 
 import numpy as np
@@ -20,6 +19,7 @@ import numpy as np
 from services.recorder.foxglove import FoxgloveParams, FoxgloveViews
 from services.recorder.mcap_log import McapLog, sim_time_ns
 from services.recorder.metrics import EpisodeMetrics, GroundTruth
+from shared.bench import measure_ms
 from shared.grid import GridSpec
 from shared.messages import AnchorsState, Header, MapOccupancy, SimFrame, SimRgbd
 from shared.schema import decode, encode
@@ -28,12 +28,7 @@ SPEC = GridSpec((-10.0, -10.0), 0.05, (400, 400))
 
 
 def _time_ms(fn, repeats: int) -> float:
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return float(np.median(times) * 1e3)
+    return measure_ms(fn, repeats, warmup=0).median_ms
 
 
 def main(argv: list[str] | None = None) -> dict:

@@ -19,7 +19,6 @@ import argparse
 import dataclasses
 import json
 import os
-import time
 
 import numpy as np
 from scipy import ndimage
@@ -35,6 +34,7 @@ from services.scheduler.utility import (
     information_gain,
     score_candidates,
 )
+from shared.bench import measure_ms
 from shared.grid import FREE, OCCUPIED, UNKNOWN, GridSpec
 
 RES_M = 0.05
@@ -95,14 +95,8 @@ def partial_map(
 
 def median_ms(fn, repeats: int) -> tuple[float, float]:
     """Median wall-clock and process CPU milliseconds of ``fn()`` over ``repeats`` runs."""
-    fn()
-    wall, cpu = [], []
-    for _ in range(repeats):
-        t0, c0 = time.perf_counter(), time.process_time()
-        fn()
-        wall.append(time.perf_counter() - t0)
-        cpu.append(time.process_time() - c0)
-    return float(np.median(wall) * 1e3), float(np.median(cpu) * 1e3)
+    t = measure_ms(fn, repeats)
+    return t.median_ms, t.cpu_median_ms
 
 
 def measure(occ: np.ndarray, robot_xy: np.ndarray, anchors: np.ndarray, repeats: int) -> dict:
@@ -113,7 +107,7 @@ def measure(occ: np.ndarray, robot_xy: np.ndarray, anchors: np.ndarray, repeats:
         raise SystemExit("benchmark start pose is not traversable: pick another seed")
     r0, r1, c0, c1 = pc.window
     crop = occ[r0:r1, c0:c1]
-    costmap = build_costmap(crop, RES_M, p.costmap)
+    costmap = build_costmap(crop, RES_M, CostmapParams())
     start = (pc.start_rc[0] - r0, pc.start_rc[1] - c0)
     fr = extract_frontiers(occ, spec, pc.cost_m, p.frontier)
     unknown = occ < 0
@@ -141,7 +135,7 @@ def measure(occ: np.ndarray, robot_xy: np.ndarray, anchors: np.ndarray, repeats:
     same = replanner(p)().frontier_id == replanner(exact_params)().frontier_id
 
     stages = {
-        "costmap": lambda: build_costmap(crop, RES_M, p.costmap),
+        "costmap": lambda: build_costmap(crop, RES_M, CostmapParams()),
         "cost_distance": lambda: cost_distance(costmap, start, RES_M, block),
         "path_costs": lambda: path_costs(occ, spec, robot_xy, CostmapParams(), p.path_cost),
         "frontiers": lambda: extract_frontiers(occ, spec, pc.cost_m, p.frontier),

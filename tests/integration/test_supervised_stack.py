@@ -28,9 +28,11 @@ def doorway(*args, timeout=60):
 def up(tmp_path, free_port):
     run = tmp_path / "run"
     res = doorway("up", "--only", "router,echo", "--run-dir", str(run), "--router-port", str(free_port))
-    assert res.returncode == 0, res.stdout + res.stderr
-    yield run, free_port
-    doorway("down", "--run", str(run))
+    try:
+        assert res.returncode == 0, res.stdout + res.stderr
+        yield run, free_port
+    finally:
+        doorway("down", "--run", str(run))
     assert not supervisor.is_up(run)
 
 

@@ -15,7 +15,7 @@ def test_bench_figures_with_a_stand_in_detector() -> None:
         return np.zeros((0, 4), np.float32), np.zeros(0, np.float32)
 
     fig = bench.bench_figures(detector, repeats=2)
-    assert calls and calls[0] == (bench.HEIGHT_PX, bench.WIDTH_PX, 3)
+    assert calls and calls[0] == (bench.CAM.height_px, bench.CAM.width_px, 3)
     assert (fig["candidates"], fig["gated"], fig["verified"]) == (5, 4, 3)
     assert fig["frame_total_ms"] == fig["process_frame_ms"] + fig["detector_ms"]
     assert all(fig[k] > 0 for k in ("heuristics_ms", "gate_ms", "position_ms", "detector_ms"))

@@ -91,3 +91,11 @@ def test_shipped_files_are_valid_and_current():
     assert set(full.sections) == set(cfg.SECTIONS)
     for name in cfg.variants():
         cfg.load(variant=name)  # every overlay names only real keys with valid values
+
+
+def test_readme_parameter_table_is_generated_from_the_dataclasses():
+    from shared import docs
+
+    text = docs.README.read_text()
+    assert docs.readme_with_table(text) == text, "README table is stale: run python -m shared.docs"
+    assert "| `anchors.match_radius_m` | `0.5` |" in text  # tau_m of Table 1, from AnchorParams

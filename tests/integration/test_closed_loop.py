@@ -1,0 +1,84 @@
+"""The closed loop: all seven processes under supervisord through the CLI, on loopback.
+
+One short episode on a compact layout (its run folder is checked against its own MCAP), the
+same episode again (metrics.json must be byte-identical), and a one-pair experiment.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from collections import Counter
+
+import numpy as np
+import pytest
+
+from services.recorder.mcap_log import read_mcap
+from shared.schema import decode
+
+pytestmark = pytest.mark.slow
+
+WINDOW_S = 40
+EPISODE = ["--family", "compact", "--seed", "1", "--window", str(WINDOW_S)]
+
+
+def doorway(*args, timeout=900):
+    res = subprocess.run([sys.executable, "-m", "shared.cli", *args], capture_output=True,
+                         text=True, timeout=timeout)
+    assert res.returncode == 0, f"doorway {' '.join(args)} failed:\n{res.stdout[-3000:]}\n{res.stderr[-3000:]}"
+    return res
+
+
+@pytest.fixture(scope="module")
+def episode(tmp_path_factory):
+    out = tmp_path_factory.mktemp("episode") / "run"
+    res = doorway("run", *EPISODE, "--out", str(out), "--json")
+    return out, json.loads(res.stdout.strip().splitlines()[-1])
+
+
+def test_short_episode_ends_normally_and_its_files_agree(episode):
+    out, result = episode
+    m = json.loads((out / "metrics.json").read_text())
+    assert result["metrics"] == m
+    assert m["normal_termination"] and m["end_reason"] in ("window", "done")
+    assert m["coverage_final"] > 0 and m["completed_goals"] >= 1 and m["collisions"] == 0
+    for name in ("report.png", "coverage.png", "map.pgm", "map.yaml", "config.yaml", "runtime.json",
+                 "coverage.csv", "logs/sim_bridge.log", "logs/recorder.log"):
+        assert (out / name).exists(), name
+    logged = list(read_mcap(out / "episode.mcap"))
+    counts = Counter(x.topic for x in logged if "/" in x.topic and not x.topic.startswith("foxglove"))
+    assert dict(counts) == m["messages"]
+    frames = [decode(x.data) for x in logged if x.topic == "sim/frame"]
+    assert [f.header.tick for f in frames] == list(range(m["ticks"]))
+    poses = np.array([f.pose_xyyaw[:2] for f in frames])
+    path = float(np.linalg.norm(np.diff(poses, axis=0), axis=1).sum())
+    assert path == pytest.approx(m["path_length_m"], rel=1e-9)
+    status = [decode(x.data) for x in logged if x.topic == "nav/status"]
+    assert status[-1].succeeded_total == m["goals_succeeded"]
+    assert sum(x.topic == "foxglove/map" for x in logged) >= WINDOW_S // 2
+
+
+def test_same_config_and_seed_give_identical_metrics(episode, tmp_path):
+    out, _ = episode
+    again = tmp_path / "again"
+    doorway("run", *EPISODE, "--out", str(again), "--json")
+    assert (again / "metrics.json").read_bytes() == (out / "metrics.json").read_bytes()
+
+
+def test_one_pair_experiment_writes_both_tables_and_figures(tmp_path):
+    root = tmp_path / "exp"
+    common = ["--family", "compact", "--window", "20", "--out", str(root), "--quiet"]
+    doorway("experiment", "--pairs", "1", *common)
+    for name in ("table4.md", "table4.json", "fig4.png", "coverage.png"):
+        assert (root / name).stat().st_size > 0, name
+    md = (root / "table4.md").read_text()
+    for row in ("Normal terminations", "Activation ratio", "Completed goals per run", "Coverage at the end"):
+        assert row in md, row
+    finished = sorted(root.glob("*/*/seed-*/metrics.json"))
+    assert [p.parts[-4] for p in finished] == ["baseline", "proposed"]
+    stamps = [p.stat().st_mtime_ns for p in finished]
+    # Table 5 over the same finished episodes: resumable, so nothing is run again.
+    doorway("experiment", "--runs", "1", "--variants", "baseline,proposed", *common)
+    assert (root / "table5.md").stat().st_size > 0 and (root / "table5.json").exists()
+    assert [p.stat().st_mtime_ns for p in finished] == stamps
