@@ -56,7 +56,7 @@ class PerceptionService(Service):
             self._publish_empty(hdr)
             return
         t0 = time.perf_counter()
-        boxes, scores = self.detector.detect(rgbd.rgb)
+        boxes, scores = self.detector.detect(rgbd.rgb, rgbd.depth_m)
         t1 = time.perf_counter()
         res = process_frame(boxes, scores, rgbd.depth_m, rgbd.K, rgbd.T_world_cam, self.params)
         t2 = time.perf_counter()

@@ -1,0 +1,14 @@
+"""The learned doorway detector (issue 6): network, simulator labels, data, training, evaluation.
+
+``load_detector()`` returns the shipped :class:`~services.perception.detector.model.Detector`;
+torch is imported only when it is called, so importing this package stays cheap.
+"""
+
+from __future__ import annotations
+
+
+def load_detector(path=None):
+    """The shipped detector (``Detector.load(path)``); ``detect(rgb) -> (boxes, scores)``."""
+    from services.perception.detector.model import Detector
+
+    return Detector.load(path)
