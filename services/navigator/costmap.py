@@ -15,6 +15,8 @@ times the resolution, as Nav2's inflation layer measures them.
 
 from __future__ import annotations
 
+import functools
+import math
 from dataclasses import dataclass
 
 import cv2
@@ -97,17 +99,6 @@ def _check_occupancy(occupancy: np.ndarray, resolution_m: float) -> np.ndarray:
     return occ
 
 
-def obstacle_distance_m(lethal: np.ndarray, resolution_m: float) -> np.ndarray:
-    """``(rows, cols)`` float64 distance in metres from each cell centre to the nearest lethal
-    cell centre (0 on lethal cells, ``inf`` everywhere when there is none)."""
-    if not lethal.any():
-        return np.full(lethal.shape, np.inf)
-    # OpenCV's precise mask is the exact Euclidean transform (as scipy's
-    # distance_transform_edt) at a tenth of the time on map-sized grids.
-    cells = cv2.distanceTransform((~lethal).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
-    return cells.astype(np.float64) * resolution_m
-
-
 def inflation_cost(distance_m: np.ndarray, params: CostmapParams) -> np.ndarray:
     """Nav2's inflation cost for distances to the nearest obstacle: ``(...)`` float64 metres ->
     ``(...)`` uint8 (254 at 0, 253 within the inscribed radius, 252 * exp(-k (d - r)) out to the
@@ -119,14 +110,6 @@ def inflation_cost(distance_m: np.ndarray, params: CostmapParams) -> np.ndarray:
     cost[near] = np.floor(MAX_NON_OBSTACLE * np.exp(-params.cost_scaling_factor * beyond))
     cost[d <= params.robot_radius_m] = INSCRIBED
     cost[d <= 0.0] = LETHAL
-    return cost
-
-
-def _nav2_from_distance(
-    distance_m: np.ndarray, unknown: np.ndarray, params: CostmapParams
-) -> np.ndarray:
-    cost = inflation_cost(distance_m, params)
-    cost[unknown & (cost < INSCRIBED)] = NO_INFORMATION
     return cost
 
 
@@ -175,9 +158,64 @@ class CostmapLayers:
 def build_layers(
     occupancy: np.ndarray, resolution_m: float, params: CostmapParams
 ) -> CostmapLayers:
-    """All costmap views of ``occupancy`` from a single distance transform."""
+    """All costmap views of ``occupancy`` from a single distance transform.
+
+    Cell-centre distances are square roots of integers (in cells), so the Nav2 cost of every
+    cell is a table look-up by squared distance and unknown flag, and its traversal cost one by
+    Nav2 cost: both tables come from :func:`inflation_cost` and :func:`costs_from_nav2`, and the
+    look-ups cost a fraction of evaluating the formula per cell (the scheduler rebuilds a costmap
+    every replan).
+    """
     occ = _check_occupancy(occupancy, resolution_m)
     unknown = occ < 0
-    distance = obstacle_distance_m(occ >= params.occupied_threshold, resolution_m)
-    nav2 = _nav2_from_distance(distance, unknown, params)
-    return CostmapLayers(distance, nav2, costs_from_nav2(nav2, params), unknown)
+    lethal = occ >= params.occupied_threshold
+    nav2_lut, cost_lut = _lookup_tables(float(resolution_m), params)
+    if not lethal.any():
+        distance = np.full(occ.shape, np.inf)
+        nav2 = np.where(unknown, nav2_lut[1, -1], nav2_lut[0, -1]).astype(np.uint8)
+    else:
+        # OpenCV's precise mask is the exact Euclidean transform (as scipy's
+        # distance_transform_edt) at a tenth of the time on map-sized grids.
+        cells = cv2.distanceTransform((~lethal).view(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+        distance = cells.astype(np.float64) * resolution_m
+        n = nav2_lut.shape[1] - 1  # squared distances at or beyond this index cost nothing
+        sq = cv2.multiply(cells, cells)
+        np.minimum(sq, n, out=sq)
+        sq += 0.5  # the float-to-integer conversions below truncate
+        if n < _HALF_BYTE:
+            # One byte holds the index and the unknown flag: OpenCV's table look-up, several
+            # times faster than numpy's fancy indexing.
+            index = sq.astype(np.uint8) | (unknown.view(np.uint8) << 7)
+            nav2 = cv2.LUT(index, _byte_table(nav2_lut))
+        else:
+            nav2 = nav2_lut[unknown.view(np.uint8), sq.astype(np.intp)]
+    return CostmapLayers(distance, nav2, cv2.LUT(nav2, cost_lut), unknown)
+
+
+_HALF_BYTE = 128
+
+
+@functools.lru_cache(maxsize=32)
+def _lookup_tables(resolution_m: float, params: CostmapParams) -> tuple[np.ndarray, np.ndarray]:
+    """``(2, n + 1)`` uint8 Nav2 cost by (unknown flag, squared cell distance, the last column
+    for every distance beyond the inflation radius) and ``(256,)`` float64 traversal cost by
+    Nav2 cost."""
+    # The epsilon keeps a cell exactly at the radius in the table despite rounding.
+    n = math.floor((params.inflation_radius_m / resolution_m) ** 2 + 1e-9) + 1
+    d_m = np.sqrt(np.arange(n + 1, dtype=np.float64)) * resolution_m
+    d_m[-1] = np.inf
+    known = inflation_cost(d_m, params)
+    unknown = known.copy()
+    unknown[unknown < INSCRIBED] = NO_INFORMATION
+    nav2 = np.stack([known, unknown])
+    nav2.setflags(write=False)
+    cost = costs_from_nav2(np.arange(256, dtype=np.uint8), params)
+    cost.setflags(write=False)
+    return nav2, cost
+
+
+def _byte_table(nav2_lut: np.ndarray) -> np.ndarray:
+    """``(256,)`` uint8: :func:`_lookup_tables`'s Nav2 table indexed by one byte, the squared
+    distance in the low seven bits (``< 128``) and the unknown flag in the high bit."""
+    pad = _HALF_BYTE - nav2_lut.shape[1]
+    return np.concatenate([np.r_[row, np.repeat(row[-1:], pad)] for row in nav2_lut])

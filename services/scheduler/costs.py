@@ -163,10 +163,15 @@ def block_graph_distance(
         padded[:rows, :cols] = costmap
     fin = np.isfinite(padded)
     fin4 = fin.reshape(R, f, C, f)
-    # Block sums through OpenCV's area resampling: an order faster than numpy's strided sums.
-    n_fin = np.rint(block_means(fin.astype(np.float32), R, C) * (f * f)).astype(np.int64)
-    block_mean = block_means(np.where(fin, padded, 0.0), R, C) * (f * f) / np.maximum(n_fin, 1)
-    block_min = cv2.erode(padded, np.ones((f, f), np.uint8), anchor=(0, 0))[::f, ::f]
+    # Block statistics in single precision through OpenCV (area resampling for sums, erosion
+    # for minima): several times faster than numpy's strided reductions or double precision,
+    # at relative errors below 1e-6 on costs of order one.
+    cost32 = padded.astype(np.float32)
+    n_fin = np.rint(block_means(fin.view(np.uint8).astype(np.float32), R, C) * (f * f))
+    n_fin = n_fin.astype(np.int64)
+    sums = block_means(np.where(fin, cost32, np.float32(0.0)), R, C) * (f * f)
+    block_mean = sums / np.maximum(n_fin, 1)
+    block_min = cv2.erode(cost32, np.ones((f, f), np.uint8), anchor=(0, 0))[::f, ::f]
     # A node's cost is the midpoint of its cells' mean and minimum: a path crossing a block
     # keeps to its cheaper cells but not always the cheapest. On the benchmark house the mean
     # alone overestimated path costs by a median 10 %, the minimum underestimated them by 9 %,
@@ -230,13 +235,11 @@ def known_window(
     """``(row0, row1, col0, col1)``: bounding box of the known cells and the robot's cell, grown
     by ``margin_cells`` and clipped to the grid (row1, col1 exclusive)."""
     rows, cols = occupancy.shape
-    known = occupancy >= 0
-    kr = np.flatnonzero(known.any(axis=1))
-    kc = np.flatnonzero(known.any(axis=0))
+    c, r, w, h = cv2.boundingRect((occupancy >= 0).view(np.uint8))
     r_lo, r_hi, c_lo, c_hi = robot_rc[0], robot_rc[0], robot_rc[1], robot_rc[1]
-    if kr.size:
-        r_lo, r_hi = min(r_lo, int(kr[0])), max(r_hi, int(kr[-1]))
-        c_lo, c_hi = min(c_lo, int(kc[0])), max(c_hi, int(kc[-1]))
+    if w > 0:
+        r_lo, r_hi = min(r_lo, r), max(r_hi, r + h - 1)
+        c_lo, c_hi = min(c_lo, c), max(c_hi, c + w - 1)
     return (
         max(r_lo - margin_cells, 0),
         min(r_hi + margin_cells + 1, rows),

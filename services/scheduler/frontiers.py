@@ -93,24 +93,18 @@ def frontier_mask(occupancy: np.ndarray, free_threshold: int) -> np.ndarray:
 def _free_window(occupancy: np.ndarray, free_threshold: int) -> tuple[slice, slice] | None:
     """Bounding box of the known-free cells grown by one cell (all their neighbours)."""
     free = (occupancy >= 0) & (occupancy <= free_threshold)
-    rows = np.flatnonzero(free.any(axis=1))
-    if rows.size == 0:
+    c, r, w, h = cv2.boundingRect(free.view(np.uint8))
+    if w == 0:
         return None
-    cols = np.flatnonzero(free.any(axis=0))
     r1, c1 = occupancy.shape
-    return (
-        slice(max(int(rows[0]) - 1, 0), min(int(rows[-1]) + 2, r1)),
-        slice(max(int(cols[0]) - 1, 0), min(int(cols[-1]) + 2, c1)),
-    )
+    return (slice(max(r - 1, 0), min(r + h + 1, r1)), slice(max(c - 1, 0), min(c + w + 1, c1)))
 
 
-def _label_raster_order(
-    mask: np.ndarray,
-) -> tuple[np.ndarray, np.ndarray, int, np.ndarray, np.ndarray]:
-    """8-connected components of ``mask``: ``(raw, rank, n, flat, lab)``. ``rank[raw]`` numbers
-    the components 1..n in the raster order of their first cell (OpenCV's own numbering is an
-    implementation detail, so ids never depend on it); ``flat`` are the ascending flat indices
-    of the mask's cells and ``lab`` their ranked labels."""
+def _label_raster_order(mask: np.ndarray) -> tuple[int, np.ndarray, np.ndarray]:
+    """8-connected components of ``mask``: ``(n, flat, lab)``, ``flat`` the ascending flat
+    indices of the mask's cells and ``lab`` their labels 1..n, numbered in the raster order of
+    each component's first cell (OpenCV's own numbering is an implementation detail, so ids
+    never depend on it)."""
     n1, raw = cv2.connectedComponents(mask.view(np.uint8), connectivity=8, ltype=cv2.CV_32S)
     flat = np.flatnonzero(raw)
     lab = raw.ravel()[flat]
@@ -118,7 +112,7 @@ def _label_raster_order(
     np.minimum.at(first, lab, np.arange(flat.size))
     rank = np.zeros(n1, dtype=np.int32)
     rank[np.argsort(first[1:], kind="stable") + 1] = np.arange(1, n1, dtype=np.int32)
-    return raw, rank, n1 - 1, flat, rank[lab]
+    return n1 - 1, flat, rank[lab]
 
 
 def extract_frontiers(
@@ -147,7 +141,7 @@ def extract_frontiers(
             spec, none, np.zeros(0), np.zeros((0, 2)), np.zeros((0, 2), np.int64), out_labels
         )
     sub = occupancy[window]
-    raw, rank, n_labels, flat, lab = _label_raster_order(frontier_mask(sub, params.free_threshold))
+    n_labels, flat, lab = _label_raster_order(frontier_mask(sub, params.free_threshold))
     rows, cols = np.divmod(flat, sub.shape[1])
 
     counts = np.bincount(lab, minlength=n_labels + 1)
@@ -173,8 +167,8 @@ def extract_frontiers(
 
     lut = np.zeros(n_labels + 1, dtype=np.int32)
     lut[best_lab] = np.arange(1, n + 1, dtype=np.int32)
-    out_labels[window] = lut[rank][raw]
     offset = np.array([window[0].start, window[1].start])
+    out_labels[rows + offset[0], cols + offset[1]] = lut[lab]
     goal_rc = np.stack([rows[best], cols[best]], axis=-1).astype(np.int64).reshape(n, 2) + offset
     centroid_rc = np.stack([cent_r[best_lab], cent_c[best_lab]], axis=-1).reshape(n, 2) + offset
     size_cells = counts[best_lab].astype(np.int64)

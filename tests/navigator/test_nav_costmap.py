@@ -13,6 +13,8 @@ from services.navigator.costmap import (
     CostmapParams,
     build_costmap,
     build_layers,
+    costs_from_nav2,
+    inflation_cost,
     nav2_cost,
 )
 
@@ -95,3 +97,18 @@ def test_bad_params_are_value_errors():
         CostmapParams(robot_radius_m=0.3, inflation_radius_m=0.2)
     with pytest.raises(ValueError, match="unknown_cost"):
         CostmapParams(unknown_cost=0.5)
+
+
+@pytest.mark.parametrize("res", [0.05, 0.1, 0.025])
+def test_table_lookups_equal_the_formula_per_cell(res):
+    rng = np.random.default_rng(11)
+    occ = rng.choice(
+        np.array([-1, 0, 0, 0, 100], np.int8), size=(70, 90), p=[0.2, 0.3, 0.3, 0.17, 0.03]
+    )
+    p = CostmapParams()
+    layers = build_layers(occ, res, p)
+    want = inflation_cost(ndimage.distance_transform_edt(occ < 65) * res, p)
+    unknown = occ < 0
+    want[unknown & (want < INSCRIBED)] = NO_INFORMATION
+    np.testing.assert_array_equal(layers.nav2, want)
+    np.testing.assert_array_equal(layers.cost, costs_from_nav2(want, p))

@@ -13,6 +13,7 @@ from services.scheduler.costs import (
     block_graph_distance,
     block_means,
     cost_distance,
+    known_window,
     nearest_traversable,
     path_costs,
 )
@@ -53,7 +54,7 @@ def test_block_graph_of_single_cells_equals_mcp_geometric():
     graph = block_graph_distance(cm, (0, 0), RES, block=1)
     assert (np.isfinite(graph) == np.isfinite(exact)).all()
     finite = np.isfinite(exact)
-    np.testing.assert_allclose(graph[finite], exact[finite], rtol=1e-12)
+    np.testing.assert_allclose(graph[finite], exact[finite], rtol=1e-6)
 
 
 @pytest.mark.parametrize("block", [2, 3, 4])
@@ -153,3 +154,15 @@ def test_bad_inputs_raise_value_errors():
         PathCostParams(downsample_cells=0)
     with pytest.raises(ValueError, match="not traversable"):
         cost_distance(np.full((4, 4), np.inf), (1, 1), RES, 1)
+
+
+def test_known_window_is_the_box_of_known_cells_and_robot_plus_margin():
+    occ = np.full((40, 50), UNKNOWN, np.int8)
+    occ[10:15, 20:31] = FREE
+    occ[17, 8] = OCCUPIED
+    # rows 10..17, cols 8..30 known; the robot at (5, 33) stretches the box up and right
+    assert known_window(occ, (5, 33), 2) == (3, 20, 6, 36)
+    assert known_window(occ, (12, 22), 0) == (10, 18, 8, 31)
+    assert known_window(occ, (12, 22), 100) == (0, 40, 0, 50)
+    nothing = np.full((40, 50), UNKNOWN, np.int8)
+    assert known_window(nothing, (12, 22), 1) == (11, 14, 21, 24)
