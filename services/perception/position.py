@@ -16,10 +16,20 @@ jambs, the wall on either side of the opening:
    ``wall_offset_m`` away from the camera along the jamb line's normal (a layout's doorway
    centre lies on the wall's centre line, the camera sees its face).
 
-Fallbacks, reported as ``method``: one jamb valid (``one_jamb``): the box-centre ray at that
-jamb's depth, pushed ``wall_offset_m`` along the ray; jambs implausibly close (an occluder in
-front of one jamb) keep the farther, implausibly far apart (no wall beside one edge) the nearer;
-no jamb (``plane_centroid``): the gate's plane centroid; nothing (``none``): NaN.
+Rejections and fallbacks, reported as ``method``. Jambs whose line meets the viewing ray at
+less than ``min_incidence_deg`` give no position (``none``): at a grazing view a pixel of box
+edge is a large distance along the wall, and two jambs on different surfaces (the far doorway's
+wall and the end of a nearer wall occluding it, a jamb strip hitting the next wall) look like
+one steep line. A box edge within ``border_margin_px`` of the image border, or whose strip the
+border cuts to fewer than ``strip_min_px`` columns, gives no jamb: that edge may be the border,
+not the opening's. Jambs implausibly close (an occluder in front of one jamb) keep the farther,
+implausibly far apart (no wall beside one edge) the nearer. One jamb valid (``one_jamb``): the
+box-centre ray at that jamb's depth, pushed ``wall_offset_m`` along the ray (exact for a
+frontal wall), unless the other box edge is at the border (the opening's extent is unknown),
+the box, seen frontally at that depth, spans less than ``min_opening_m`` (the jamb is an
+occluder in front, e.g. furniture), or the strip's wall (its 1/z line) meets the edge ray at
+less than ``min_incidence_deg``: ``none``. No jamb (``plane_centroid``): the gate's plane
+centroid; nothing (``none``): NaN. The pipeline rejects ``none`` as ``no_position``.
 """
 
 from __future__ import annotations
@@ -57,6 +67,10 @@ class PositionParams:
     )
     strip_min_px: int = param(3, "narrowest jamb strip", source=_SRC)
     strip_max_px: int = param(16, "widest jamb strip", source=_SRC)
+    border_margin_px: float = param(
+        4.0, "a box edge this close to the image border may be the border, not a jamb: no "
+        "jamb there", source=_SRC,
+    )
     near_percentile: float = param(
         20.0, "percentile of a column's valid depths taken as its wall depth", source=_SRC
     )
@@ -77,6 +91,15 @@ class PositionParams:
     max_jamb_separation_m: float = param(
         3.0, "jambs farther apart than this are implausible (no wall beside one edge)",
         source=_SRC,
+    )
+    min_incidence_deg: float = param(
+        15.0, "jambs whose line (a single jamb: whose strip's wall) meets the viewing ray at "
+        "less than this angle are a grazing view (or two surfaces, e.g. a nearer wall's end): "
+        "no position", source=_SRC,
+    )
+    min_opening_m: float = param(
+        0.4, "narrowest opening the box may span at a single jamb's depth (narrower: the jamb "
+        "is an occluder, not the doorway's wall)", source=_SRC,
     )
     wall_offset_m: float = param(
         0.06, "distance from the visible wall face to the doorway centre line: half the "
@@ -119,35 +142,47 @@ def line_fit(x: np.ndarray, y: np.ndarray) -> tuple[float, float]:
     return slope, float(ym - slope * xm)
 
 
-def jamb_depth(
+def jamb_fit(
     depth_m: np.ndarray,
     rows: tuple[int, int],
     cols: np.ndarray,
     u_edge: float,
     depth_range_m: tuple[float, float],
     params: PositionParams,
-) -> float:
-    """Wall depth (m) on the ray of column ``u_edge`` from the strip ``depth_m[rows, cols]``,
+) -> tuple[float, float, float]:
+    """Wall depth (m) on the ray of column ``u_edge`` from the strip ``depth_m[rows, cols]``
+    and the strip's wall line ``1/z = slope u + intercept``: ``(depth, slope, intercept)``, all
     NaN when the strip holds too little wall. ``cols`` (S,) int columns inside the image."""
+    nan = (float("nan"),) * 3
     sub = depth_m[rows[0] : rows[1], cols].astype(np.float64)
     with np.errstate(invalid="ignore"):
         valid = np.isfinite(sub) & (sub >= depth_range_m[0]) & (sub <= depth_range_m[1])
     enough = valid.sum(axis=0) >= params.min_column_samples
     if enough.sum() < params.min_wall_columns:
-        return float("nan")
+        return nan
     d_col = column_percentile(sub[:, enough], valid[:, enough], params.near_percentile)
     u_col = cols[enough].astype(np.float64)
     d_min = d_col.min()
     wall = d_col <= d_min + params.near_tol_m + params.near_tol_rel * d_min
     if wall.sum() < params.min_wall_columns:
-        return float("nan")
+        return nan
     d_wall, u_wall = d_col[wall], u_col[wall]
     slope, intercept = line_fit(u_wall, 1.0 / d_wall)
     inv = slope * u_edge + intercept
     d_edge = 1.0 / inv if inv > 0 else float(np.median(d_wall))
     # Extrapolating past a gap of opening columns must not leave the wall's observed range.
     tol = params.near_tol_m + params.near_tol_rel * d_min
-    return float(np.clip(d_edge, d_wall.min() - tol, d_wall.max() + tol))
+    return float(np.clip(d_edge, d_wall.min() - tol, d_wall.max() + tol)), slope, intercept
+
+
+def strip_incidence_sin(slope: float, intercept: float, u: float, K: np.ndarray) -> float:
+    """Sine of the angle at which the ray of column ``u`` meets the vertical plane whose inverse
+    depth is ``slope u + intercept`` (level camera): the plane's normal in the camera's x-z plane
+    is proportional to ``(slope fx, slope cx + intercept)``."""
+    fx, cx = float(K[0, 0]), float(K[0, 2])
+    a, b = slope * fx, slope * cx + intercept
+    xr = (u - cx) / fx
+    return abs(a * xr + b) / max(float(np.hypot(a, b) * np.hypot(xr, 1.0)), 1e-12)
 
 
 def locate(
@@ -180,22 +215,36 @@ def locate(
     left_cols = np.arange(last_left - strip + 1, last_left + 1)
     right_cols = np.arange(first_right, first_right + strip)
     R, t = T_world_cam[:3, :3], T_world_cam[:3, 3]
+    cam_xy = t[:2]
+
+    def world(u: float, z: float) -> np.ndarray:
+        return R @ back_project(u, v_mid, z, K) + t
+
     jambs = np.full((2, 3), np.nan)
+    cut = [False, False]  # box edge at the image border: it need not be a jamb
+    inc_sin = np.ones(2)  # sine of the edge ray's incidence on the strip's wall
     for i, (cols, u_edge) in enumerate(((left_cols, x0), (right_cols, x1))):
         cols = cols[(cols >= 0) & (cols < w)]
-        if len(cols) == 0:
+        if len(cols) < params.strip_min_px or min(u_edge, w - u_edge) < params.border_margin_px:
+            cut[i] = True
             continue
-        d = jamb_depth(depth_m, (r0, r1), cols, u_edge, depth_range_m, params)
+        d, slope, intercept = jamb_fit(depth_m, (r0, r1), cols, u_edge, depth_range_m, params)
         if np.isfinite(d):
-            jambs[i] = R @ back_project(u_edge, v_mid, d, K) + t
+            jambs[i] = world(u_edge, d)
+            inc_sin[i] = strip_incidence_sin(slope, intercept, u_edge, K)
     valid = np.all(np.isfinite(jambs), axis=1)
-    cam_xy = t[:2]
+    none = PositionResult(np.full(2, np.nan), NONE, jambs)
 
     if valid.all():
         sep = float(np.linalg.norm(jambs[1, :2] - jambs[0, :2]))
         if params.min_jamb_separation_m <= sep <= params.max_jamb_separation_m:
             mid = 0.5 * (jambs[0, :2] + jambs[1, :2])
             along = (jambs[1, :2] - jambs[0, :2]) / sep
+            ray = (mid - cam_xy) / max(float(np.linalg.norm(mid - cam_xy)), 1e-9)
+            if abs(ray[0] * along[1] - ray[1] * along[0]) < np.sin(
+                np.deg2rad(params.min_incidence_deg)
+            ):
+                return none
             normal = np.array([-along[1], along[0]])
             if normal @ (mid - cam_xy) < 0:
                 normal = -normal
@@ -207,11 +256,19 @@ def locate(
     if valid.any():
         i = int(np.argmax(valid))
         z = float((R.T @ (jambs[i] - t))[2])
-        p = R @ back_project(0.5 * (x0 + x1), v_mid, z, K) + t
+        # The other edge at the image border, or a box too narrow for a doorway at this depth:
+        # the opening's extent is unknown, or the jamb is an occluder.
+        if (
+            cut[1 - i]
+            or bw * z / K[0, 0] < params.min_opening_m
+            or inc_sin[i] < np.sin(np.deg2rad(params.min_incidence_deg))
+        ):
+            return PositionResult(np.full(2, np.nan), NONE, np.where(valid[:, None], jambs, np.nan))
+        p = world(0.5 * (x0 + x1), z)
         ray = p[:2] - cam_xy
         p_xy = p[:2] + params.wall_offset_m * ray / max(np.linalg.norm(ray), 1e-9)
         return PositionResult(p_xy, ONE_JAMB, np.where(valid[:, None], jambs, np.nan))
 
     if fallback_world is not None and np.all(np.isfinite(fallback_world)):
         return PositionResult(np.asarray(fallback_world, float)[:2].copy(), PLANE_CENTROID, jambs)
-    return PositionResult(np.full(2, np.nan), NONE, jambs)
+    return none
