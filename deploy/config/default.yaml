@@ -115,6 +115,7 @@ perception:
     strip_frac: 0.15
     strip_min_px: 3
     strip_max_px: 16
+    border_margin_px: 4.0
     near_percentile: 20.0
     min_column_samples: 3
     near_tol_m: 0.25
@@ -122,6 +123,8 @@ perception:
     min_wall_columns: 2
     min_jamb_separation_m: 0.4
     max_jamb_separation_m: 3.0
+    min_incidence_deg: 15.0
+    min_opening_m: 0.4
     wall_offset_m: 0.06
   detector_weights: ''
   max_candidates: 20
@@ -220,6 +223,7 @@ scheduler:
   finish_vanished_within_m: 1.5
   blacklist_radius_m: 0.5
   blacklist_clear_radius_m: 1.5
+  hold_anchor_bonus: true
   return_to_start: false
   frontier:
     min_frontier_size_m: 0.75

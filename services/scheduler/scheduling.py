@@ -15,7 +15,9 @@ Rules:
   ``nearest``, minus explore_lite's cost for ``explore_lite``) beats the current one's by
   ``switch_ratio`` under :func:`~services.scheduler.utility.exceeds_by_ratio`, so a goal does not
   flip before arrival for a marginally better one. An issued goal keeps its point and id while
-  it holds. Between re-evaluations a tick only applies navigation results and repeats the
+  it holds. With ``hold_anchor_bonus`` (``doorway`` only) the current goal is scored with the
+  largest anchor term it has had since it was issued: the doorway that earned the bonus has
+  not moved when its anchor decays out of view. Between re-evaluations a tick only applies navigation results and repeats the
   decision (``reason`` ``hold``), which keeps a 10 Hz loop cheap.
 * **Blacklist**: an aborted goal's point is blacklisted; cells within ``blacklist_radius_m`` of a
   blacklisted point cannot be goal points (their clusters may still offer another cell). A
@@ -92,6 +94,14 @@ class SchedulerParams:
         1.5,
         "a succeeded goal clears blacklisted points within this distance of it",
         source="doorway-explorer",
+    )
+    hold_anchor_bonus: bool = param(
+        True,
+        "at a re-evaluation the current goal is scored with the largest anchor term (eq. 14) "
+        "it has had since it was issued: an anchor decays below activation seconds after it leaves the "
+        "camera's view, so the robot would turn back and forth between a doorway's frontier "
+        "and a far one",
+        source="doorway-explorer: seen in closed-loop episodes",
     )
     return_to_start: bool = param(
         False, "after exploration is complete, send one goal back to the start", source="issue 5"
@@ -206,12 +216,15 @@ class _Goal:
     goal_id: int
     xy: np.ndarray  # (2,) float64
     returning: bool = False  # the return-to-start goal, not a frontier
+    anchor: float = 0.0  # eq. 14 term of its frontier when issued
 
 
 class Scheduler:
     """Frontier goal scheduling for one robot; see the module docstring for the rules."""
 
-    def __init__(self, params: SchedulerParams | None = None, costmap: CostmapParams | None = None) -> None:
+    def __init__(
+        self, params: SchedulerParams | None = None, costmap: CostmapParams | None = None
+    ) -> None:
         """``costmap``: the navigator's traversal-cost rules (the service passes the navigator's
         configured ones), so that C follows the planner that will drive the path."""
         self.params = params if params is not None else SchedulerParams()
@@ -355,8 +368,8 @@ class Scheduler:
             near = (xs[None, :] - xy[0]) ** 2 + (ys[:, None] - xy[1]) ** 2 <= rad**2
             cost[r0:r1, c0:c1][near] = np.inf
 
-    def _issue(self, xy: np.ndarray, returning: bool = False) -> _Goal:
-        goal = _Goal(self._next_id, np.asarray(xy, dtype=np.float64).copy(), returning)
+    def _issue(self, xy: np.ndarray, returning: bool = False, anchor: float = 0.0) -> _Goal:
+        goal = _Goal(self._next_id, np.asarray(xy, dtype=np.float64).copy(), returning, anchor)
         self._next_id += 1
         self.counters["goals_issued"] += 1
         self._goal = goal
@@ -418,7 +431,7 @@ class Scheduler:
             self._goal = None
         if goal is None:
             trigger = event or ("reopened" if reopened else "initial")
-            self._issue(fr.goal_xy_m[idx])
+            self._issue(fr.goal_xy_m[idx], anchor=float(terms.anchor[idx]))
             return self._decision(base, f"new_goal:{trigger}", idx, idx, choice)
 
         d = np.linalg.norm(fr.goal_xy_m - goal.xy[None, :], axis=1)
@@ -427,18 +440,22 @@ class Scheduler:
             if float(np.hypot(*(robot_xy - goal.xy))) <= p.finish_vanished_within_m:
                 return self._decision(base, "vanished_finishing")
             self.counters["vanished"] += 1
-            self._issue(fr.goal_xy_m[idx])
+            self._issue(fr.goal_xy_m[idx], anchor=float(terms.anchor[idx]))
             return self._decision(base, "new_goal:vanished", idx, idx, choice)
+        # The largest anchor term the goal has had (see hold_anchor_bonus).
+        self._goal = goal = dataclasses.replace(
+            goal, anchor=max(goal.anchor, float(terms.anchor[match]))
+        )
         if idx == match:
             return self._decision(base, "keep", idx, idx, choice)
+        current = float(terms.score[match])
+        if p.hold_anchor_bonus and p.utility.strategy == "doorway":
+            current += p.utility.lambda_anchor * (goal.anchor - float(terms.anchor[match]))
         if exceeds_by_ratio(
-            float(terms.score[idx]),
-            float(terms.score[match]),
-            p.switch_ratio,
-            p.utility.ratio_floor,
+            float(terms.score[idx]), current, p.switch_ratio, p.utility.ratio_floor
         ):
             self.counters["switches"] += 1
-            self._issue(fr.goal_xy_m[idx])
+            self._issue(fr.goal_xy_m[idx], anchor=float(terms.anchor[idx]))
             return self._decision(base, "hysteresis_switch", idx, idx, choice)
         return self._decision(base, "hysteresis_keep", match, idx, choice)
 

@@ -271,3 +271,38 @@ def test_summary_and_status_are_json_ready():
     st = json.loads(json.dumps(s.status()))
     assert st["strategy"] == SP.utility.strategy
     assert st["counters"]["goals_issued"] == 1 and st["last_decision"]["goal_id"] == 1
+
+
+@pytest.mark.parametrize("hold", [True, False])
+def test_a_goal_keeps_its_anchor_bonus_when_the_anchor_decays_out_of_view(hold):
+    occ = corridor()
+    spec = spec_for(occ)
+    p = dataclasses.replace(
+        SP, path_cost=PathCostParams(downsample_cells=1), hold_anchor_bonus=hold
+    )
+    robot = pose(15, 50)  # the corridor's middle: both ends equal without anchors
+    plain = Scheduler(p).tick(0.0, occ, spec, robot, NO_ANCHORS, None)
+    other = plain.frontier_id
+    loser = 1 - other
+    near = plain.frontiers.goal_xy_m[loser] + [0.0, 0.3]
+    s = Scheduler(p)
+    q_on = SP.utility.anchor_active_q + 0.1
+    first = s.tick(0.0, occ, spec, robot, np.array([[*near, q_on]]), None)
+    assert first.frontier_id == loser and first.choice == "anchor_bonus_retained"
+    # The robot has drifted toward the other end and the anchor decayed below activation:
+    # by this tick's scores alone the other end clearly beats the goal.
+    other_col = int(plain.frontiers.goal_rc[other][1])
+    drifted = pose(15, 50 + 0.6 * (other_col - 50))
+    q_off = SP.utility.anchor_active_q - 0.01
+    later = s.tick(SP.replan_period_s, occ, spec, drifted, np.array([[*near, q_off]]), None)
+    t = later.terms
+    assert t.anchor.max() == 0.0
+    assert exceeds_by_ratio(t.score[other], t.score[loser], SP.switch_ratio, SP.utility.ratio_floor)
+    if hold:
+        # Scored with the bonus it was issued with, the goal stays.
+        held = t.score[loser] + SP.utility.lambda_anchor * first.anchor
+        assert not exceeds_by_ratio(t.score[other], held, SP.switch_ratio, SP.utility.ratio_floor)
+        assert (later.goal_id, later.reason) == (first.goal_id, "hysteresis_keep")
+    else:
+        assert (later.goal_id, later.reason) == (first.goal_id + 1, "hysteresis_switch")
+        assert later.frontier_id == other
