@@ -13,15 +13,16 @@ and its box regression learns a blend of the two. Doorways of different widths l
 different bins, so each keeps its own peak and box.
 
 Input: RGB plus inverse depth as a fourth channel. In these flat-shaded renders an open doorway
-into a room of similar colour, and a door-like wardrobe or picture, differ little in colour but
-entirely in depth (a doorway is a near frame around a far region), so depth removes most of the
-detector's confusions. Training drops the depth channel now and then (as if the sensor returned
-nothing), so ``detect(rgb)`` without depth still works, less well; the geometry gate checks
-depth again afterwards either way.
+into a room of similar colour, or a door-like wardrobe or picture, differs little in colour but
+clearly in depth (a doorway is a near frame around a far region). Measured, the gain is small
+(MODEL_CARD.md gives the numbers with and without depth), and the channel costs no measurable
+time. Training drops the depth channel now and then (as if the sensor returned nothing), so
+``detect(rgb)`` without depth works too; the geometry gate checks depth afterwards either way.
 """
 
 from __future__ import annotations
 
+import copy
 import logging
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -65,7 +66,9 @@ class ModelParams:
         "depthwise-separable blocks after the entry of the stride 4, 8, 16, 32 stages",
         source="doorway-explorer",
     )
-    depth_input: bool = param(True, "inverse depth is a fourth input channel", source="doorway-explorer")
+    depth_input: bool = param(
+        True, "inverse depth is a fourth input channel", source="doorway-explorer"
+    )
     neck_channels: int = param(
         64, "channels of the feature pyramid and the heads", source="doorway-explorer"
     )
@@ -187,7 +190,9 @@ class DoorwayNet(nn.Module):
         return heat, ltrb.view(b, self.params.n_bins, 4, h, w)
 
 
-def normalise(rgb: torch.Tensor, depth_m: torch.Tensor | None = None, depth_input: bool = True) -> torch.Tensor:
+def normalise(
+    rgb: torch.Tensor, depth_m: torch.Tensor | None = None, depth_input: bool = True
+) -> torch.Tensor:
     """Network input from a batch of frames.
 
     ``rgb`` (B, H, W, 3) uint8 (or float 0..255); ``depth_m`` (B, H, W) float metres, 0 where
@@ -271,7 +276,8 @@ class Detector:
     """The shipped detector: ``detect(rgb)`` -> boxes and scores after threshold and NMS.
 
     Single-threaded use is the design point (one CPU thread per service); the caller decides
-    the torch thread count.
+    the torch thread count. The detector runs its own inference copy of ``net``
+    (:func:`inference_net`), fed by :func:`raw_input`.
     """
 
     def __init__(
@@ -281,7 +287,7 @@ class Detector:
         decode_params: DecodeParams | None = None,
         calibration: tuple[float, float] = IDENTITY,
     ):
-        self.net = net.eval()
+        self.net = inference_net(net)
         self.calibration = (float(calibration[0]), float(calibration[1]))
         self.params = net.params
         self.thresholds = DetectorThresholds() if thresholds is None else thresholds
@@ -301,7 +307,7 @@ class Detector:
         net = DoorwayNet(model_params_from_dict(ckpt["model_params"]))
         net.load_state_dict(ckpt["state_dict"])
         calibration = tuple(ckpt.get("score_calibration", IDENTITY))
-        return cls(fuse_batchnorm(net.eval()), thresholds, calibration=calibration)
+        return cls(net, thresholds, calibration=calibration)
 
     def raw(
         self, rgb: np.ndarray, depth_m: np.ndarray | None = None, min_score: float | None = None
@@ -311,11 +317,21 @@ class Detector:
         :meth:`detect`."""
         rgb, depth_m = self._check(rgb, depth_m)
         min_score = self.decode_params.min_score if min_score is None else float(min_score)
+        boxes, scores = self.forward_batch(
+            rgb[None], None if depth_m is None else depth_m[None], min_score
+        )[0]
+        keep = nms(boxes, scores, self.thresholds.nms_iou)
+        return boxes[keep], scores[keep]
+
+    def forward_batch(
+        self, rgb: np.ndarray, depth_m: np.ndarray | None, min_score: float
+    ) -> list[tuple[np.ndarray, np.ndarray]]:
+        """Decoded boxes and scores (before NMS) of a batch: ``rgb`` (B, H, W, 3) uint8,
+        ``depth_m`` (B, H, W) float metres or None; per image as :func:`decode` returns."""
         with torch.inference_mode():
-            depth = None if depth_m is None else torch.from_numpy(depth_m)[None]
-            x = normalise(torch.from_numpy(rgb)[None], depth, self.params.depth_input)
+            x = raw_input(rgb, depth_m, self.params.depth_input)
             heat, ltrb = self.net(x)
-            boxes, scores = decode(
+            return decode(
                 heat,
                 ltrb,
                 self.params.max_detections,
@@ -323,9 +339,7 @@ class Detector:
                 self.params.width_px,
                 self.params.height_px,
                 self.calibration,
-            )[0]
-        keep = nms(boxes, scores, self.thresholds.nms_iou)
-        return boxes[keep], scores[keep]
+            )
 
     def detect(
         self, rgb: np.ndarray, depth_m: np.ndarray | None = None
@@ -355,6 +369,40 @@ class Detector:
                 raise ValueError("depth_m must be finite (0 marks invalid pixels)")
             depth_m = np.ascontiguousarray(depth_m)
         return np.ascontiguousarray(rgb), depth_m
+
+
+def raw_input(rgb: np.ndarray, depth_m: np.ndarray | None, depth_input: bool) -> torch.Tensor:
+    """Input of an :func:`inference_net`: colour 0..255 and inverse depth, unnormalised,
+    ``(B, C, H, W)`` float32 in channels-last memory, built in one numpy pass.
+
+    ``rgb`` (B, H, W, 3) uint8; ``depth_m`` (B, H, W) float metres (0 invalid) or None.
+    """
+    b, h, w, _ = rgb.shape
+    buf = np.empty((b, h, w, 4 if depth_input else 3), np.float32)
+    buf[..., :3] = rgb
+    if depth_input:
+        if depth_m is None:
+            buf[..., 3] = 0.0
+        else:
+            d = np.asarray(depth_m, np.float32)
+            np.divide(_INV_DEPTH_NEAR_M, np.maximum(d, _INV_DEPTH_NEAR_M), out=buf[..., 3])
+            buf[..., 3][d <= 0.0] = 0.0
+    return torch.from_numpy(buf).permute(0, 3, 1, 2)
+
+
+def inference_net(net: DoorwayNet) -> DoorwayNet:
+    """An evaluation copy of ``net`` that takes :func:`raw_input`: batch norms folded into the
+    convolutions, the colour normalisation of :func:`normalise` folded into the stem (exact,
+    the stem has no padding), channels-last memory (faster depthwise convolutions on CPU)."""
+    out = fuse_batchnorm(copy.deepcopy(net).eval())
+    stem = out.stem[0]
+    with torch.no_grad():
+        mean = torch.tensor(_MEAN).view(1, 3, 1, 1)
+        std = torch.tensor(_STD).view(1, 3, 1, 1)
+        w = stem.weight[:, :3]
+        stem.bias -= (w * (mean / std)).sum(dim=(1, 2, 3))
+        stem.weight[:, :3] = w / (255.0 * std)
+    return out.to(memory_format=torch.channels_last)
 
 
 def fuse_batchnorm(net: nn.Module) -> nn.Module:

@@ -112,27 +112,18 @@ def evaluate_frames(
     """Tally the detector's raw (unthresholded) detections on frames ``index`` of ``fs``, in
     batches, with the simulator's depth noise (:func:`evaluate.observed_depth`)."""
     from services.perception.detector.evaluate import observed_depth
-    from services.perception.detector.model import decode
     from services.perception.detector.nms import nms
 
     boxes, diff = frame_labels(fs)
     index = np.arange(len(fs)) if index is None else np.asarray(index)
     tally = DetectionTally()
-    p = detector.params
-    with torch.inference_mode():
-        for k in range(0, len(index), batch):
-            idx = index[k : k + batch]
-            depth = torch.from_numpy(np.stack([observed_depth(fs, int(i)) for i in idx]))
-            x = normalise(torch.from_numpy(fs.rgb[idx]), depth, p.depth_input)
-            heat, ltrb = detector.net(x)
-            dets = decode(
-                heat, ltrb, p.max_detections, detector.decode_params.min_score, p.width_px,
-                p.height_px,
-                detector.calibration,
-            )
-            for j, (b, s) in zip(idx, dets, strict=True):
-                keep = nms(b, s, detector.thresholds.nms_iou)
-                tally.add(b[keep], s[keep], boxes[j], diff[j])
+    for k in range(0, len(index), batch):
+        idx = index[k : k + batch]
+        depth = np.stack([observed_depth(fs, int(i)) for i in idx])
+        dets = detector.forward_batch(fs.rgb[idx], depth, detector.decode_params.min_score)
+        for j, (b, s) in zip(idx, dets, strict=True):
+            keep = nms(b, s, detector.thresholds.nms_iou)
+            tally.add(b[keep], s[keep], boxes[j], diff[j])
     return tally
 
 
@@ -143,6 +134,8 @@ def save_weights(
     calibration and provenance."""
     path.parent.mkdir(parents=True, exist_ok=True)
     state = {k: v.contiguous() for k, v in net.state_dict().items()}
+    # Plain Python numbers only: torch.load(weights_only=True) refuses numpy scalars.
+    extra = json.loads(json.dumps(extra, default=lambda o: o.item() if hasattr(o, "item") else str(o)))
     torch.save(
         {
             "model_params": model_params_to_dict(net.params),
@@ -157,7 +150,10 @@ def save_weights(
 def calibrate(detector: Detector, fs: FrameSet) -> tuple[float, float]:
     """Platt scaling of ``detector``'s raw scores (:mod:`.calibration`) fitted on every frame
     of ``fs``: its detections matched at IoU 0.5, matches on difficult doorways left out."""
-    raw = Detector(detector.net, detector.thresholds, detector.decode_params)
+    # A shallow copy without calibration: ``Detector(detector.net)`` would fold the input
+    # normalisation into the already folded inference net a second time.
+    raw = copy.copy(detector)
+    raw.calibration = IDENTITY
     tally = evaluate_frames(raw, fs)
     scores = np.concatenate(tally.scores)
     outcome = np.concatenate(tally.outcomes)
@@ -228,6 +224,7 @@ def finalize(run_dir: Path, data_root: Path, weights_out: Path | None) -> dict:
         "train_frames": int(last.get("train_frames") or split_frames(data_root, "train")),
         "epochs_run": len(history),
         "train_minutes": history[-1]["elapsed_s"] / 60 if history else 0.0,
+        "init": last.get("init"),
         "score_calibration": list(ab),
         "val_frames": len(val_fs),
         "val_ap50_full": tally.ap(),
@@ -387,6 +384,7 @@ def train(
                 "elapsed_s": elapsed,
                 "train_params": asdict(params),
                 "train_frames": len(train_fs),
+                "init": None if init is None else str(init),
             },
             last.with_suffix(".tmp"),
         )
