@@ -1,6 +1,6 @@
 """The run folder's pictures, drawn from what the recorder logged (``episode.mcap``) and the
-sim's ground truth: ``report.png`` (final map, path, anchors by confidence, true doorways,
-frontiers, goals) and ``coverage.png`` (coverage of the reachable area over sim time)."""
+sim's ground truth: ``report.png`` (final map, path, every anchor of the episode by its peak
+confidence, true doorways, frontiers, goals) and ``coverage.png`` (coverage of the reachable area over sim time)."""
 
 from __future__ import annotations
 
@@ -21,10 +21,16 @@ WANTED = ("map/occupancy", "sim/frame", "anchors/state", "scheduler/frontiers", 
 
 
 def episode_summary(mcap_path: Path) -> dict:
-    """Last map, anchors and frontiers, the whole path and every goal, from the log."""
+    """Last map and frontiers, the whole path, every goal and every anchor, from the log.
+
+    ``anchors``: one row per anchor id seen in the episode, ``{"p_xy": (K, 2) last position,
+    "q_peak": (K,) highest confidence, "was_active": (K,) bool}``. Anchors decay within seconds
+    once out of view, so the last state alone rarely shows what the robot found.
+    """
     last: dict = {}
     path: list[np.ndarray] = []
     goals: dict[int, tuple[float, float]] = {}
+    anchors: dict[int, list] = {}  # id -> [x, y, q_peak, was_active]
     for m in read_mcap(mcap_path):
         if m.topic not in WANTED:
             continue
@@ -34,11 +40,17 @@ def episode_summary(mcap_path: Path) -> dict:
             g = decode(m.data)
             if g.state == "goal":
                 goals[g.goal_id] = tuple(g.point_xy)
+        elif m.topic == "anchors/state":
+            a = decode(m.data)
+            for i, (x, y), q, act in zip(a.ids, a.p_xy, a.q, a.active, strict=True):
+                row = anchors.setdefault(int(i), [x, y, q, bool(act)])
+                row[:4] = [x, y, max(row[2], q), row[3] or bool(act)]
         else:
             last[m.topic] = m.data
+    rows = np.array(list(anchors.values()), dtype=np.float64).reshape(-1, 4)
     return {
         "map": decode(last["map/occupancy"]) if "map/occupancy" in last else None,
-        "anchors": decode(last["anchors/state"]) if "anchors/state" in last else None,
+        "anchors": {"p_xy": rows[:, :2], "q_peak": rows[:, 2], "was_active": rows[:, 3] > 0},
         "frontiers": decode(last["scheduler/frontiers"]) if "scheduler/frontiers" in last else None,
         "path": np.array(path).reshape(-1, 2),
         "goals": np.array(list(goals.values())).reshape(-1, 2),
@@ -68,10 +80,11 @@ def draw_report(summary: dict, ground_truth: dict, out_png: Path, title: str = "
     if len(g):
         ax.plot(g[:, 0], g[:, 1], "*", color="tab:green", ms=10, label="goals")
     a = summary["anchors"]
-    if a is not None and len(a.q):
-        sc = ax.scatter(a.p_xy[:, 0], a.p_xy[:, 1], c=a.q, cmap="viridis", vmin=0, vmax=1, s=60,
-                        edgecolors=np.where(a.active, "k", "none"), label="anchors (edge: active)")
-        fig.colorbar(sc, ax=ax, shrink=0.7, label="anchor confidence q")
+    if len(a["q_peak"]):
+        sc = ax.scatter(a["p_xy"][:, 0], a["p_xy"][:, 1], c=a["q_peak"], cmap="viridis", vmin=0,
+                        vmax=1, s=60, edgecolors=np.where(a["was_active"], "k", "none"),
+                        label="anchors (edge: was active)")
+        fig.colorbar(sc, ax=ax, shrink=0.7, label="anchor peak confidence q")
     ax.set_aspect("equal")
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
