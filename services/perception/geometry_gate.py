@@ -22,6 +22,7 @@ to 0 for the paper's gate unchanged.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -125,7 +126,7 @@ def valid_depth(patch_depth_m: np.ndarray, params: GateParams) -> tuple[np.ndarr
             & (patch_depth_m >= params.depth_min_m)
             & (patch_depth_m <= params.depth_max_m)
         )
-    return mask, float(mask.mean()) if mask.size else 0.0
+    return mask, np.count_nonzero(mask) / mask.size if mask.size else 0.0
 
 
 def back_project(u: np.ndarray, v: np.ndarray, z_m: np.ndarray, K: np.ndarray) -> np.ndarray:
@@ -149,7 +150,7 @@ def fit_plane(points: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
     """
     if len(points) < 3:
         return None
-    centroid = points.mean(axis=0)
+    centroid = points.sum(axis=0) / len(points)  # as mean(), without its Python overhead
     centred = points - centroid
     _, sv2, vt = np.linalg.svd(centred.T @ centred)
     if not np.all(np.isfinite(sv2)) or sv2[1] <= _COLLINEAR_REL**2 * max(sv2[0], 1e-300):
@@ -166,7 +167,7 @@ def plane_inliers(
     residual = np.abs((points - centroid) @ normal)
     inlier = residual <= params.plane_residual_m
     n_in = int(inlier.sum())
-    rmse = float(np.sqrt(np.mean(residual[inlier] ** 2))) if n_in else float("nan")
+    rmse = math.sqrt(float(np.square(residual[inlier]).sum()) / n_in) if n_in else float("nan")
     return n_in / len(points), rmse
 
 
@@ -184,7 +185,7 @@ def geometry_score(
 
 def rmse_score(rmse_m: float, params: GateParams) -> float:
     """``s_rmse = 1 - rmse / plane_residual_m``, clipped to [0, 1]; a term of eq. 6."""
-    return float(np.clip(1.0 - rmse_m / params.plane_residual_m, 0.0, 1.0))
+    return min(max(1.0 - rmse_m / params.plane_residual_m, 0.0), 1.0)
 
 
 def orientation_score(normal_world: np.ndarray) -> float:
@@ -199,15 +200,19 @@ def gate(
     K: np.ndarray,
     T_world_cam: np.ndarray,
     params: GateParams,
+    *,
+    check: bool = True,
 ) -> GateResult:
     """Run the geometry gate (eq. 3-6) on one box.
 
     ``box`` (4,) ``[x0, y0, x1, y1]`` pixels; ``depth_m`` (H, W) float metres (0 invalid);
     ``K`` (3, 3); ``T_world_cam`` (4, 4). Checks in order: ``invalid_box``,
     ``too_few_valid``, ``low_valid_ratio``, ``plane_fit_failed``, ``low_plane_ratio``,
-    ``not_vertical``, ``low_score``; the first failure is the reason.
+    ``not_vertical``, ``low_score``; the first failure is the reason. ``check=False`` skips
+    validating the frame, for a caller that has (once per frame).
     """
-    check_frame(depth_m, K, T_world_cam)
+    if check:
+        check_frame(depth_m, K, T_world_cam)
     box = np.asarray(box, dtype=np.float64).reshape(-1)
     nan3 = np.full(3, np.nan)
     result = dict(

@@ -138,12 +138,13 @@ def process_frame(
         if outcome[i] != heuristics.OK:
             candidates.append(Candidate(box, score, str(outcome[i]), None, None, str(outcome[i])))
             continue
-        g = geometry_gate.gate(box, depth_m, K, T_world_cam, params.gate)
+        g = geometry_gate.gate(box, depth_m, K, T_world_cam, params.gate, check=False)
         if not g.passed:
             candidates.append(Candidate(box, score, heuristics.OK, g, None, g.reason))
             continue
         p = position.locate(
-            box, depth_m, K, T_world_cam, params.position, depth_range, g.centroid_world
+            box, depth_m, K, T_world_cam, params.position, depth_range, g.centroid_world,
+            check=False,
         )
         reason = geometry_gate.OK if p.ok else NO_POSITION
         candidates.append(Candidate(box, score, heuristics.OK, g, p, reason))

@@ -34,6 +34,7 @@ centroid; nothing (``none``): NaN. The pipeline rejects ``none`` as ``no_positio
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -136,7 +137,7 @@ def column_percentile(values: np.ndarray, valid: np.ndarray, percentile: float) 
 def line_fit(x: np.ndarray, y: np.ndarray) -> tuple[float, float]:
     """Least-squares ``y = slope x + intercept``; a flat line through the mean when x is
     constant."""
-    xm, ym = x.mean(), y.mean()
+    xm, ym = x.sum() / x.size, y.sum() / y.size  # as mean(), without its Python overhead
     sxx = float(np.sum((x - xm) ** 2))
     slope = float(np.sum((x - xm) * (y - ym)) / sxx) if sxx > 0 else 0.0
     return slope, float(ym - slope * xm)
@@ -172,7 +173,7 @@ def jamb_fit(
     d_edge = 1.0 / inv if inv > 0 else float(np.median(d_wall))
     # Extrapolating past a gap of opening columns must not leave the wall's observed range.
     tol = params.near_tol_m + params.near_tol_rel * d_min
-    return float(np.clip(d_edge, d_wall.min() - tol, d_wall.max() + tol)), slope, intercept
+    return float(min(max(d_edge, d_wall.min() - tol), d_wall.max() + tol)), slope, intercept
 
 
 def strip_incidence_sin(slope: float, intercept: float, u: float, K: np.ndarray) -> float:
@@ -193,24 +194,28 @@ def locate(
     params: PositionParams,
     depth_range_m: tuple[float, float],
     fallback_world: np.ndarray | None = None,
+    *,
+    check: bool = True,
 ) -> PositionResult:
     """The doorway position p_i for one box.
 
     ``box`` (4,) ``[x0, y0, x1, y1]`` pixels; ``depth_m`` (H, W) metres, 0 invalid; ``K``
     (3, 3); ``T_world_cam`` (4, 4); ``depth_range_m`` the valid depth interval (the gate's);
     ``fallback_world`` (3,) world point used when no jamb is found (the gate's plane centroid).
+    ``check=False`` skips validating the frame, for a caller that has (once per frame).
     """
-    check_frame(depth_m, K, T_world_cam)
+    if check:
+        check_frame(depth_m, K, T_world_cam)
     box = np.asarray(box, dtype=np.float64).reshape(-1)
     if box.shape != (4,) or not np.all(np.isfinite(box)) or box[2] <= box[0] or box[3] <= box[1]:
         raise ValueError(f"box must be a finite [x0, y0, x1, y1] with x1 > x0, y1 > y0, got {box}")
     h, w = depth_m.shape
     x0, y0, x1, y1 = (float(b) for b in box)
     bh, bw = y1 - y0, x1 - x0
-    r0 = int(np.clip(np.floor(y0 + params.band_top_frac * bh), 0, h - 1))
-    r1 = int(np.clip(np.ceil(y0 + params.band_bottom_frac * bh), r0 + 1, h))
+    r0 = min(max(math.floor(y0 + params.band_top_frac * bh), 0), h - 1)
+    r1 = min(max(math.ceil(y0 + params.band_bottom_frac * bh), r0 + 1), h)
     v_mid = 0.5 * (r0 + r1 - 1)
-    strip = int(np.clip(round(params.strip_frac * bw), params.strip_min_px, params.strip_max_px))
+    strip = min(max(round(params.strip_frac * bw), params.strip_min_px), params.strip_max_px)
     last_left, first_right = int(np.ceil(x0)) - 1, int(np.floor(x1)) + 1
     left_cols = np.arange(last_left - strip + 1, last_left + 1)
     right_cols = np.arange(first_right, first_right + strip)

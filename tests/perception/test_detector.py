@@ -346,3 +346,19 @@ def test_calibration_is_fitted_on_the_raw_scores_of_the_same_net(monkeypatch) ->
     # The same (already folded) inference net, not a second folding of it; no calibration.
     assert seen[0].net is det.net and seen[0].calibration == IDENTITY
     assert det.calibration == (2.0, 1.0)
+
+
+def test_the_traced_forward_equals_the_inference_net_for_each_input_shape() -> None:
+    torch.manual_seed(1)
+    det = Detector(DoorwayNet().eval())
+    rng = np.random.default_rng(1)
+    for batch in (1, 3, 1):
+        rgb = rng.integers(0, 256, (batch, 240, 320, 3), dtype=np.uint8)
+        depth = rng.uniform(0.0, 8.0, (batch, 240, 320)).astype(np.float32)
+        x = raw_input(rgb, depth, True)
+        with torch.inference_mode():
+            want = det.net(x)
+            got = det._forward(x)
+        for a, b in zip(want, got, strict=True):
+            torch.testing.assert_close(b, a, rtol=1e-5, atol=1e-5)
+    assert sorted(det._traced) == [(1, 4, 240, 320), (3, 4, 240, 320)]

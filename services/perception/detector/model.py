@@ -24,9 +24,11 @@ from __future__ import annotations
 
 import copy
 import logging
+import warnings
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
+import cv2
 import numpy as np
 import torch
 import torch.nn.functional as F
@@ -277,7 +279,9 @@ class Detector:
 
     Single-threaded use is the design point (one CPU thread per service); the caller decides
     the torch thread count. The detector runs its own inference copy of ``net``
-    (:func:`inference_net`), fed by :func:`raw_input`.
+    (:func:`inference_net`), fed by :func:`raw_input`, as a frozen TorchScript trace per input
+    shape (the same outputs; on one CPU thread the eager module's per-layer Python overhead
+    is a fifth of the network's time).
     """
 
     def __init__(
@@ -288,6 +292,7 @@ class Detector:
         calibration: tuple[float, float] = IDENTITY,
     ):
         self.net = inference_net(net)
+        self._traced: dict[tuple[int, ...], torch.jit.ScriptModule] = {}
         self.calibration = (float(calibration[0]), float(calibration[1]))
         self.params = net.params
         self.thresholds = DetectorThresholds() if thresholds is None else thresholds
@@ -328,9 +333,9 @@ class Detector:
     ) -> list[tuple[np.ndarray, np.ndarray]]:
         """Decoded boxes and scores (before NMS) of a batch: ``rgb`` (B, H, W, 3) uint8,
         ``depth_m`` (B, H, W) float metres or None; per image as :func:`decode` returns."""
+        x = raw_input(rgb, depth_m, self.params.depth_input)
         with torch.inference_mode():
-            x = raw_input(rgb, depth_m, self.params.depth_input)
-            heat, ltrb = self.net(x)
+            heat, ltrb = self._forward(x)
             return decode(
                 heat,
                 ltrb,
@@ -340,6 +345,20 @@ class Detector:
                 self.params.height_px,
                 self.calibration,
             )
+
+    def _forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """``self.net(x)`` through the frozen trace for ``x``'s shape (traced at first use:
+        the head's reshapes bake the shape into a trace)."""
+        key = tuple(x.shape)
+        traced = self._traced.get(key)
+        if traced is None:
+            # torch 2.13 deprecates TorchScript for torch.compile, which needs a C++ toolchain
+            # at run time; the pinned torch still traces and freezes.
+            with torch.no_grad(), warnings.catch_warnings():
+                warnings.simplefilter("ignore", DeprecationWarning)
+                traced = torch.jit.freeze(torch.jit.trace(self.net, x, check_trace=False).eval())
+            self._traced[key] = traced
+        return traced(x)
 
     def detect(
         self, rgb: np.ndarray, depth_m: np.ndarray | None = None
@@ -373,20 +392,24 @@ class Detector:
 
 def raw_input(rgb: np.ndarray, depth_m: np.ndarray | None, depth_input: bool) -> torch.Tensor:
     """Input of an :func:`inference_net`: colour 0..255 and inverse depth, unnormalised,
-    ``(B, C, H, W)`` float32 in channels-last memory, built in one numpy pass.
+    ``(B, C, H, W)`` float32 in channels-last memory.
 
     ``rgb`` (B, H, W, 3) uint8; ``depth_m`` (B, H, W) float metres (0 invalid) or None.
     """
     b, h, w, _ = rgb.shape
-    buf = np.empty((b, h, w, 4 if depth_input else 3), np.float32)
-    buf[..., :3] = rgb
-    if depth_input:
-        if depth_m is None:
-            buf[..., 3] = 0.0
-        else:
-            d = np.asarray(depth_m, np.float32)
-            np.divide(_INV_DEPTH_NEAR_M, np.maximum(d, _INV_DEPTH_NEAR_M), out=buf[..., 3])
-            buf[..., 3][d <= 0.0] = 0.0
+    if not depth_input:
+        return torch.from_numpy(rgb.astype(np.float32)).permute(0, 3, 1, 2)
+    # OpenCV widens to four channels, numpy converts the contiguous block: a third of the time
+    # of numpy's strided uint8-to-float copy into a four-channel buffer.
+    rgba = cv2.cvtColor(np.ascontiguousarray(rgb).reshape(b * h, w, 3), cv2.COLOR_RGB2RGBA)
+    buf = rgba.astype(np.float32).reshape(b, h, w, 4)
+    if depth_m is None:
+        buf[..., 3] = 0.0
+    else:
+        d = np.asarray(depth_m, np.float32)
+        inv = np.divide(_INV_DEPTH_NEAR_M, np.maximum(d, _INV_DEPTH_NEAR_M), dtype=np.float32)
+        inv[d <= 0.0] = 0.0
+        buf[..., 3] = inv
     return torch.from_numpy(buf).permute(0, 3, 1, 2)
 
 
