@@ -3,7 +3,8 @@
 Times, on an analytic 320x240 depth frame of a doorway with five candidate boxes, the image
 heuristics, the geometry gate and the position core, and the whole ``process_frame``; and the
 detector when ``services.perception.detector`` exposes ``load_detector()`` returning a callable
-``rgb (H, W, 3) uint8 -> (boxes (N, 4), scores (N,))`` (or an object with such a ``detect``).
+``(rgb (H, W, 3) uint8, depth_m (H, W) float32) -> (boxes (N, 4), scores (N,))`` (or an
+object with such a ``detect``), timed on colour and depth as the service runs it.
 Prints a table and, as the last line, the figures as JSON. Issue 6's target: detector +
 heuristics + gate <= 12 ms per frame.
 """
@@ -28,7 +29,7 @@ from sim_bridge.sensors import CameraParams
 # The sim's default camera, so the bench times the frames the stack really sees.
 CAM = CameraParams()
 
-Detector = Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]
+Detector = Callable[[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]]  # (rgb, depth_m)
 
 
 def bench_frame(seed: int = 0) -> dict:
@@ -106,7 +107,9 @@ def bench_figures(detector: Detector | None = None, repeats: int = 200) -> dict:
     if detector is not None:
         if "torch" in sys.modules:
             sys.modules["torch"].set_num_threads(1)  # the issue's budget is for one CPU thread
-        figures["detector_ms"] = median_ms(lambda: detector(f["rgb"]), max(repeats // 4, 20))
+        figures["detector_ms"] = median_ms(
+            lambda: detector(f["rgb"], f["depth_m"]), max(repeats // 4, 20)
+        )
     core = figures["process_frame_ms"]
     figures["frame_total_ms"] = core + (figures["detector_ms"] or 0.0)
     return figures

@@ -10,7 +10,7 @@ from services.perception import bench
 def test_bench_figures_with_a_stand_in_detector() -> None:
     calls = []
 
-    def detector(rgb: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def detector(rgb: np.ndarray, depth_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         calls.append(rgb.shape)
         return np.zeros((0, 4), np.float32), np.zeros(0, np.float32)
 
