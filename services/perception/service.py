@@ -35,6 +35,7 @@ class PerceptionService(Service):
         # One CPU thread per service process: the stack runs many processes on few cores.
         torch.set_num_threads(1)
         self.detector = Detector.load(self.params.detector_weights or None, thresholds=self.params.detector)
+        self.detector.warm_up()
         self.frames = 0
         self.reasons: Counter[str] = Counter()
         self.verified_total = 0

@@ -362,3 +362,11 @@ def test_the_traced_forward_equals_the_inference_net_for_each_input_shape() -> N
         for a, b in zip(want, got, strict=True):
             torch.testing.assert_close(b, a, rtol=1e-5, atol=1e-5)
     assert sorted(det._traced) == [(1, 4, 240, 320), (3, 4, 240, 320)]
+
+
+def test_warm_up_traces_the_frame_shape_before_the_first_frame() -> None:
+    det = Detector(DoorwayNet().eval())
+    assert det._traced == {}
+    det.warm_up(runs=2)
+    p = det.params
+    assert list(det._traced) == [(1, 4, p.height_px, p.width_px)]

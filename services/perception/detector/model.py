@@ -360,6 +360,17 @@ class Detector:
             self._traced[key] = traced
         return traced(x)
 
+    def warm_up(self, runs: int = 3) -> None:
+        """Trace and run the network on a blank frame ``runs`` times: the first call of a shape
+        traces and freezes it, and TorchScript's profiling executor optimises the graph over
+        the next calls, each far slower than a steady-state frame. A service warms up before
+        it declares itself alive, so no episode's first camera frame pays for this (in lockstep
+        that once cost a degraded tick, and identical episodes differed)."""
+        rgb = np.zeros((self.params.height_px, self.params.width_px, 3), np.uint8)
+        depth = np.zeros(rgb.shape[:2], np.float32) if self.params.depth_input else None
+        for _ in range(runs):
+            self.raw(rgb, depth)
+
     def detect(
         self, rgb: np.ndarray, depth_m: np.ndarray | None = None
     ) -> tuple[np.ndarray, np.ndarray]:
