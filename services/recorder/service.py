@@ -11,7 +11,8 @@ Queryables besides the common ones:
 - ``reset`` ``{"episode", "out_dir", "window_s", "meta": {...}}``: fetches the sim's
   ``ground_truth`` (the sim must be reset first), opens ``<out_dir>/episode.mcap``.
 - ``finish`` ``{"end_reason", "final_tick", "wait_s", "topics"}``: waits (bounded) until every
-  per-tick topic of the episode reached ``final_tick``, writes ``metrics.json``,
+  per-tick topic of the episode reached ``final_tick`` and, with ``final_tick`` and no
+  ``topics``, the sim's ``ended`` announcement arrived, writes ``metrics.json``,
   ``coverage.csv`` and ``runtime.json``, closes the log, and answers the metrics.
 - ``status``: live metrics (coverage, goals, anchors ...) besides the common fields.
 """
@@ -129,6 +130,7 @@ class RecorderService(Service):
         self.meta = meta
         self.last_ticks = {}
         self.episode_messages = Counter()
+        self.sim_ended = False
         self.after_finish = self.processed = self.max_pending = 0
         self.reset_wall = time.monotonic()
         out = request.get("out_dir")
@@ -208,6 +210,10 @@ class RecorderService(Service):
             target = final_tick if final_tick is not None else self.last_ticks.get("sim/frame", -1)
             missing = {t: self.last_ticks.get(t, -1) for t in sorted(want)
                        if self.last_ticks.get(t, -1) < target}
+            # The sim announces the end after its last tick; without waiting for it, whether
+            # the log holds it was a race, and identical episodes had different logs.
+            if final_tick is not None and not topics and not self.sim_ended:
+                missing["sim/episode"] = self.last_ticks.get("sim/episode", -1)
             if not missing or time.monotonic() >= deadline:
                 if missing:
                     log.warning("finish: gave up waiting for tick %d of %s", target, missing)
@@ -321,6 +327,8 @@ class RecorderService(Service):
         self.episode_messages[topic] += 1
         tick = msg.header.tick
         self.last_ticks[topic] = max(self.last_ticks.get(topic, -1), tick)
+        if topic == "sim/episode" and msg.state == "ended":
+            self.sim_ended = True
         t_ns = sim_time_ns(msg.header.sim_time_s)
         try:
             assert self.metrics is not None and self.views is not None

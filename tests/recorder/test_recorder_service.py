@@ -23,6 +23,7 @@ from shared.messages import (
     NavStatus,
     Observations,
     SchedulerGoal,
+    SimEpisode,
     SimFrame,
     SimRgbd,
 )
@@ -117,6 +118,8 @@ def test_finish_writes_metrics_that_agree_with_the_mcap(loopback, tmp_path):
         for topic, msg in tick_messages(k):
             client.put(f"doorway/tb3/{topic}", encode(msg))
             sent[topic] += 1
+    client.put("doorway/tb3/sim/episode", encode(ended_announcement()))
+    sent["sim/episode"] += 1
     out = loopback.query("doorway/tb3/recorder/finish",
                          {"end_reason": "window", "final_tick": TICKS - 1}, timeout=20)
     m = out["metrics"]
@@ -152,6 +155,30 @@ def test_finish_writes_metrics_that_agree_with_the_mcap(loopback, tmp_path):
     assert status["state"] == "finished"
     assert status["rejected"] == {"malformed": 1} and status["other_episode_dropped"] == 1
     assert status["live"]["coverage_final"] == 0.5
+
+
+def ended_announcement(episode: str = "ep1") -> SimEpisode:
+    return SimEpisode(
+        header=Header(tick=TICKS - 1, sim_time_s=0.1 * (TICKS - 1), episode=episode),
+        state="ended", layout_name="test", family="test", seed=3, start_index=0, window_s=1.0,
+        tick_s=0.1, bounds_m=(0.0, 0.0, 1.0, 1.0), end_reason="window",
+    )
+
+
+def test_finish_waits_for_the_sims_end_announcement(loopback, tmp_path):
+    loopback.add(FakeSim(None, loopback.bus))
+    loopback.add(RecorderService(RecorderParams(), loopback.bus))
+    client = loopback.connect()
+    loopback.query("doorway/tb3/sim/reset", {"episode": "ep1"})
+    loopback.query("doorway/tb3/recorder/reset", {"episode": "ep1", "out_dir": str(tmp_path)})
+    for k in range(TICKS):
+        for topic, msg in tick_messages(k):
+            client.put(f"doorway/tb3/{topic}", encode(msg))
+    # Every tick is in, the announcement is not: finish waits for it, then says it is missing.
+    out = loopback.query("doorway/tb3/recorder/finish",
+                         {"end_reason": "window", "final_tick": TICKS - 1, "wait_s": 0.5},
+                         timeout=20)
+    assert out["missing"] == {"sim/episode": -1} and not out["metrics"]["complete"]
 
 
 def test_reset_without_a_sim_fails_with_a_clear_message(loopback, tmp_path):
