@@ -169,7 +169,7 @@ def build_layers(
     occ = _check_occupancy(occupancy, resolution_m)
     unknown = occ < 0
     lethal = occ >= params.occupied_threshold
-    nav2_lut, cost_lut = _lookup_tables(float(resolution_m), params)
+    nav2_lut, byte_lut, cost_lut = _lookup_tables(float(resolution_m), params)
     if not lethal.any():
         distance = np.full(occ.shape, np.inf)
         nav2 = np.where(unknown, nav2_lut[1, -1], nav2_lut[0, -1]).astype(np.uint8)
@@ -182,11 +182,11 @@ def build_layers(
         sq = cv2.multiply(cells, cells)
         np.minimum(sq, n, out=sq)
         sq += 0.5  # the float-to-integer conversions below truncate
-        if n < _HALF_BYTE:
+        if byte_lut is not None:
             # One byte holds the index and the unknown flag: OpenCV's table look-up, several
             # times faster than numpy's fancy indexing.
             index = sq.astype(np.uint8) | (unknown.view(np.uint8) << 7)
-            nav2 = cv2.LUT(index, _byte_table(nav2_lut))
+            nav2 = cv2.LUT(index, byte_lut)
         else:
             nav2 = nav2_lut[unknown.view(np.uint8), sq.astype(np.intp)]
     return CostmapLayers(distance, nav2, cv2.LUT(nav2, cost_lut), unknown)
@@ -196,10 +196,12 @@ _HALF_BYTE = 128
 
 
 @functools.lru_cache(maxsize=32)
-def _lookup_tables(resolution_m: float, params: CostmapParams) -> tuple[np.ndarray, np.ndarray]:
+def _lookup_tables(
+    resolution_m: float, params: CostmapParams
+) -> tuple[np.ndarray, np.ndarray | None, np.ndarray]:
     """``(2, n + 1)`` uint8 Nav2 cost by (unknown flag, squared cell distance, the last column
-    for every distance beyond the inflation radius) and ``(256,)`` float64 traversal cost by
-    Nav2 cost."""
+    for every distance beyond the inflation radius), that table indexed by one byte
+    (:func:`_byte_table`) when ``n < 128`` (else None), and ``(256,)`` float64 traversal cost by Nav2 cost."""
     # The epsilon keeps a cell exactly at the radius in the table despite rounding.
     n = math.floor((params.inflation_radius_m / resolution_m) ** 2 + 1e-9) + 1
     d_m = np.sqrt(np.arange(n + 1, dtype=np.float64)) * resolution_m
@@ -209,9 +211,10 @@ def _lookup_tables(resolution_m: float, params: CostmapParams) -> tuple[np.ndarr
     unknown[unknown < INSCRIBED] = NO_INFORMATION
     nav2 = np.stack([known, unknown])
     nav2.setflags(write=False)
+    byte = _byte_table(nav2) if n < _HALF_BYTE else None
     cost = costs_from_nav2(np.arange(256, dtype=np.uint8), params)
     cost.setflags(write=False)
-    return nav2, cost
+    return nav2, byte, cost
 
 
 def _byte_table(nav2_lut: np.ndarray) -> np.ndarray:

@@ -334,14 +334,14 @@ def test_calibration_is_fitted_on_the_raw_scores_of_the_same_net(monkeypatch) ->
     det = Detector(DoorwayNet().eval(), calibration=(2.0, 1.0))
     seen = []
 
-    def fake_evaluate(detector, fs):
+    def fake_tally(detector, fs):
         seen.append(detector)
         t = DetectionTally()
         t.add(np.array([[0, 0, 10, 10], [50, 0, 60, 10]], float), np.array([0.9, 0.2]),
               np.array([[0, 0, 10, 10]], float), np.array([False]))
-        return t
+        return t, {}
 
-    monkeypatch.setattr(tr, "evaluate_frames", fake_evaluate)
+    monkeypatch.setattr(tr, "tally_frames", fake_tally)
     tr.calibrate(det, None)
     # The same (already folded) inference net, not a second folding of it; no calibration.
     assert seen[0].net is det.net and seen[0].calibration == IDENTITY

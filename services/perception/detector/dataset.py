@@ -98,6 +98,15 @@ class FrameSet:
         m = self.box_frame == i
         return self.boxes[m], self.box_difficult[m]
 
+    def frame_labels(self) -> tuple[list[np.ndarray], list[np.ndarray]]:
+        """:meth:`frame_boxes` of every frame at once: lists of ``boxes`` (K, 4) and
+        ``difficult`` (K,)."""
+        order = np.argsort(self.box_frame, kind="stable")
+        cuts = np.searchsorted(self.box_frame[order], np.arange(len(self) + 1))
+        boxes = [self.boxes[order[cuts[i] : cuts[i + 1]]] for i in range(len(self))]
+        diff = [self.box_difficult[order[cuts[i] : cuts[i + 1]]] for i in range(len(self))]
+        return boxes, diff
+
     def depth_m(self, index) -> np.ndarray:
         """Depth of frames ``index`` in metres, float32 (0 invalid)."""
         return self.depth_mm[index].astype(np.float32) * np.float32(1e-3)

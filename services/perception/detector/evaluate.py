@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import json
 import logging
-import time
 from pathlib import Path
 
 import numpy as np
@@ -32,6 +31,8 @@ from services.perception.detector.dataset import (
 )
 from services.perception.detector.metrics import DetectionTally
 from services.perception.detector.model import Detector, count_macs
+from services.perception.detector.nms import nms
+from shared.bench import measure_ms
 from sim_bridge.sensors import CameraParams, apply_depth_noise
 
 log = logging.getLogger(__name__)
@@ -47,23 +48,35 @@ def observed_depth(fs: FrameSet, i: int, camera: CameraParams | None = None) -> 
 
 
 def tally_frames(
-    detector: Detector, fs: FrameSet, use_depth: bool = True, groups: list[str] | None = None
+    detector: Detector,
+    fs: FrameSet,
+    use_depth: bool = True,
+    groups: list[str] | None = None,
+    index: np.ndarray | None = None,
+    batch: int = 16,
 ) -> tuple[DetectionTally, dict[str, DetectionTally]]:
-    """Detections (scores >= the decode floor) of every frame of ``fs``, matched to its labels;
-    with ``use_depth`` the detector gets :func:`observed_depth`, else colour only.
+    """Detections (scores >= the decode floor, after NMS) of frames ``index`` of ``fs`` (default
+    all), in batches, matched to their labels; with ``use_depth`` the detector gets
+    :func:`observed_depth`, else colour only.
 
-    Returns the tally of all frames and, when ``groups`` names a group per frame, one tally per
-    group.
+    Returns the tally of those frames and, when ``groups`` names a group per frame of ``fs``,
+    one tally per group.
     """
+    labels, difficult = fs.frame_labels()
+    index = np.arange(len(fs)) if index is None else np.asarray(index)
     tally = DetectionTally()
     by_group: dict[str, DetectionTally] = {}
-    for i in range(len(fs)):
-        depth = observed_depth(fs, i) if use_depth else None
-        boxes, scores = detector.raw(fs.rgb[i], depth)
-        gt, dif = fs.frame_boxes(i)
-        tally.add(boxes, scores, gt, dif)
-        if groups is not None:
-            by_group.setdefault(groups[i], DetectionTally()).add(boxes, scores, gt, dif)
+    for k in range(0, len(index), batch):
+        idx = index[k : k + batch]
+        depth = np.stack([observed_depth(fs, int(i)) for i in idx]) if use_depth else None
+        dets = detector.forward_batch(fs.rgb[idx], depth, detector.decode_params.min_score)
+        for i, (b, s) in zip(idx, dets, strict=True):
+            keep = nms(b, s, detector.thresholds.nms_iou)
+            tally.add(b[keep], s[keep], labels[i], difficult[i])
+            if groups is not None:
+                by_group.setdefault(groups[i], DetectionTally()).add(
+                    b[keep], s[keep], labels[i], difficult[i]
+                )
     return tally, by_group
 
 
@@ -75,23 +88,22 @@ def frame_families(fs: FrameSet) -> list[str]:
 def latency_ms(
     detector: Detector, frames: np.ndarray, depths: np.ndarray | None, repeats: int = 100
 ) -> float:
-    """Median wall milliseconds of ``detect`` on one torch thread over ``frames`` (N, H, W, 3)
-    and ``depths`` (N, H, W) metres (or None)."""
+    """Median wall milliseconds of ``detect`` on one torch thread, cycling over ``frames``
+    (N, H, W, 3) and ``depths`` (N, H, W) metres (or None)."""
     import torch
+
+    k = iter(range(1 << 62))
+
+    def once() -> None:
+        i = next(k) % len(frames)
+        detector.detect(frames[i], None if depths is None else depths[i])
 
     before = torch.get_num_threads()
     torch.set_num_threads(1)
     try:
-        for k in range(5):
-            detector.detect(frames[k % len(frames)], None if depths is None else depths[k % len(depths)])
-        times = np.empty(repeats)
-        for k in range(repeats):
-            t0 = time.perf_counter()
-            detector.detect(frames[k % len(frames)], None if depths is None else depths[k % len(depths)])
-            times[k] = time.perf_counter() - t0
+        return measure_ms(once, repeats, warmup=5).median_ms
     finally:
         torch.set_num_threads(before)
-    return float(np.median(times) * 1e3)
 
 
 def summarise(detector: Detector, tally: DetectionTally) -> dict:

@@ -25,7 +25,8 @@ from torch import nn
 from services.perception.detector.augment import AugmentParams, augment
 from services.perception.detector.calibration import IDENTITY, fit_platt
 from services.perception.detector.dataset import FrameSet, load_split
-from services.perception.detector.metrics import IGNORED, TP, DetectionTally
+from services.perception.detector.evaluate import tally_frames
+from services.perception.detector.metrics import IGNORED, TP
 from services.perception.detector.model import (
     OUTPUT_STRIDE,
     DecodeParams,
@@ -97,36 +98,6 @@ def lr_at(step: int, done: float, params: TrainParams) -> float:
     return params.lr * 0.5 * (1.0 + math.cos(math.pi * min(done, 1.0)))
 
 
-def frame_labels(fs: FrameSet) -> tuple[list[np.ndarray], list[np.ndarray]]:
-    """Per-frame ``boxes`` (K, 4) and ``difficult`` (K,) lists of a frame set."""
-    order = np.argsort(fs.box_frame, kind="stable")
-    cuts = np.searchsorted(fs.box_frame[order], np.arange(len(fs) + 1))
-    boxes = [fs.boxes[order[cuts[i] : cuts[i + 1]]] for i in range(len(fs))]
-    diff = [fs.box_difficult[order[cuts[i] : cuts[i + 1]]] for i in range(len(fs))]
-    return boxes, diff
-
-
-def evaluate_frames(
-    detector: Detector, fs: FrameSet, index: np.ndarray | None = None, batch: int = 16
-) -> DetectionTally:
-    """Tally the detector's raw (unthresholded) detections on frames ``index`` of ``fs``, in
-    batches, with the simulator's depth noise (:func:`evaluate.observed_depth`)."""
-    from services.perception.detector.evaluate import observed_depth
-    from services.perception.detector.nms import nms
-
-    boxes, diff = frame_labels(fs)
-    index = np.arange(len(fs)) if index is None else np.asarray(index)
-    tally = DetectionTally()
-    for k in range(0, len(index), batch):
-        idx = index[k : k + batch]
-        depth = np.stack([observed_depth(fs, int(i)) for i in idx])
-        dets = detector.forward_batch(fs.rgb[idx], depth, detector.decode_params.min_score)
-        for j, (b, s) in zip(idx, dets, strict=True):
-            keep = nms(b, s, detector.thresholds.nms_iou)
-            tally.add(b[keep], s[keep], boxes[j], diff[j])
-    return tally
-
-
 def save_weights(
     net: nn.Module, path: Path, extra: dict, calibration: tuple[float, float] = IDENTITY
 ) -> None:
@@ -154,7 +125,7 @@ def calibrate(detector: Detector, fs: FrameSet) -> tuple[float, float]:
     # normalisation into the already folded inference net a second time.
     raw = copy.copy(detector)
     raw.calibration = IDENTITY
-    tally = evaluate_frames(raw, fs)
+    tally = tally_frames(raw, fs)[0]
     scores = np.concatenate(tally.scores)
     outcome = np.concatenate(tally.outcomes)
     keep = outcome != IGNORED
@@ -216,7 +187,7 @@ def finalize(run_dir: Path, data_root: Path, weights_out: Path | None) -> dict:
     val_fs = load_split(data_root, "val")
     det = Detector(net)
     ab = calibrate(det, val_fs)
-    tally = evaluate_frames(Detector(net, calibration=ab), val_fs)
+    tally = tally_frames(Detector(net, calibration=ab), val_fs)[0]
     at = tally.at(det.thresholds.confidence)
     history = last["history"]
     info = {
@@ -265,7 +236,7 @@ def train(
     t_start = time.time()
     train_fs = load_split(data_root, "train")
     val_fs = load_split(data_root, "val")
-    boxes, diff = frame_labels(train_fs)
+    boxes, diff = train_fs.frame_labels()
     val_index = (
         np.linspace(0, len(val_fs) - 1, min(params.val_frames, len(val_fs))).round().astype(int)
     )
@@ -347,7 +318,7 @@ def train(
                 lr=f"{opt.param_groups[0]['lr']:.1e}",
             )
         det = Detector(ema.net, decode_params=DecodeParams())
-        tally = evaluate_frames(det, val_fs, val_index)
+        tally = tally_frames(det, val_fs, index=val_index)[0]
         ap = tally.ap()
         at = tally.at(det.thresholds.confidence)
         elapsed = elapsed_before + time.time() - t_start
