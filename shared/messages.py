@@ -53,7 +53,7 @@ class SimRgbd(Message):
 class SimEpisode(Message):
     """Announces an episode (its id is the header's): layout, seed, extent for every grid."""
 
-    state: str  # "running" | "ended"
+    state: str  # "ready" (announced at reset) | "ended"
     layout_name: str
     family: str
     seed: int
