@@ -90,6 +90,7 @@ class RecorderService(Service):
         self.max_pending = 0
         self.reset_wall = 0.0
         self.message_timer = LoopTimer()
+        self._held_ready: tuple[str, bytes] | None = None
         selector = f"{self.bus.prefix}/{self.bus.robot}/**"
 
         def on_sample(sample: zenoh.Sample) -> None:
@@ -146,6 +147,9 @@ class RecorderService(Service):
                 for topic, schema, obj in static:
                     self.log.json(topic, schema, 0, obj)
         self.state = "recording"
+        held, self._held_ready = self._held_ready, None
+        if held is not None:
+            self._process(*held)
         return {"episode": self.episode, "doorways": len(gt.doorway_centres_xy),
                 "reachable_cells": gt.reachable_cells,
                 "reachable_area_m2": gt.reachable_cells * gt.spec.resolution_m**2,
@@ -316,6 +320,12 @@ class RecorderService(Service):
             self.rejected_by_topic[topic] += 1
             return
         if msg.header.episode != self.episode or self.state != "recording":
+            # The sim announces an episode at its own reset, just before ours: whether that
+            # reached us before or after our reset was a race, and identical episodes logged
+            # different counts. The latest announcement waits for the reset it precedes.
+            if topic == "sim/episode" and msg.state == "ready":
+                self._held_ready = (key, payload)
+                return
             if self.state == "finished" and msg.header.episode == self.episode:
                 self.after_finish += 1
             else:

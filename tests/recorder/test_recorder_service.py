@@ -4,6 +4,7 @@ synthetic messages, and a finish whose metrics agree with what the MCAP file hol
 from __future__ import annotations
 
 import json
+import time
 from collections import Counter
 
 import numpy as np
@@ -118,7 +119,7 @@ def test_finish_writes_metrics_that_agree_with_the_mcap(loopback, tmp_path):
         for topic, msg in tick_messages(k):
             client.put(f"doorway/tb3/{topic}", encode(msg))
             sent[topic] += 1
-    client.put("doorway/tb3/sim/episode", encode(ended_announcement()))
+    client.put("doorway/tb3/sim/episode", encode(announcement()))
     sent["sim/episode"] += 1
     out = loopback.query("doorway/tb3/recorder/finish",
                          {"end_reason": "window", "final_tick": TICKS - 1}, timeout=20)
@@ -157,12 +158,56 @@ def test_finish_writes_metrics_that_agree_with_the_mcap(loopback, tmp_path):
     assert status["live"]["coverage_final"] == 0.5
 
 
-def ended_announcement(episode: str = "ep1") -> SimEpisode:
+def announcement(state: str = "ended", episode: str = "ep1") -> SimEpisode:
+    tick = TICKS - 1 if state == "ended" else 0
     return SimEpisode(
-        header=Header(tick=TICKS - 1, sim_time_s=0.1 * (TICKS - 1), episode=episode),
-        state="ended", layout_name="test", family="test", seed=3, start_index=0, window_s=1.0,
-        tick_s=0.1, bounds_m=(0.0, 0.0, 1.0, 1.0), end_reason="window",
+        header=Header(tick=tick, sim_time_s=0.1 * tick, episode=episode),
+        state=state, layout_name="test", family="test", seed=3, start_index=0, window_s=1.0,
+        tick_s=0.1, bounds_m=(0.0, 0.0, 1.0, 1.0),
+        end_reason="window" if state == "ended" else "",
     )
+
+
+@pytest.mark.parametrize("arrives", ["before_reset", "after_reset"])
+def test_the_sims_ready_announcement_is_logged_whenever_it_arrives(loopback, tmp_path, arrives):
+    """The sim announces ``ready`` at its reset, which precedes the recorder's: it belongs to
+    the new episode whether it reaches the recorder before or after the recorder's reset."""
+    loopback.add(FakeSim(None, loopback.bus))
+    loopback.add(RecorderService(RecorderParams(), loopback.bus))
+    client = loopback.connect()
+    loopback.query("doorway/tb3/sim/reset", {"episode": "ep1"})
+    # A previous episode is recording, so the announcement of ep1 is first of another episode.
+    loopback.query("doorway/tb3/recorder/reset", {"episode": "ep1"})
+    loopback.query("doorway/tb3/sim/reset", {"episode": "ep2"})
+    loopback.query("doorway/tb3/recorder/finish", {"end_reason": "stopped", "wait_s": 0})
+    ready = encode(announcement("ready", episode="ep2"))
+    if arrives == "before_reset":
+        client.put("doorway/tb3/sim/episode", ready)
+        wait_until_processed(loopback, client)
+    loopback.query("doorway/tb3/recorder/reset", {"episode": "ep2", "out_dir": str(tmp_path)})
+    if arrives == "after_reset":
+        client.put("doorway/tb3/sim/episode", ready)
+    for k in range(TICKS):
+        for topic, msg in tick_messages(k, episode="ep2"):
+            client.put(f"doorway/tb3/{topic}", encode(msg))
+    client.put("doorway/tb3/sim/episode", encode(announcement("ended", episode="ep2")))
+    out = loopback.query("doorway/tb3/recorder/finish",
+                         {"end_reason": "window", "final_tick": TICKS - 1}, timeout=20)
+    assert out["missing"] == {} and out["metrics"]["messages"]["sim/episode"] == 2
+    logged = [decode(x.data, SimEpisode).state for x in read_mcap(tmp_path / ef.MCAP_FILE)
+              if x.topic == "sim/episode"]
+    assert logged == ["ready", "ended"]
+
+
+def wait_until_processed(loopback, client) -> None:
+    """A publisher's messages arrive in order: once a stale marker sent last is dropped, the
+    recorder has handled everything sent before it."""
+    dropped = loopback.query("doorway/tb3/recorder/status")["other_episode_dropped"]
+    client.put("doorway/tb3/sim/frame", encode(tick_messages(0, episode="old")[0][1]))
+    deadline = time.monotonic() + 5.0
+    while loopback.query("doorway/tb3/recorder/status")["other_episode_dropped"] == dropped:
+        assert time.monotonic() < deadline, "the recorder did not drop the marker"
+        time.sleep(0.02)
 
 
 def test_finish_waits_for_the_sims_end_announcement(loopback, tmp_path):
