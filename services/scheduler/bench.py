@@ -7,10 +7,16 @@ cells within a geodesic distance of the start plus occlusion pockets left unknow
 (16 m reach, the known area spans the whole grid). 20 anchors, half of them active.
 
 A replan is one evaluating :meth:`Scheduler.tick`: crop, navigator costmap, cost-distance,
-frontiers, utilities, decision; its stages are also timed alone. Each figure is the median over
-repeated runs, as wall-clock and as process CPU time (on a shared machine the CPU time is the
-steadier of the two). The block transform's error against the exact one is given at the
-frontier goal cells, with whether both lead to the same goal. The last line is JSON.
+frontiers, utilities, decision; its stages are also timed alone. In the running system a
+scheduler replans once a second on a map that changed near the robot since the last replan
+(in the demo episode 100-1400 cells a second), and keeps its block graph from one replan to the
+next (:class:`~services.scheduler.costs.PathCostCache`): ``replan`` alternates between the
+scenario's map and a copy with a few pockets near the robot unknown (``changed_cells``), so
+every replan rebuilds the blocks those cells touch. ``replan_cold`` is a fresh scheduler's first
+replan, which builds the whole graph. Each figure is the median over repeated runs, as
+wall-clock and as process CPU time (on a shared machine the CPU time is the steadier of the
+two). The block transform's error against the exact one is given at the frontier goal cells,
+with whether both lead to the same goal. The last line is JSON.
 """
 
 from __future__ import annotations
@@ -25,7 +31,7 @@ from scipy import ndimage
 from skimage.graph import MCP_Geometric
 
 from services.navigator.costmap import CostmapParams, build_costmap
-from services.scheduler.costs import PathCostParams, cost_distance, path_costs
+from services.scheduler.costs import PathCostCache, PathCostParams, cost_distance, path_costs
 from services.scheduler.frontiers import extract_frontiers
 from services.scheduler.scheduling import Scheduler, SchedulerParams
 from services.scheduler.utility import (
@@ -93,13 +99,30 @@ def partial_map(
     return occ
 
 
+def local_changes(
+    occ: np.ndarray, robot_rc: tuple[int, int], pockets: int, rng: np.random.Generator
+) -> np.ndarray:
+    """``occ`` with ``pockets`` discs of 0.3 m unknown, centred 0.5-3 m from the robot: what a
+    second of driving changes in a map, where the sensors see."""
+    out = occ.copy()
+    yy, xx = np.mgrid[0 : occ.shape[0], 0 : occ.shape[1]]
+    for _ in range(pockets):
+        angle, dist = rng.uniform(0.0, 2.0 * np.pi), rng.uniform(0.5, 3.0) / RES_M
+        r, c = robot_rc[0] + dist * np.sin(angle), robot_rc[1] + dist * np.cos(angle)
+        out[(yy - r) ** 2 + (xx - c) ** 2 <= (0.3 / RES_M) ** 2] = UNKNOWN
+    return out
+
+
 def median_ms(fn, repeats: int) -> tuple[float, float]:
     """Median wall-clock and process CPU milliseconds of ``fn()`` over ``repeats`` runs."""
     t = measure_ms(fn, repeats)
     return t.median_ms, t.cpu_median_ms
 
 
-def measure(occ: np.ndarray, robot_xy: np.ndarray, anchors: np.ndarray, repeats: int) -> dict:
+def measure(
+    occ: np.ndarray, changed: np.ndarray, robot_xy: np.ndarray, anchors: np.ndarray, repeats: int
+) -> dict:
+    """The figures of one scenario: ``occ`` its map, ``changed`` the map a second later."""
     spec = GridSpec((0.0, 0.0), RES_M, occ.shape)
     p = SchedulerParams()
     pc = path_costs(occ, spec, robot_xy, CostmapParams(), p.path_cost)
@@ -117,14 +140,27 @@ def measure(occ: np.ndarray, robot_xy: np.ndarray, anchors: np.ndarray, repeats:
         a = anchor_attraction(fr.goal_xy_m, anchors, p.utility.tau_d_m, p.utility.anchor_active_q)
         choose_target(score_candidates(info, fr.goal_cost_m, fr.size_m, a, p.utility), p.utility)
 
-    def replanner(params: SchedulerParams):
+    pose = np.array([*robot_xy, 0.0])
+
+    def replanner(params: SchedulerParams, maps: tuple[np.ndarray, ...] = (occ,)):
         sched, clock = Scheduler(params), [0.0]
 
         def replan():
             clock[0] += params.replan_period_s  # every call is a due re-evaluation
-            return sched.tick(clock[0], occ, spec, np.array([*robot_xy, 0.0]), anchors, None)
+            grid = maps[round(clock[0] / params.replan_period_s) % len(maps)]
+            return sched.tick(clock[0], grid, spec, pose, anchors, None)
 
         return replan
+
+    def cold_replan():
+        return Scheduler(p).tick(p.replan_period_s, occ, spec, pose, anchors, None)
+
+    cache, maps, calls = PathCostCache(), (occ, changed), [0]
+
+    def warm_path_costs():
+        calls[0] += 1
+        grid = maps[calls[0] % 2]
+        return path_costs(grid, spec, robot_xy, CostmapParams(), p.path_cost, cache=cache)
 
     # Accuracy of the block transform against the exact one, at the frontier goal cells.
     block = p.path_cost.downsample_cells
@@ -137,12 +173,18 @@ def measure(occ: np.ndarray, robot_xy: np.ndarray, anchors: np.ndarray, repeats:
     stages = {
         "costmap": lambda: build_costmap(crop, RES_M, CostmapParams()),
         "cost_distance": lambda: cost_distance(costmap, start, RES_M, block),
-        "path_costs": lambda: path_costs(occ, spec, robot_xy, CostmapParams(), p.path_cost),
+        "path_costs_cold": lambda: path_costs(occ, spec, robot_xy, CostmapParams(), p.path_cost),
+        "path_costs": warm_path_costs,
         "frontiers": lambda: extract_frontiers(occ, spec, pc.cost_m, p.frontier),
         "utilities": utilities,
-        "replan": replanner(p),
+        "replan": replanner(p, maps),
+        "replan_cold": cold_replan,
     }
-    out: dict = {"crop_cells": int(crop.size), "n_frontiers": len(fr)}
+    out: dict = {
+        "crop_cells": int(crop.size),
+        "n_frontiers": len(fr),
+        "changed_cells": int((occ != changed).sum()),
+    }
     for name, fn in stages.items():
         out[f"{name}_ms"], out[f"{name}_cpu_ms"] = median_ms(fn, repeats)
     out["exact_cost_distance_ms"], _ = median_ms(
@@ -171,9 +213,11 @@ def main(argv: list[str] | None = None) -> None:
         "mid": partial_map(truth, start_rc, 7.0, 17, rng),
         "late": partial_map(truth, start_rc, 16.0, 30, rng),
     }
+    changed = {name: local_changes(occ, start_rc, 3, rng) for name, occ in scenarios.items()}
     load = os.getloadavg()[0]
     results = {
-        name: measure(occ, robot_xy, anchors, args.repeats) for name, occ in scenarios.items()
+        name: measure(occ, changed[name], robot_xy, anchors, args.repeats)
+        for name, occ in scenarios.items()
     }
     print(
         f"scheduler replan, {SIZE_CELLS} x {SIZE_CELLS} grid at {RES_M} m, 20 anchors, "
@@ -190,7 +234,11 @@ def main(argv: list[str] | None = None) -> None:
             row = "".join(f"{v:>12.3f}" for v in cells)
         print(f"{k:<28}{row}")
     verdict = "within" if results["mid"]["replan_ms"] <= BUDGET_MS else "OVER"
-    print(f"budget {BUDGET_MS:.0f} ms per replan (mid): {verdict}")
+    cold = "within" if results["mid"]["replan_cold_ms"] <= BUDGET_MS else "over"
+    print(
+        f"budget {BUDGET_MS:.0f} ms per replan (mid): {verdict}; "
+        f"an episode's first replan (cold): {cold}"
+    )
     figures = dict(results["mid"])
     figures.update({f"late_{k}": v for k, v in results["late"].items()})
     figures["downsample_cells"] = PathCostParams().downsample_cells

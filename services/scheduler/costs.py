@@ -30,11 +30,10 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
-from scipy import sparse
-from scipy.sparse import csgraph
 from skimage.graph import MCP_Geometric
 
 from services.navigator.costmap import CostmapParams, build_costmap
+from services.scheduler.block_graph import BlockGraph
 from shared.grid import GridSpec
 from shared.params import param
 
@@ -82,21 +81,6 @@ class PathCosts:
     window: tuple[int, int, int, int]  # (row0, row1, col0, col1) crop the transform ran on
 
 
-def _boundary_offsets(f: int) -> list[tuple[int, int, float, np.ndarray, np.ndarray]]:
-    """For the four forward block directions (E, S, SE, SW): ``(di, dj, length, cells_a,
-    cells_b)`` with the block step, its length in blocks and the in-block ``(L, 2)`` (row, col)
-    offsets of the 8-adjacent cell pairs that cross that boundary, side a and side b."""
-    near = np.array([(a, b) for a in range(f) for b in (a - 1, a, a + 1) if 0 <= b < f])
-    last, zero = np.full(near.shape[0], f - 1), np.zeros(near.shape[0], dtype=np.int64)
-    diag = math.sqrt(2.0)
-    return [
-        (0, 1, 1.0, np.stack([near[:, 0], last], -1), np.stack([near[:, 1], zero], -1)),
-        (1, 0, 1.0, np.stack([last, near[:, 0]], -1), np.stack([zero, near[:, 1]], -1)),
-        (1, 1, diag, np.array([[f - 1, f - 1]]), np.array([[0, 0]])),
-        (1, -1, diag, np.array([[f - 1, 0]]), np.array([[0, f - 1]])),
-    ]
-
-
 def cost_distance(
     costmap: np.ndarray, start_rc: tuple[int, int], resolution_m: float, block: int
 ) -> np.ndarray:
@@ -117,116 +101,23 @@ def cost_distance(
     return block_graph_distance(costmap, start_rc, resolution_m, block)
 
 
-def block_means(image: np.ndarray, R: int, C: int) -> np.ndarray:
-    """Mean of each block of an ``(R * f, C * f)`` array -> ``(R, C)`` float64."""
-    return cv2.resize(image, (C, R), interpolation=cv2.INTER_AREA).astype(np.float64).reshape(R, C)
-
-
-def _label_blocks(blocks: np.ndarray) -> tuple[np.ndarray, int]:
-    """8-connected components within each of ``(M, f, f)`` bool blocks, never across blocks:
-    ``(M, f, f)`` int32 labels 1..n (0 off), and n."""
-    M, f, _ = blocks.shape
-    if M == 0:
-        return np.zeros(blocks.shape, dtype=np.int32), 0
-    # Side by side with an empty column between neighbours, one OpenCV labelling does them all.
-    strip = np.zeros((f, M, f + 1), dtype=np.uint8)
-    strip[:, :, :f] = blocks.transpose(1, 0, 2)
-    n1, labels = cv2.connectedComponents(strip.reshape(f, M * (f + 1)), connectivity=8)
-    labels = labels.reshape(f, M, f + 1)[:, :, :f].transpose(1, 0, 2)
-    return np.ascontiguousarray(labels, dtype=np.int32), n1 - 1
-
-
 def block_graph_distance(
     costmap: np.ndarray, start_rc: tuple[int, int], resolution_m: float, block: int
 ) -> np.ndarray:
-    """:func:`cost_distance` on a graph of blocks ``block`` cells a side (same units).
-
-    Each block is split into its 8-connected components of traversable cells (pieces); two
-    nodes are joined when some of their cells are 8-adjacent. A node costs the midpoint of the
-    mean and the minimum of its block's traversable cell costs; a step costs the distance between
-    the block centres (one block, sqrt 2 diagonally) times the mean of the two nodes' costs, the
-    rule of ``MCP_Geometric``, which this equals for ``block == 1``. Every cell of a node gets
-    the node's path cost (Dijkstra, ``scipy.sparse.csgraph``). Because nodes only join where
-    cells touch, the graph has exactly the connectivity of the full grid: no path slips through
-    an obstacle thinner than a block, and no cell the robot cannot reach gets a finite cost.
-    """
+    """:func:`cost_distance` on the graph of blocks ``block`` cells a side
+    (:mod:`services.scheduler.block_graph`, blocks aligned with the costmap's origin), built
+    from scratch; same units. Every cell of a node gets the node's path cost."""
     r, c = start_rc
     if not np.isfinite(costmap[r, c]):
         raise ValueError(f"start cell {start_rc} is not traversable")
-    f = block
-    rows, cols = costmap.shape
-    R, C = -(-rows // f), -(-cols // f)
-    if (rows, cols) == (R * f, C * f):
-        padded = costmap
-    else:
-        padded = np.full((R * f, C * f), np.inf)
-        padded[:rows, :cols] = costmap
-    fin = np.isfinite(padded)
-    fin4 = fin.reshape(R, f, C, f)
-    # Block statistics in single precision through OpenCV (area resampling for sums, erosion
-    # for minima): several times faster than numpy's strided reductions or double precision,
-    # at relative errors below 1e-6 on costs of order one.
-    cost32 = padded.astype(np.float32)
-    n_fin = np.rint(block_means(fin.view(np.uint8).astype(np.float32), R, C) * (f * f))
-    n_fin = n_fin.astype(np.int64)
-    sums = block_means(np.where(fin, cost32, np.float32(0.0)), R, C) * (f * f)
-    block_mean = sums / np.maximum(n_fin, 1)
-    block_min = cv2.erode(cost32, np.ones((f, f), np.uint8), anchor=(0, 0))[::f, ::f]
-    # A node's cost is the midpoint of its cells' mean and minimum: a path crossing a block
-    # keeps to its cheaper cells but not always the cheapest. On the benchmark house the mean
-    # alone overestimated path costs by a median 10 %, the minimum underestimated them by 9 %,
-    # the midpoint by 1 %. All pieces of a block share its value.
-    block_cost = 0.5 * (block_mean + block_min)
-    full = n_fin == f * f
-    mixed = (n_fin > 0) & ~full
-    nonempty = n_fin > 0
-
-    # Node ids: one per full block (raster order), then the pieces of the mixed blocks.
-    n_full = int(full.sum())
-    full_ids = np.zeros((R, C), dtype=np.int32)
-    full_ids[full] = np.arange(1, n_full + 1, dtype=np.int32)
-    nodes4 = np.broadcast_to(full_ids[:, None, :, None], (R, f, C, f)).copy()
-    mi, mj = np.nonzero(mixed)
-    sub_lab, n_mixed = _label_blocks(fin4[mi, :, mj, :])  # (M, f, f)
-    nodes4[mi, :, mj, :] = np.where(sub_lab > 0, sub_lab + n_full, 0)
-    n = n_full + n_mixed
-    owner = np.zeros(n_mixed + 1, dtype=np.int64)  # mixed block of each piece
-    owner[sub_lab.reshape(mi.shape[0], f * f)] = np.arange(mi.shape[0])[:, None]
-    node_cost = np.concatenate([[0.0], block_cost[full], block_cost[mi[owner[1:]], mj[owner[1:]]]])
-
-    # Edges: full-full block pairs directly, pairs with a mixed block through their cells.
-    flat_nodes = nodes4.reshape(-1)  # row-major over the (R * f, C * f) grid
-    width = C * f
-    src, dst, step = [], [], []
-    for di, dj, length, cells_a, cells_b in _boundary_offsets(f):
-        a_sl = (slice(0, R - di), slice(max(-dj, 0), C - max(dj, 0)))
-        b_sl = (slice(di, R), slice(max(dj, 0), C - max(-dj, 0)))
-        both_full = full[a_sl] & full[b_sl]
-        pa, pb = [full_ids[a_sl][both_full]], [full_ids[b_sl][both_full]]
-        ai, aj = np.nonzero(nonempty[a_sl] & nonempty[b_sl] & ~both_full)
-        if ai.size:
-            base_a = (ai + a_sl[0].start) * f * width + (aj + a_sl[1].start) * f
-            base_b = base_a + di * f * width + dj * f
-            na = flat_nodes[base_a[:, None] + (cells_a[:, 0] * width + cells_a[:, 1])[None, :]]
-            nb = flat_nodes[base_b[:, None] + (cells_b[:, 0] * width + cells_b[:, 1])[None, :]]
-            # A piece lies in one block, so a node pair repeats only within its block pair's
-            # row: sorting each row and keeping the changes removes the duplicates.
-            key = np.where((na > 0) & (nb > 0), na.astype(np.int64) * (n + 1) + nb, -1)
-            key.sort(axis=1)
-            keep = key >= 0
-            keep[:, 1:] &= key[:, 1:] != key[:, :-1]
-            pa.append(key[keep] // (n + 1))
-            pb.append(key[keep] % (n + 1))
-        src += pa
-        dst += pb
-        step.append(np.full(sum(x.shape[0] for x in pa), length * f))
-    src_a, dst_a = np.concatenate(src), np.concatenate(dst)
-    weight = np.concatenate(step) * (0.5 * resolution_m) * (node_cost[src_a] + node_cost[dst_a])
-    graph = sparse.csr_matrix((weight, (src_a, dst_a)), shape=(n + 1, n + 1))
-    start = int(flat_nodes[r * width + c])
-    dist = csgraph.dijkstra(graph, directed=False, indices=start)
-    dist[0] = np.inf
-    return dist[nodes4.reshape(R * f, C * f)][:rows, :cols]
+    if block == 1:
+        return cost_distance(costmap, start_rc, resolution_m, 1)
+    graph = BlockGraph(costmap.shape, block)
+    graph.update(costmap, 0, 0)
+    dist = graph.distances((0, graph.R, 0, graph.C), start_rc, resolution_m)
+    return graph.cell_costs(
+        dist, (0, graph.R, 0, graph.C), (0, costmap.shape[0], 0, costmap.shape[1])
+    )
 
 
 def known_window(
@@ -248,11 +139,137 @@ def known_window(
     )
 
 
-def _grow_to_multiple(lo: int, hi: int, size: int, block: int) -> tuple[int, int]:
-    """Grow ``[lo, hi)`` within ``[0, size)`` toward a length that is a multiple of ``block``."""
-    need = -(hi - lo) % block
-    grow_hi = min(need, size - hi)
-    return max(lo - (need - grow_hi), 0), hi + grow_hi
+def _to_blocks(lo: int, hi: int, size: int, block: int) -> tuple[int, int]:
+    """``[lo, hi)`` grown to block boundaries (multiples of ``block`` from 0), clipped at
+    ``size``."""
+    return lo // block * block, min(-(-hi // block) * block, size)
+
+
+class PathCostCache:
+    """What :func:`path_costs` keeps from one call to the next on the same grid: the occupancy
+    it last saw and the block graph of its costmap, so that a replan rebuilds only the blocks
+    near changed cells (:class:`~services.scheduler.block_graph.BlockGraph`). The result is
+    the same as without the cache."""
+
+    def __init__(self) -> None:
+        self.graph: BlockGraph | None = None
+        self.occupancy: np.ndarray | None = None
+        self.key: tuple | None = None
+        self.calls = self.rebuilds = 0
+        self.blocks_recomputed = 0  # by the last call
+
+    def clear(self) -> None:
+        self.graph, self.occupancy, self.key = None, None, None
+
+
+def _write_costmap(
+    graph: BlockGraph,
+    occupancy: np.ndarray,
+    region: tuple[int, int, int, int],
+    resolution_m: float,
+    costmap_params: CostmapParams,
+    origin: tuple[int, int] = (0, 0),
+) -> int:
+    """Build the costmap of the cells ``region`` (block-aligned) and write it into ``graph``,
+    whose cell (0, 0) is the grid's cell ``origin``. The costmap of a cell depends on the
+    occupancy within the inflation radius only, so the occupancy read is the region grown by
+    that reach: the result equals the costmap of the whole grid there."""
+    r0, r1, c0, c1 = region
+    if r0 >= r1 or c0 >= c1:
+        return 0
+    reach = math.ceil(costmap_params.inflation_radius_m / resolution_m) + 1
+    rows, cols = occupancy.shape
+    g0, g1 = max(r0 - reach, 0), min(r1 + reach, rows)
+    h0, h1 = max(c0 - reach, 0), min(c1 + reach, cols)
+    costmap = build_costmap(occupancy[g0:g1, h0:h1], resolution_m, costmap_params)
+    return graph.update(
+        costmap[r0 - g0 : r1 - g0, c0 - h0 : c1 - h0], r0 - origin[0], c0 - origin[1]
+    )
+
+
+def _block_graph_for(
+    occupancy: np.ndarray,
+    window: tuple[int, int, int, int],
+    resolution_m: float,
+    costmap_params: CostmapParams,
+    block: int,
+    cache: PathCostCache | None,
+) -> tuple[BlockGraph, tuple[int, int]]:
+    """A block graph whose blocks in ``window`` (block-aligned) hold the costmap of
+    ``occupancy``, and the grid cell of the graph's cell (0, 0): without a cache, a graph of
+    the window alone; with one, the cache's graph of the whole grid, built once and then
+    updated where the occupancy changed. Both have the same blocks, nodes in the same order,
+    so the same distances."""
+    if cache is None:
+        r0, r1, c0, c1 = window
+        graph = BlockGraph((r1 - r0, c1 - c0), block)
+        _write_costmap(graph, occupancy, window, resolution_m, costmap_params, (r0, c0))
+        return graph, (r0, c0)
+    key = (occupancy.shape, float(resolution_m), costmap_params, block)
+    if cache.graph is None or cache.key != key:
+        graph = BlockGraph(occupancy.shape, block)
+        n = _write_costmap(graph, occupancy, window, resolution_m, costmap_params)
+        cache.graph, cache.key = graph, key
+        cache.rebuilds += 1
+    else:
+        graph = cache.graph
+        assert cache.occupancy is not None
+        n = _update_graph(graph, occupancy, cache.occupancy, window, resolution_m, costmap_params)
+    cache.occupancy = occupancy.copy()
+    cache.calls += 1
+    cache.blocks_recomputed = n
+    return graph, (0, 0)
+
+
+def _update_graph(
+    graph: BlockGraph,
+    occupancy: np.ndarray,
+    before: np.ndarray,
+    window: tuple[int, int, int, int],
+    resolution_m: float,
+    costmap_params: CostmapParams,
+) -> int:
+    """Bring the window's blocks of ``graph`` (which holds the costmap of ``before`` where
+    valid) to the costmap of ``occupancy``; returns the blocks recomputed.
+
+    A cell's cost can change within the inflation reach of a changed cell: blocks there outside
+    the window are forgotten, those inside are rebuilt, together with the window's blocks not
+    yet written. Each group of touching blocks to rebuild is one costmap region, so two changes
+    far apart cost two small costmaps, not one spanning both."""
+    f, (rows, cols) = graph.block, occupancy.shape
+    R, C = graph.R, graph.C
+    reach = math.ceil(costmap_params.inflation_radius_m / resolution_m) + 1
+    x, y, w, h = cv2.boundingRect((occupancy != before).view(np.uint8))
+    touched = np.zeros((R, C), dtype=np.uint8)
+    if w > 0:
+        r0, c0 = y // f * f, x // f * f
+        r1, c1 = min(-(-(y + h) // f) * f, rows), min(-(-(x + w) // f) * f, cols)
+        diff = np.zeros((-(-(r1 - r0) // f) * f, -(-(c1 - c0) // f) * f), dtype=np.uint8)
+        diff[: r1 - r0, : c1 - c0] = occupancy[r0:r1, c0:c1] != before[r0:r1, c0:c1]
+        bh, bw = diff.shape[0] // f, diff.shape[1] // f
+        touched[r0 // f : r0 // f + bh, c0 // f : c0 // f + bw] = diff.reshape(bh, f, bw, f).max(
+            axis=(1, 3)
+        )
+        grow = -(-reach // f)
+        touched = cv2.dilate(touched, np.ones((2 * grow + 1, 2 * grow + 1), np.uint8))
+    inside = np.zeros((R, C), dtype=bool)
+    inside[window[0] // f : -(-window[1] // f), window[2] // f : -(-window[3] // f)] = True
+    graph.valid &= ~(touched.view(bool) & ~inside)
+    todo = ((touched.view(bool) | ~graph.valid) & inside).view(np.uint8)
+    if not todo.any():
+        return 0
+    _, _, stats, _ = cv2.connectedComponentsWithStats(todo, connectivity=8)
+    boxes = stats[1:, :4]  # (left, top, width, height) in blocks
+    union = np.r_[boxes[:, :2].min(axis=0), (boxes[:, :2] + boxes[:, 2:]).max(axis=0)]
+    # Groups far apart are written one by one; when their boxes fill most of their union,
+    # one region does (each write has a fixed cost).
+    if 2 * int((boxes[:, 2] * boxes[:, 3]).sum()) >= int(np.prod(union[2:] - union[:2])):
+        boxes = np.array([[union[0], union[1], union[2] - union[0], union[3] - union[1]]])
+    done = 0
+    for left, top, width, height in boxes.tolist():
+        region = (top * f, min((top + height) * f, rows), left * f, min((left + width) * f, cols))
+        done += _write_costmap(graph, occupancy, region, resolution_m, costmap_params)
+    return done
 
 
 def nearest_traversable(
@@ -285,6 +302,7 @@ def path_costs(
     robot_xy_m: np.ndarray,
     costmap_params: CostmapParams,
     params: PathCostParams,
+    cache: PathCostCache | None = None,
 ) -> PathCosts:
     """Path cost from the robot to every cell of an occupancy grid.
 
@@ -292,7 +310,8 @@ def path_costs(
     metres. Returns :class:`PathCosts` whose ``cost_m`` is ``(rows, cols)`` float64 metres-like
     path cost (``inf`` unreachable or outside the crop). A robot off the grid, or with no
     traversable cell within ``start_search_radius_m``, gets all-``inf`` costs and ``start_rc``
-    ``None``.
+    ``None``. ``cache`` (one per grid, e.g. per scheduler) carries the block graph from one
+    call to the next; the result does not depend on it.
     """
     if occupancy.shape != tuple(spec.shape):
         raise ValueError(
@@ -309,13 +328,29 @@ def path_costs(
     block = int(params.downsample_cells)
     margin = math.ceil(params.crop_margin_m / res)
     r0, r1, c0, c1 = known_window(occupancy, robot_rc, margin)
-    # Whole blocks spare the transform a padded copy; the grid's edge may still cut one.
-    r0, r1 = _grow_to_multiple(r0, r1, occupancy.shape[0], block)
-    c0, c1 = _grow_to_multiple(c0, c1, occupancy.shape[1], block)
-    costmap = build_costmap(occupancy[r0:r1, c0:c1], res, costmap_params)
     radius = math.ceil(params.start_search_radius_m / res)
-    start = nearest_traversable(costmap, (robot_rc[0] - r0, robot_rc[1] - c0), radius)
+    if block == 1:
+        costmap = build_costmap(occupancy[r0:r1, c0:c1], res, costmap_params)
+        start = nearest_traversable(costmap, (robot_rc[0] - r0, robot_rc[1] - c0), radius)
+        if start is None:
+            return PathCosts(out, None, (r0, r1, c0, c1))
+        out[r0:r1, c0:c1] = cost_distance(costmap, start, res, 1)
+        return PathCosts(out, (start[0] + r0, start[1] + c0), (r0, r1, c0, c1))
+    # Blocks aligned with the grid's origin stay the same blocks as the window grows, which
+    # is what lets the cache keep them.
+    r0, r1 = _to_blocks(r0, r1, occupancy.shape[0], block)
+    c0, c1 = _to_blocks(c0, c1, occupancy.shape[1], block)
+    window = (r0, r1, c0, c1)
+    graph, (g_r, g_c) = _block_graph_for(occupancy, window, res, costmap_params, block, cache)
+    local = (r0 - g_r, r1 - g_r, c0 - g_c, c1 - g_c)  # the window in graph cells
+    start = nearest_traversable(
+        graph.cost[local[0] : local[1], local[2] : local[3]],
+        (robot_rc[0] - r0, robot_rc[1] - c0),
+        radius,
+    )
     if start is None:
-        return PathCosts(out, None, (r0, r1, c0, c1))
-    out[r0:r1, c0:c1] = cost_distance(costmap, start, res, block)
-    return PathCosts(out, (start[0] + r0, start[1] + c0), (r0, r1, c0, c1))
+        return PathCosts(out, None, window)
+    blocks = (local[0] // block, -(-local[1] // block), local[2] // block, -(-local[3] // block))
+    dist = graph.distances(blocks, (start[0] + local[0], start[1] + local[2]), res)
+    out[r0:r1, c0:c1] = graph.cell_costs(dist, blocks, local)
+    return PathCosts(out, (start[0] + r0, start[1] + c0), window)

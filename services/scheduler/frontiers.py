@@ -57,10 +57,20 @@ class Frontiers:
     goal_rc: np.ndarray  # (n, 2) int64, reachable frontier cell nearest the centroid
     goal_xy_m: np.ndarray  # (n, 2) float64, world position of goal_rc's centre
     goal_cost_m: np.ndarray  # (n,) float64, reachable_cost at goal_rc
-    labels: np.ndarray  # (rows, cols) int32, 0 off-frontier, id + 1 on a kept cluster's cells
+    cell_flat: np.ndarray  # (K,) int64 flat grid index of every cell of the kept clusters
+    cell_label: np.ndarray  # (K,) int32 id + 1 of the cluster of each of those cells
+    shape: tuple[int, int]  # the grid's
 
     def __len__(self) -> int:
         return int(self.id.shape[0])
+
+    @property
+    def labels(self) -> np.ndarray:
+        """``(rows, cols)`` int32: 0 off-frontier, id + 1 on a kept cluster's cells. Drawn on
+        demand: a replan needs only the clusters."""
+        out = np.zeros(self.shape, dtype=np.int32)
+        out.reshape(-1)[self.cell_flat] = self.cell_label
+        return out
 
 
 def _validate(occupancy: np.ndarray, spec: GridSpec, reachable_cost: np.ndarray) -> None:
@@ -133,12 +143,12 @@ def extract_frontiers(
     reachable_cost = np.asarray(reachable_cost)
     _validate(occupancy, spec, reachable_cost)
     res = spec.resolution_m
-    out_labels = np.zeros(occupancy.shape, dtype=np.int32)
+    none_cells = (np.zeros(0, np.int64), np.zeros(0, np.int32), occupancy.shape)
     window = _free_window(occupancy, params.free_threshold)
     if window is None:
         none = np.zeros(0, dtype=np.int64)
         return _frontiers(
-            spec, none, np.zeros(0), np.zeros((0, 2)), np.zeros((0, 2), np.int64), out_labels
+            spec, none, np.zeros(0), np.zeros((0, 2)), np.zeros((0, 2), np.int64), none_cells
         )
     sub = occupancy[window]
     n_labels, flat, lab = _label_raster_order(frontier_mask(sub, params.free_threshold))
@@ -168,13 +178,17 @@ def extract_frontiers(
     lut = np.zeros(n_labels + 1, dtype=np.int32)
     lut[best_lab] = np.arange(1, n + 1, dtype=np.int32)
     offset = np.array([window[0].start, window[1].start])
-    out_labels[rows + offset[0], cols + offset[1]] = lut[lab]
+    cell_label = lut[lab]
+    on = np.flatnonzero(cell_label)
+    cells = (
+        (rows[on] + offset[0]) * occupancy.shape[1] + cols[on] + offset[1],
+        cell_label[on],
+        occupancy.shape,
+    )
     goal_rc = np.stack([rows[best], cols[best]], axis=-1).astype(np.int64).reshape(n, 2) + offset
     centroid_rc = np.stack([cent_r[best_lab], cent_c[best_lab]], axis=-1).reshape(n, 2) + offset
     size_cells = counts[best_lab].astype(np.int64)
-    return _frontiers(
-        spec, size_cells, cost[best].astype(np.float64), centroid_rc, goal_rc, out_labels
-    )
+    return _frontiers(spec, size_cells, cost[best].astype(np.float64), centroid_rc, goal_rc, cells)
 
 
 def _frontiers(
@@ -183,7 +197,7 @@ def _frontiers(
     goal_cost_m: np.ndarray,
     centroid_rc: np.ndarray,
     goal_rc: np.ndarray,
-    labels: np.ndarray,
+    cells: tuple[np.ndarray, np.ndarray, tuple[int, int]],
 ) -> Frontiers:
     n = size_cells.shape[0]
     return Frontiers(
@@ -194,5 +208,7 @@ def _frontiers(
         goal_rc=goal_rc,
         goal_xy_m=spec.cell_to_world(goal_rc).reshape(n, 2),
         goal_cost_m=goal_cost_m,
-        labels=labels,
+        cell_flat=cells[0],
+        cell_label=cells[1],
+        shape=tuple(cells[2]),
     )

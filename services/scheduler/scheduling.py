@@ -41,7 +41,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from services.navigator.costmap import CostmapParams
-from services.scheduler.costs import PathCostParams, path_costs
+from services.scheduler import block_graph
+from services.scheduler.costs import PathCostCache, PathCostParams, path_costs
 from services.scheduler.frontiers import FrontierParams, Frontiers, extract_frontiers
 from services.scheduler.utility import (
     CandidateTerms,
@@ -207,7 +208,9 @@ def _empty_frontiers() -> Frontiers:
         np.zeros((0, 2), np.int64),
         np.zeros((0, 2)),
         z,
-        np.zeros((0, 0), np.int32),
+        np.zeros(0, np.int64),
+        np.zeros(0, np.int32),
+        (0, 0),
     )
 
 
@@ -229,6 +232,7 @@ class Scheduler:
         configured ones), so that C follows the planner that will drive the path."""
         self.params = params if params is not None else SchedulerParams()
         self.costmap = costmap if costmap is not None else CostmapParams()
+        block_graph.prepare(self.params.path_cost.downsample_cells)
         self.reset()
 
     def reset(self) -> None:
@@ -241,6 +245,8 @@ class Scheduler:
         self._last: Decision | None = None
         self._done = False
         self._returned = False
+        # The previous replan's block graph: a replan rebuilds only what the map changed.
+        self._path_cache = PathCostCache()
         self.counters = {
             "ticks": 0,
             "evaluations": 0,
@@ -261,6 +267,11 @@ class Scheduler:
             "blacklist_size": int(self._blacklist.shape[0]),
             "next_goal_id": self._next_id,
             "last_decision": None if self._last is None else self._last.summary(),
+            "path_cost_cache": {
+                "calls": self._path_cache.calls,
+                "rebuilds": self._path_cache.rebuilds,
+                "last_blocks_recomputed": self._path_cache.blocks_recomputed,
+            },
         }
 
     @property
@@ -386,7 +397,9 @@ class Scheduler:
     ) -> Decision:
         p = self.params
         self.counters["evaluations"] += 1
-        costs = path_costs(occupancy, spec, robot_xy, self.costmap, p.path_cost)
+        costs = path_costs(
+            occupancy, spec, robot_xy, self.costmap, p.path_cost, cache=self._path_cache
+        )
         nan = float("nan")
         base = {
             "t_s": t_s,

@@ -189,13 +189,14 @@ HAND_BUILT = [
     _wall_with_doorway("box in front", [Box(0.0, 1.5, 1.2, 0.3, 1.5)]),
     _wall_with_doorway("wall in front", blind_wall=True),
 ]
-HELD_OUT = [("house", DataParams().test_seeds[0]), ("apartment", DataParams().test_seeds[0] + 1)]
-HELD_OUT_FRAMES = 20
+_TEST0 = DataParams().test_seeds[0]
+HELD_OUT = [("house", _TEST0), ("apartment", _TEST0 + 1), ("compact", _TEST0 + 2), ("house", _TEST0 + 3)]
+HELD_OUT_FRAMES = 25
 
 
 @pytest.fixture(scope="module")
 def atlas_scene():
-    """One scene (one renderer start-up) with the hand-built layouts and two held-out layouts."""
+    """One scene (one renderer start-up) with the hand-built layouts and the held-out ones."""
     from sim_bridge.scene import Scene
 
     layouts = HAND_BUILT + [family_layout(f, s) for f, s in HELD_OUT]
@@ -282,7 +283,7 @@ def test_weights_are_shipped_and_small() -> None:
     assert WEIGHTS_PATH.stat().st_size <= 5 * 1024 * 1024
 
 
-SHIPPED_RECALL_FLOOR = 0.75
+SHIPPED_RECALL_FLOOR = 0.8  # issue 6
 
 
 def test_shipped_detector_recall_on_held_out_layouts(atlas_scene) -> None:
@@ -302,9 +303,9 @@ def test_shipped_detector_recall_on_held_out_layouts(atlas_scene) -> None:
             boxes, scores = det.detect(f.rgb, depth)
             assert np.all(scores >= det.thresholds.confidence)
             tally.add(boxes, scores, gt, diff)
-    assert tally.n_gt >= 15
-    # Issue 6 asks recall >= 0.8 here; the shipped model reaches 31 of 39 (0.79) on this set,
-    # so the test holds a line just under it (a regression guard) until a better model ships.
+    # Four layouts of the test split: on the first two alone, one doorway more or less moved
+    # recall across the issue's line.
+    assert tally.n_gt >= 60
     assert tally.at(det.thresholds.confidence)["recall"] >= SHIPPED_RECALL_FLOOR
 
 
@@ -370,3 +371,24 @@ def test_warm_up_traces_the_frame_shape_before_the_first_frame() -> None:
     det.warm_up(runs=2)
     p = det.params
     assert list(det._traced) == [(1, 4, p.height_px, p.width_px)]
+
+
+def test_an_epoch_draws_a_repeated_familys_frames_that_many_times() -> None:
+    from services.perception.detector.dataset import FrameSet
+    from services.perception.detector.train import epoch_index
+
+    layouts = [
+        {"family": "house", "frames": 2},
+        {"family": "compact", "frames": 3},
+        {"family": "house", "frames": 1},
+    ]
+    n = 6
+    fs = FrameSet(
+        np.zeros((n, 1, 1, 3), np.uint8), np.zeros((n, 1, 1), np.uint16), np.zeros((n, 3)),
+        np.zeros((0, 4)), np.zeros(0, np.int64), np.zeros(0, bool), np.zeros(0, np.int64),
+        {"layouts": layouts},
+    )
+    assert epoch_index(fs, ()).tolist() == [0, 1, 2, 3, 4, 5]
+    assert epoch_index(fs, (("house", 3),)).tolist() == [0, 0, 0, 1, 1, 1, 2, 3, 4, 5, 5, 5]
+    with pytest.raises(ValueError, match="whole numbers"):
+        epoch_index(fs, (("house", 0),))

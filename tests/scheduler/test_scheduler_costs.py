@@ -8,10 +8,11 @@ import pytest
 from scheduler_grids import RES, cell_xy, corridor, spec_for
 
 from services.navigator.costmap import CostmapParams, build_costmap
+from services.scheduler.block_graph import BlockGraph, label_pieces, max_pieces
 from services.scheduler.costs import (
+    PathCostCache,
     PathCostParams,
     block_graph_distance,
-    block_means,
     cost_distance,
     known_window,
     nearest_traversable,
@@ -83,12 +84,6 @@ def test_blocks_do_not_shortcut_through_a_thin_wall():
     # Just across the wall the path runs round its end: about 2 * 45 cells, not 6.
     assert exact[5, 35] > 80 * RES
     assert np.max(np.abs(coarse[finite] - exact[finite])) <= 2 * 4 * math.sqrt(2) * RES
-
-
-def test_block_means_match_numpy():
-    x = random_costmap(40, 3)
-    x[~np.isfinite(x)] = 0.0
-    np.testing.assert_allclose(block_means(x, 10, 10), x.reshape(10, 4, 10, 4).mean(axis=(1, 3)))
 
 
 def test_crop_gives_the_same_costs_as_the_full_grid():
@@ -166,3 +161,109 @@ def test_known_window_is_the_box_of_known_cells_and_robot_plus_margin():
     assert known_window(occ, (12, 22), 100) == (0, 40, 0, 50)
     nothing = np.full((40, 50), UNKNOWN, np.int8)
     assert known_window(nothing, (12, 22), 1) == (11, 14, 21, 24)
+
+
+def test_pieces_are_numbered_by_their_first_cell_in_raster_order():
+    fin = np.zeros((2, 4, 4), bool)
+    fin[0, [0, 0, 2, 2], [0, 2, 0, 2]] = True  # four isolated cells: the most a 4 x 4 holds
+    fin[1, 3, :] = True
+    fin[1, 0, 3] = True
+    fin[1, 1, 2] = True  # touches (0, 3) diagonally: one piece with it, apart from row 3
+    pieces = label_pieces(fin)
+    assert max_pieces(4) == 4
+    assert pieces[0, 0, 0] == 1 and pieces[0, 0, 2] == 2
+    assert pieces[0, 2, 0] == 3 and pieces[0, 2, 2] == 4
+    assert pieces[1, 0, 3] == 1 and pieces[1, 1, 2] == 1
+    assert (pieces[1, 3] == 2).all() and pieces[1].max() == 2
+    assert (label_pieces(np.ones((1, 4, 4), bool)) == 1).all()
+
+
+def test_an_updated_block_graph_equals_one_built_from_scratch():
+    rng = np.random.default_rng(4)
+    rows, cols, f = 67, 65, 4  # the grid's edge cuts the last blocks
+    cm = random_costmap(70, 5)[:rows, :cols]
+    graph = BlockGraph(cm.shape, f)
+    graph.update(cm, 0, 0)
+    for _ in range(40):
+        r0, c0 = int(rng.integers(0, rows // f)) * f, int(rng.integers(0, cols // f)) * f
+        h = min(int(rng.integers(1, 4)) * f, rows - r0)
+        w = min(int(rng.integers(1, 4)) * f, cols - c0)
+        patch = cm[r0 : r0 + h, c0 : c0 + w]
+        flip = rng.random(patch.shape) < 0.2
+        patch[flip] = np.where(rng.random(flip.sum()) < 0.5, np.inf, 2.0)
+        cm[0, 0] = 1.0
+        graph.update(cm[r0 : r0 + h, c0 : c0 + w], r0, c0)
+        graph.update(cm[0:f, 0:f], 0, 0)
+    fresh = BlockGraph(cm.shape, f)
+    fresh.update(cm, 0, 0)
+    for name in ("cost", "piece", "block_cost", "adjacent", "linked", "simple", "valid"):
+        assert np.array_equal(getattr(graph, name), getattr(fresh, name)), name
+    blocks = (0, graph.R, 0, graph.C)
+    d = graph.distances(blocks, (0, 0), RES)
+    assert np.array_equal(d, fresh.distances(blocks, (0, 0), RES))
+    np.testing.assert_array_equal(
+        graph.cell_costs(d, blocks, (0, rows, 0, cols)), block_graph_distance(cm, (0, 0), RES, f)
+    )
+
+
+def test_block_graph_rejects_a_region_off_the_blocks():
+    graph = BlockGraph((16, 16), 4)
+    with pytest.raises(ValueError, match="block-aligned"):
+        graph.update(np.ones((4, 4)), 2, 0)
+    with pytest.raises(ValueError, match="ends inside a block"):
+        graph.update(np.ones((3, 4)), 0, 0)
+    with pytest.raises(ValueError, match="not all written"):
+        graph.distances((0, 4, 0, 4), (0, 0), RES)
+
+
+def test_cached_path_costs_equal_fresh_ones_as_the_map_grows_and_changes():
+    """Exploration in miniature: the known area grows, cells flip near the robot and far from
+    it (outside the window, so the cache must forget them), the robot moves. Every cached
+    answer is bit for bit the uncached one."""
+    rng = np.random.default_rng(7)
+    truth = np.full((90, 110), FREE, np.int8)
+    truth[rng.random(truth.shape) < 0.04] = OCCUPIED
+    truth[45, 10:100] = OCCUPIED  # a long wall with a gap
+    truth[45, 60:64] = FREE
+    occ = np.full(truth.shape, UNKNOWN, np.int8)
+    spec = spec_for(occ)
+    cache, params = PathCostCache(), PathCostParams()
+    for step in range(12):
+        r, c = 20 + 3 * step, 30 + 4 * step
+        occ[max(r - 15, 0) : r + 15, max(c - 15, 0) : c + 15] = truth[
+            max(r - 15, 0) : r + 15, max(c - 15, 0) : c + 15
+        ]
+        occ[r + 2, c + 3] = OCCUPIED if step % 2 else FREE  # a flicker near the robot
+        if step in (3, 8):  # a far corner seen, forgotten, seen again changed
+            occ[80:90, 95:110] = truth[80:90, 95:110]
+            truth[84:86, 99:102] = OCCUPIED
+        elif step == 5:
+            occ[80:90, 95:110] = UNKNOWN
+        robot = cell_xy(r, c)
+        cached = path_costs(occ, spec, robot, CostmapParams(), params, cache=cache)
+        fresh = path_costs(occ, spec, robot, CostmapParams(), params)
+        assert cached.window == fresh.window and cached.start_rc == fresh.start_rc
+        np.testing.assert_array_equal(cached.cost_m, fresh.cost_m)
+    assert cache.calls == 12 and cache.rebuilds == 1
+    assert 0 < cache.blocks_recomputed < (90 // 4) * (110 // 4) // 4
+
+
+def test_the_cache_forgets_blocks_that_change_outside_the_window():
+    """Cells seen and then forgotten leave the window with costs of the seen map; when the
+    window grows back over them (known cells elsewhere stretch it) they must be rebuilt."""
+    occ = np.full((80, 120), UNKNOWN, np.int8)
+    occ[10:40, 10:40] = FREE
+    spec, cache, params = spec_for(occ), PathCostCache(), PathCostParams()
+    robot = cell_xy(25, 25)
+    windows = []
+    for change in (
+        (slice(10, 40), slice(40, 70), FREE),
+        (slice(10, 40), slice(40, 70), UNKNOWN),
+        (slice(60, 75), slice(10, 70), FREE),
+    ):
+        occ[change[0], change[1]] = change[2]
+        cached = path_costs(occ, spec, robot, CostmapParams(), params, cache=cache)
+        fresh = path_costs(occ, spec, robot, CostmapParams(), params)
+        np.testing.assert_array_equal(cached.cost_m, fresh.cost_m)
+        windows.append(cached.window[3])
+    assert windows == [80, 52, 80]  # out and back over the forgotten columns

@@ -57,6 +57,18 @@ def _make_data(args: argparse.Namespace) -> int:
     return 0
 
 
+def _family_repeats(items: list[str] | None) -> tuple[tuple[str, int], ...] | None:
+    if not items:
+        return None
+    out = []
+    for item in items:
+        family, sep, n = item.partition("=")
+        if not sep or not n.isdigit():
+            raise SystemExit(f"--repeat-family wants FAMILY=N, got {item!r}")
+        out.append((family, int(n)))
+    return tuple(out)
+
+
 def _train(args: argparse.Namespace) -> int:
     from services.perception.detector.dataset import DATA_DIR
     from services.perception.detector.model import WEIGHTS_PATH
@@ -72,6 +84,7 @@ def _train(args: argparse.Namespace) -> int:
             ("lr", args.lr),
             ("warmup_steps", args.warmup_steps),
             ("time_budget_min", args.time_budget_min),
+            ("family_repeats", _family_repeats(args.repeat_family)),
         )
         if v is not None
     }
@@ -130,6 +143,10 @@ def register(subparsers) -> None:
     tr.add_argument("--lr", type=float, help="peak learning rate")
     tr.add_argument("--warmup-steps", type=int, help="learning-rate warm-up steps")
     tr.add_argument("--time-budget-min", type=float, help="wall time of the optimisation")
+    tr.add_argument(
+        "--repeat-family", action="append", metavar="FAMILY=N",
+        help="draw each frame of FAMILY N times per epoch (repeatable)",
+    )
     tr.add_argument("--init", help="start from these weights (warm start) instead of random ones")
     tr.add_argument(
         "--weights", help="where to write the final weights (default: the shipped path)"

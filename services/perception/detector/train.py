@@ -56,6 +56,11 @@ class TrainParams:
     threads: int = param(2, "torch threads (this machine's cores)")
     val_frames: int = param(600, "validation frames scored after each epoch (evenly spaced)")
     seed: int = param(0, "seed of shuffling and augmentation")
+    family_repeats: tuple[tuple[str, int], ...] = param(
+        (),
+        "(family, n) pairs: each frame of that family is drawn n times per epoch (the family "
+        "with the most distant and oblique doorways trails the others)",
+    )
     time_budget_min: float = param(
         42.0,
         "wall time of the optimisation (the issue bounds the whole run at 60 min): the "
@@ -164,6 +169,20 @@ def warm_start(net: DoorwayNet, path: Path) -> None:
     log.info("warm start from %s", path)
 
 
+def epoch_index(fs: FrameSet, family_repeats: tuple[tuple[str, int], ...]) -> np.ndarray:
+    """The frames one epoch draws, ``(N,)`` int64 indices into ``fs``: every frame once, those
+    of a family in ``family_repeats`` that many times."""
+    repeats = dict(family_repeats)
+    bad = {f: n for f, n in repeats.items() if int(n) != n or n < 1}
+    if bad:
+        raise ValueError(f"family_repeats must be whole numbers >= 1, got {bad}")
+    per_layout = [np.full(m["frames"], int(repeats.get(m["family"], 1))) for m in fs.meta["layouts"]]
+    counts = np.concatenate(per_layout) if per_layout else np.zeros(0, np.int64)
+    if counts.shape[0] != len(fs):
+        raise ValueError(f"the split's layouts list {counts.shape[0]} frames, it holds {len(fs)}")
+    return np.repeat(np.arange(len(fs)), counts)
+
+
 def split_frames(data_root: Path, split: str) -> int:
     """Frames stored in one split (read from the files' headers, not their images)."""
     n = 0
@@ -247,7 +266,8 @@ def train(
         len(val_index),
         len(val_fs),
     )
-    steps_per_epoch = len(train_fs) // params.batch_size
+    epoch_frames = epoch_index(train_fs, params.family_repeats)
+    steps_per_epoch = len(epoch_frames) // params.batch_size
     total = steps_per_epoch * params.epochs
 
     # Channels-last makes the depthwise convolutions' backward pass several times faster on CPU.
@@ -274,7 +294,7 @@ def train(
         # One stream per epoch, so a resumed run draws what an uninterrupted one would have.
         rng = np.random.default_rng(np.random.SeedSequence([params.seed, epoch]))
         net.train()
-        perm = rng.permutation(len(train_fs))
+        perm = epoch_frames[rng.permutation(len(epoch_frames))]
         sums = np.zeros(2)
         bar = tqdm(range(steps_per_epoch), desc=f"epoch {epoch + 1}/{params.epochs}", unit="step")
         n_steps = 0
@@ -355,6 +375,7 @@ def train(
                 "elapsed_s": elapsed,
                 "train_params": asdict(params),
                 "train_frames": len(train_fs),
+                "epoch_frames": len(epoch_frames),
                 "init": None if init is None else str(init),
             },
             last.with_suffix(".tmp"),
