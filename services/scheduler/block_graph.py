@@ -155,13 +155,18 @@ class BlockGraph:
         bh, bw = -(-h // f), -(-w // f)
         if (h % f and r0 + h != self.shape[0]) or (w % f and c0 + w != self.shape[1]):
             raise ValueError(f"region {(r0, c0, h, w)} ends inside a block")
-        new = np.full((bh * f, bw * f), np.inf, dtype=np.float32)
-        new[:h, :w] = costmap
         view = self.cost[r0 : r0 + bh * f, c0 : c0 + bw * f]
         br, bc = r0 // f, c0 // f
-        changed = (new != view).reshape(bh, f, bw, f).any(axis=(1, 3))
-        changed |= ~self.valid[br : br + bh, bc : bc + bw]
-        view[...] = new
+        valid = self.valid[br : br + bh, bc : bc + bw]
+        cells = np.asarray(costmap, dtype=np.float32)
+        if valid.any():
+            # Cells past the grid's edge stay inf, so only the grid's cells can differ.
+            diff = np.zeros(view.shape, dtype=bool)
+            diff[:h, :w] = cells != view[:h, :w]
+            changed = diff.reshape(bh, f, bw, f).any(axis=(1, 3)) | ~valid
+        else:
+            changed = np.ones((bh, bw), dtype=bool)
+        view[:h, :w] = cells
         bi, bj = np.nonzero(changed)
         bi, bj = bi + br, bj + bc
         if 2 * bi.size > changed.size:
@@ -173,12 +178,6 @@ class BlockGraph:
         mask[bi, bj] = True
         self._recompute_pairs(mask)
         return int(bi.size)
-
-    def invalidate(self, r0: int, r1: int, c0: int, c1: int) -> None:
-        """Forget the blocks meeting cells ``[r0, r1) x [c0, c1)``: they must be written again
-        before they count."""
-        f = self.block
-        self.valid[r0 // f : -(-r1 // f), c0 // f : -(-c1 // f)] = False
 
     def _recompute_blocks(
         self, bi: np.ndarray, bj: np.ndarray, rect: tuple[int, int, int, int] | None = None
@@ -201,11 +200,10 @@ class BlockGraph:
             i0, i1, j0, j1 = rect
             h, w = i1 - i0, j1 - j0
             sub = self.cost[i0 * f : i1 * f, j0 * f : j1 * f].reshape(h, f, w, f)
-            bi, bj = (a.reshape(-1) for a in np.mgrid[i0:i1, j0:j1])
-            count = np.zeros(bi.size, dtype=np.int64)
-            total = np.zeros(bi.size)
-            low = np.full(bi.size, np.inf)
-            fin = np.empty((bi.size, f * f), dtype=bool)
+            count = np.zeros(h * w, dtype=np.int64)
+            total = np.zeros(h * w)
+            low = np.full(h * w, np.inf)
+            fin = np.empty((h * w, f * f), dtype=bool)
             for k in range(f):
                 for m in range(f):
                     c = sub[:, k, :, m].reshape(-1)
@@ -219,12 +217,16 @@ class BlockGraph:
         # path costs by a median 10 %, the minimum underestimated them by 9 %, the midpoint by
         # 1 %. All pieces of a block share its value.
         mean = total / np.maximum(count, 1)
-        self.block_cost[bi, bj] = np.where(count > 0, 0.5 * (mean + low), 0.0)
-        pieces = label_pieces(fin.reshape(bi.size, f, f)).reshape(bi.size, f * f)
-        self.pieces[bi, bj] = pieces.max(axis=1, initial=0)
+        block_cost = np.where(count > 0, 0.5 * (mean + low), 0.0)
+        pieces = label_pieces(fin.reshape(-1, f, f)).reshape(-1, f * f)
+        n_pieces = pieces.max(axis=1, initial=0)
         if rect is None:
+            self.block_cost[bi, bj] = block_cost
+            self.pieces[bi, bj] = n_pieces
             self.piece.reshape(self.R, f, self.C, f)[bi, :, bj, :] = pieces.reshape(-1, f, f)
         else:
+            self.block_cost[i0:i1, j0:j1] = block_cost.reshape(h, w)
+            self.pieces[i0:i1, j0:j1] = n_pieces.reshape(h, w)
             out = self.piece[i0 * f : i1 * f, j0 * f : j1 * f].reshape(h, f, w, f)
             for k in range(f):
                 for m in range(f):
