@@ -13,9 +13,9 @@ cell the robot cannot reach gets a finite cost.
 Between two replans the map changes near the robot only (in the demo episode 2-5 % of the known
 blocks in a second), so :class:`BlockGraph` keeps every block's pieces, cost and adjacency, and
 :meth:`BlockGraph.update` recomputes the blocks whose cells changed and the block pairs they
-touch. Node ids are fixed by position (block index times the most pieces a block can hold, plus
-the piece's rank in raster order), so the graph, and every distance from it, is the same
-whatever sequence of updates led to it.
+touch. A block's numbers come from its own cells alone and nodes are numbered by position
+(block in raster order, then the piece's rank by its first cell), so the graph, and every
+distance from it, is bit for bit the same whatever sequence of updates led to it.
 """
 
 from __future__ import annotations

@@ -9,7 +9,7 @@ accumulates them from the robot's cell over the 8-connected grid with the step r
 the cell size gives metres on open floor ("metres-like" units elsewhere, where a cell costs more
 than its length).
 
-Two reductions keep a replan near its budget on a 400 x 400 map (``bench.py`` measures both the
+Two reductions keep a replan within its budget on a 400 x 400 map (``bench.py`` measures both the
 time and the error against the exact transform):
 
 * **Crop**: frontiers and obstacles are known cells, so the transform runs only inside the
@@ -17,10 +17,15 @@ time and the error against the exact transform):
   lies inside the crop, the costmap built on the crop equals the full costmap there. Paths that
   would leave the crop through unknown space further than the margin are not found.
 * **Blocks**: the transform runs on a graph of square blocks ``downsample_cells`` cells a side
-  (:func:`block_graph_distance`), each block split into its connected pieces of traversable
-  cells, so the graph keeps the full grid's connectivity (no shortcut through a thin obstacle,
-  no goal in a pocket the robot cannot enter) while costs are resolved to about one block.
-  ``downsample_cells = 1`` gives ``MCP_Geometric``'s exact transform.
+  (:mod:`services.scheduler.block_graph`), aligned with the grid's origin, each block split into
+  its connected pieces of traversable cells, so the graph keeps the full grid's connectivity
+  (no shortcut through a thin obstacle, no goal in a pocket the robot cannot enter) while costs
+  are resolved to about one block. ``downsample_cells = 1`` gives ``MCP_Geometric``'s exact
+  transform.
+
+A :class:`PathCostCache` carries the block graph from one replan to the next, so that a replan
+rebuilds only the blocks within the inflation reach of changed cells; its costs are bit for bit
+those of a graph built afresh.
 """
 
 from __future__ import annotations

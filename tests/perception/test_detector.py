@@ -190,7 +190,12 @@ HAND_BUILT = [
     _wall_with_doorway("wall in front", blind_wall=True),
 ]
 _TEST0 = DataParams().test_seeds[0]
-HELD_OUT = [("house", _TEST0), ("apartment", _TEST0 + 1), ("compact", _TEST0 + 2), ("house", _TEST0 + 3)]
+HELD_OUT = [
+    ("house", _TEST0),
+    ("apartment", _TEST0 + 1),
+    ("compact", _TEST0 + 2),
+    ("house", _TEST0 + 3),
+]
 HELD_OUT_FRAMES = 25
 
 

@@ -176,7 +176,8 @@ def epoch_index(fs: FrameSet, family_repeats: tuple[tuple[str, int], ...]) -> np
     bad = {f: n for f, n in repeats.items() if int(n) != n or n < 1}
     if bad:
         raise ValueError(f"family_repeats must be whole numbers >= 1, got {bad}")
-    per_layout = [np.full(m["frames"], int(repeats.get(m["family"], 1))) for m in fs.meta["layouts"]]
+    layouts = fs.meta["layouts"]
+    per_layout = [np.full(m["frames"], int(repeats.get(m["family"], 1))) for m in layouts]
     counts = np.concatenate(per_layout) if per_layout else np.zeros(0, np.int64)
     if counts.shape[0] != len(fs):
         raise ValueError(f"the split's layouts list {counts.shape[0]} frames, it holds {len(fs)}")
