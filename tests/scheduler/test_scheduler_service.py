@@ -82,3 +82,5 @@ def test_anchor_pulls_the_goal_and_status_is_queryable(loopback):
     status = json.loads(res.stdout)["value"]
     assert status["strategy"] == "doorway" and status["counters"]["goals_issued"] == 1
     assert status["last_decision"]["goal_id"] == 1 and status["sync"]["fired"] == 3
+    cache = status["path_cost_cache"]
+    assert cache["rebuilds"] == 1 and cache["calls"] == status["counters"]["evaluations"] >= 1
