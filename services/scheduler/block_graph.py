@@ -290,14 +290,6 @@ class BlockGraph:
             simple[...] = new_simple
 
     # ------------------------------------------------------------------ queries
-    def node_of(self, rc: tuple[int, int]) -> int:
-        """Node id of a traversable cell."""
-        r, c = rc
-        p = int(self.piece[r, c])
-        if p == 0 or not self.valid[r // self.block, c // self.block]:
-            raise ValueError(f"cell {rc} is not traversable in the written graph")
-        return (r // self.block * self.C + c // self.block) * self.P + p - 1
-
     def distances(
         self, blocks: tuple[int, int, int, int], start_rc: tuple[int, int], resolution_m: float
     ) -> np.ndarray:
@@ -314,8 +306,10 @@ class BlockGraph:
         r, c = start_rc
         if not (i0 * f <= r < i1 * f and j0 * f <= c < j1 * f):
             raise ValueError(f"start cell {start_rc} lies outside blocks {blocks}")
-        self.node_of(start_rc)  # the start must be traversable
-        start = ((r // f - i0) * w + c // f - j0) * P + int(self.piece[r, c]) - 1
+        piece = int(self.piece[r, c])
+        if piece == 0:
+            raise ValueError(f"start cell {start_rc} is not traversable in the written graph")
+        start = ((r // f - i0) * w + c // f - j0) * P + piece - 1
         inside = _pairs_inside(h, w)
         simple = self.simple[i0:i1, j0:j1] & inside
         si, sj, sd = np.nonzero(simple)

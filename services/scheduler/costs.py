@@ -150,6 +150,18 @@ def _to_blocks(lo: int, hi: int, size: int, block: int) -> tuple[int, int]:
     return lo // block * block, min(-(-hi // block) * block, size)
 
 
+def _block_range(cells: tuple[int, int, int, int], block: int) -> tuple[int, int, int, int]:
+    """Cells ``(r0, r1, c0, c1)`` -> the blocks ``(i0, i1, j0, j1)`` that meet them."""
+    r0, r1, c0, c1 = cells
+    return r0 // block, -(-r1 // block), c0 // block, -(-c1 // block)
+
+
+def _inflation_reach_cells(costmap_params: CostmapParams, resolution_m: float) -> int:
+    """How far, in cells, a change of occupancy can change the costmap: the inflation radius
+    and the cell it starts from."""
+    return math.ceil(costmap_params.inflation_radius_m / resolution_m) + 1
+
+
 class PathCostCache:
     """What :func:`path_costs` keeps from one call to the next on the same grid: the occupancy
     it last saw and the block graph of its costmap, so that a replan rebuilds only the blocks
@@ -162,9 +174,6 @@ class PathCostCache:
         self.key: tuple | None = None
         self.calls = self.rebuilds = 0
         self.blocks_recomputed = 0  # by the last call
-
-    def clear(self) -> None:
-        self.graph, self.occupancy, self.key = None, None, None
 
 
 def _write_costmap(
@@ -182,7 +191,7 @@ def _write_costmap(
     r0, r1, c0, c1 = region
     if r0 >= r1 or c0 >= c1:
         return 0
-    reach = math.ceil(costmap_params.inflation_radius_m / resolution_m) + 1
+    reach = _inflation_reach_cells(costmap_params, resolution_m)
     rows, cols = occupancy.shape
     g0, g1 = max(r0 - reach, 0), min(r1 + reach, rows)
     h0, h1 = max(c0 - reach, 0), min(c1 + reach, cols)
@@ -243,12 +252,12 @@ def _update_graph(
     far apart cost two small costmaps, not one spanning both."""
     f, (rows, cols) = graph.block, occupancy.shape
     R, C = graph.R, graph.C
-    reach = math.ceil(costmap_params.inflation_radius_m / resolution_m) + 1
+    reach = _inflation_reach_cells(costmap_params, resolution_m)
     x, y, w, h = cv2.boundingRect((occupancy != before).view(np.uint8))
     touched = np.zeros((R, C), dtype=np.uint8)
     if w > 0:
-        r0, c0 = y // f * f, x // f * f
-        r1, c1 = min(-(-(y + h) // f) * f, rows), min(-(-(x + w) // f) * f, cols)
+        r0, r1 = _to_blocks(y, y + h, rows, f)
+        c0, c1 = _to_blocks(x, x + w, cols, f)
         diff = np.zeros((-(-(r1 - r0) // f) * f, -(-(c1 - c0) // f) * f), dtype=np.uint8)
         diff[: r1 - r0, : c1 - c0] = occupancy[r0:r1, c0:c1] != before[r0:r1, c0:c1]
         bh, bw = diff.shape[0] // f, diff.shape[1] // f
@@ -257,8 +266,9 @@ def _update_graph(
         )
         grow = -(-reach // f)
         touched = cv2.dilate(touched, np.ones((2 * grow + 1, 2 * grow + 1), np.uint8))
+    i0, i1, j0, j1 = _block_range(window, f)
     inside = np.zeros((R, C), dtype=bool)
-    inside[window[0] // f : -(-window[1] // f), window[2] // f : -(-window[3] // f)] = True
+    inside[i0:i1, j0:j1] = True
     graph.valid &= ~(touched.view(bool) & ~inside)
     todo = ((touched.view(bool) | ~graph.valid) & inside).view(np.uint8)
     if not todo.any():
@@ -355,7 +365,7 @@ def path_costs(
     )
     if start is None:
         return PathCosts(out, None, window)
-    blocks = (local[0] // block, -(-local[1] // block), local[2] // block, -(-local[3] // block))
+    blocks = _block_range(local, block)
     dist = graph.distances(blocks, (start[0] + local[0], start[1] + local[2]), res)
     out[r0:r1, c0:c1] = graph.cell_costs(dist, blocks, local)
     return PathCosts(out, (start[0] + r0, start[1] + c0), window)
