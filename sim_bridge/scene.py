@@ -53,6 +53,9 @@ ACTOR_KINDS = ("floor", "ceiling", "wall", "frame", "leaf", "furniture", "distra
 # frame (x forward, y left, z up).
 R_MOUNT_CV = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
 
+# The point-light array of SAPIEN's rasterising shaders (vulkan_shader/*/gbuffer.frag).
+MAX_POINT_LIGHTS = 10
+
 # SAPIEN cylinders run along their local x axis; this turns x into z.
 Q_X_TO_Z = (math.sqrt(0.5), 0.0, -math.sqrt(0.5), 0.0)
 
@@ -236,7 +239,8 @@ class Scene:
     """
 
     def __init__(self, layout: Layout, camera: CameraParams | None = None, device: sapien.Device | None = None,
-                 seed: int = 0, *, lidar: LidarParams | None = None, params: SceneParams | None = None):
+                 seed: int = 0, *, lidar: LidarParams | None = None, params: SceneParams | None = None,
+                 light_regions: list[tuple[float, float, float, float]] | None = None):
         camera = CameraParams() if camera is None else camera
         lidar = LidarParams() if lidar is None else lidar
         params = SceneParams() if params is None else params
@@ -253,6 +257,12 @@ class Scene:
         self._footprints: dict[float, _Footprint] = {}
         self._lidar = Lidar(lidar)
         self._pending: tuple[float, float, float] | None = None
+        light_regions = [self.bounds_m] if light_regions is None else list(light_regions)
+        if len(light_regions) * params.point_lights_max > MAX_POINT_LIGHTS:
+            raise ValueError(
+                f"{len(light_regions)} light regions of up to {params.point_lights_max} point lights "
+                f"each: SAPIEN's shaders take at most {MAX_POINT_LIGHTS}"
+            )
 
         device = render_device() if device is None else device
         keep_pipelines_warm(device, camera.shader)
@@ -263,7 +273,7 @@ class Scene:
         self._add_floor()
         for s in self.solids:
             self._add_solid(s)
-        self._add_lights(np.random.default_rng(self.seed))
+        self._add_lights(np.random.default_rng(self.seed), light_regions)
         self._camera, self._camera_mount = self._add_camera(camera)
         log.debug("scene %r: %d actors", layout.name, len(self.actor_kind))
 
@@ -314,16 +324,19 @@ class Scene:
             b.set_initial_pose(sapien.Pose([s.cx, s.cy, s.z0_m + half_z]))
         self._register(b.build_static(name=s.name), s.kind, s.doorway)
 
-    def _add_lights(self, rng: np.random.Generator) -> None:
+    def _add_lights(self, rng: np.random.Generator, regions: list[tuple[float, float, float, float]]) -> None:
+        """Seeded ambient and sun for the scene, and point lights for each of ``regions``
+        (xmin, ymin, xmax, ymax metres): a scene of many layouts (an atlas) lights each one as a
+        scene of its own would, rather than spreading a layout's few lights over all of them."""
         p = self.params
         self._scene.set_ambient_light([float(rng.uniform(*p.ambient_range))] * 3)
         az = rng.uniform(-math.pi, math.pi)
         sun = float(rng.uniform(*p.sun_range))
         self._scene.add_directional_light([0.6 * math.cos(az), 0.6 * math.sin(az), -0.8], [sun] * 3, shadow=False)
-        xmin, ymin, xmax, ymax = self.bounds_m
-        for _ in range(int(rng.integers(1, p.point_lights_max + 1))):
-            pos = [float(rng.uniform(xmin, xmax)), float(rng.uniform(ymin, ymax)), p.point_light_z_m]
-            self._scene.add_point_light(pos, [float(rng.uniform(*p.point_range))] * 3, shadow=False)
+        for xmin, ymin, xmax, ymax in regions:
+            for _ in range(int(rng.integers(1, p.point_lights_max + 1))):
+                pos = [float(rng.uniform(xmin, xmax)), float(rng.uniform(ymin, ymax)), p.point_light_z_m]
+                self._scene.add_point_light(pos, [float(rng.uniform(*p.point_range))] * 3, shadow=False)
 
     def _add_camera(self, c: CameraParams):
         cam = sapien.render.RenderCameraComponent(c.width_px, c.height_px, shader_dir(c.shader))

@@ -397,3 +397,24 @@ def test_an_epoch_draws_a_repeated_familys_frames_that_many_times() -> None:
     assert epoch_index(fs, (("house", 3),)).tolist() == [0, 0, 0, 1, 1, 1, 2, 3, 4, 5, 5, 5]
     with pytest.raises(ValueError, match="whole numbers"):
         epoch_index(fs, (("house", 0),))
+
+
+def test_extra_train_seeds_add_layouts_of_one_family_to_the_train_split_only() -> None:
+    from services.perception.detector.dataset import plan
+
+    p = DataParams(
+        train_seeds=(0, 3), val_seeds=(3, 4), test_seeds=(4, 5),
+        extra_train_seeds=(("house", 7, 9), ("house", 8, 10)),
+    )
+    assert p.seeds("train", "house") == [0, 1, 2, 7, 8, 9]
+    assert p.seeds("train", "compact") == [0, 1, 2]
+    assert p.seeds("val", "house") == [3]
+    jobs = plan(p, ("house", "compact"), ("train", "test"))
+    assert jobs == [("train", "house", s) for s in (0, 1, 2, 7, 8, 9)] + [
+        ("train", "compact", s) for s in (0, 1, 2)
+    ] + [("test", "house", 4), ("test", "compact", 4)]
+    with pytest.raises(ValueError, match="overlap the held-out"):
+        DataParams(train_seeds=(0, 3), val_seeds=(3, 4), test_seeds=(4, 5),
+                   extra_train_seeds=(("house", 4, 6),))
+    with pytest.raises(ValueError, match="empty"):
+        DataParams(extra_train_seeds=(("house", 90, 90),))

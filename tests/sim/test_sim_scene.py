@@ -184,3 +184,32 @@ def test_split_render_gives_the_same_frame_and_guards_its_order(door_scene):
     np.testing.assert_array_equal(lidar_meanwhile, door_scene.lidar(pose))
     with pytest.raises(RuntimeError, match="without start_render"):
         door_scene.finish_render()
+
+
+def _point_lights(scene: Scene) -> np.ndarray:
+    import sapien
+
+    lights = [c for c in scene._render_system.lights if isinstance(c, sapien.render.RenderPointLightComponent)]
+    return np.array([c.global_pose.p for c in lights])
+
+
+def test_each_light_region_gets_point_lights_of_its_own():
+    from sim_bridge.scene import MAX_POINT_LIGHTS, SceneParams
+
+    p = SceneParams()
+    regions = [(0.0, 0.0, 1.0, 1.0), (50.0, 0.0, 51.0, 1.0), (100.0, 5.0, 101.0, 6.0)]
+    with Scene(square_room(), seed=3, light_regions=regions) as s:
+        pos = _point_lights(s)
+    assert len(regions) <= len(pos) <= len(regions) * p.point_lights_max
+    assert np.allclose(pos[:, 2], p.point_light_z_m)
+    for xmin, ymin, xmax, ymax in regions:
+        inside = (pos[:, 0] >= xmin) & (pos[:, 0] <= xmax) & (pos[:, 1] >= ymin) & (pos[:, 1] <= ymax)
+        assert 1 <= inside.sum() <= p.point_lights_max
+    # Without regions the room's own bounds hold every light, drawn as before.
+    with Scene(square_room(), seed=3) as s:
+        xmin, ymin, xmax, ymax = s.bounds_m
+        pos = _point_lights(s)
+    assert ((pos[:, 0] >= xmin) & (pos[:, 0] <= xmax) & (pos[:, 1] >= ymin) & (pos[:, 1] <= ymax)).all()
+    too_many = [(0.0, 0.0, 1.0, 1.0)] * (MAX_POINT_LIGHTS // p.point_lights_max + 1)
+    with pytest.raises(ValueError, match="at most"):
+        Scene(square_room(), seed=3, light_regions=too_many)

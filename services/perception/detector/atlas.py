@@ -7,7 +7,11 @@ layouts out along x with a gap wider than the renderer's far plane between their
 camera inside one layout never sees another, and pays the start-up cost once.
 
 Each layout keeps its own floor colour as a thin floor patch (a furniture box a few millimetres
-high); the scene's own floor, in the atlas's colour, lies under the gaps.
+high); the scene's own floor, in the atlas's colour, lies under the gaps. Each layout also gets
+point lights of its own (``Scene(light_regions=...)``), as the simulator lights it: a scene's few
+point lights spread over a whole atlas would leave most of its layouts lit by the sun and the
+ambient light only. SAPIEN's shaders take few point lights per scene, which bounds the layouts
+per atlas (:attr:`~services.perception.detector.dataset.DataParams.atlas_layouts`).
 """
 
 from __future__ import annotations

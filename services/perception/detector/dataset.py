@@ -49,6 +49,11 @@ class DataParams:
         (60, 70), "layout seeds [first, last) of the validation split"
     )
     test_seeds: tuple[int, int] = param((70, 80), "layout seeds [first, last) of the test split")
+    extra_train_seeds: tuple[tuple[str, int, int], ...] = param(
+        (("house", 80, 200),),
+        "more train layouts of one family, (family, first, last): seeds past the held-out "
+        "ranges (the house family, most doorways seen from afar and at angles, needs the most)",
+    )
     house_frames: int = param(64, "frames per house layout (doorway-rich, so the most)")
     apartment_frames: int = param(40, "frames per apartment layout")
     compact_frames: int = param(32, "frames per compact layout")
@@ -59,17 +64,35 @@ class DataParams:
         "splits rendered in atlases of many layouts; the others get one scene "
         "per layout and lighting, exactly as the simulator renders them",
     )
-    atlas_layouts: int = param(30, "most layouts per atlas")
+    atlas_layouts: int = param(
+        5,
+        "most layouts per atlas: each gets point lights of its own, and SAPIEN's shaders "
+        "take few point lights per scene",
+    )
     held_out_lightings: int = param(1, "lightings per layout of the splits not rendered in atlases")
     tb3_lightings: int = param(3, "lightings of the TurtleBot3 house")
 
-    def seeds(self, split: str) -> range:
+    def __post_init__(self) -> None:
+        held_out = [range(*self.val_seeds), range(*self.test_seeds)]
+        for family, lo, hi in self.extra_train_seeds:
+            if hi <= lo or any(lo < r.stop and r.start < hi for r in held_out):
+                raise ValueError(
+                    f"extra train seeds {family} {lo}-{hi} are empty or overlap the held-out "
+                    f"seeds {self.val_seeds}, {self.test_seeds}"
+                )
+
+    def seeds(self, split: str, family: str | None = None) -> list[int]:
+        """Layout seeds of ``split``; for ``train`` and a ``family``, its extra seeds too."""
         if split not in FAMILY_SPLITS:
             raise ValueError(
                 f"split {split!r} has no seed range; family splits are {FAMILY_SPLITS}"
             )
-        lo, hi = getattr(self, f"{split}_seeds")
-        return range(lo, hi)
+        out = list(range(*getattr(self, f"{split}_seeds")))
+        if split == "train":
+            for fam, lo, hi in self.extra_train_seeds:
+                if fam == family:
+                    out += [s for s in range(lo, hi) if s not in out]
+        return out
 
     def frames(self, family: str) -> int:
         if family == TB3:
@@ -189,7 +212,7 @@ def render_layouts(
         for k in range(lightings):
             sseed = int(np.random.SeedSequence([int(scene_seed), g, k]).generate_state(1)[0])
             for i, f_i, frame, labs in _render_group(
-                scene_layout, members, poses, lightings, k, sseed, label_params
+                scene_layout, members, poses, lightings, k, sseed, label_params, atlas
             ):
                 frames[i].append((f_i, frame.rgb, depth_to_mm(frame.depth_m), boxes_of(labs)))
     sets = []
@@ -229,12 +252,14 @@ def depth_to_mm(depth_m: np.ndarray) -> np.ndarray:
     return np.clip(np.rint(np.asarray(depth_m) * 1e3), 0, np.iinfo(np.uint16).max).astype(np.uint16)
 
 
-def _render_group(scene_layout, members, poses, lightings, k, scene_seed, label_params):
-    """Yield ``(layout index, pose index, frame, labels)`` for lighting ``k`` of one scene."""
+def _render_group(scene_layout, members, poses, lightings, k, scene_seed, label_params, atlas):
+    """Yield ``(layout index, pose index, frame, labels)`` for lighting ``k`` of one scene; an
+    atlas lights each member layout with point lights of its own."""
     from sim_bridge.scene import Scene
 
     rays = None
-    with Scene(scene_layout, seed=scene_seed) as scene:
+    regions = [e.layout.bounds_m() for _, e in members] if atlas else None
+    with Scene(scene_layout, seed=scene_seed, light_regions=regions) as scene:
         for i, e in members:
             ids = scene.doorway_actor_ids[
                 e.doorway_start : e.doorway_start + len(e.layout.doorways)
@@ -311,7 +336,7 @@ def plan(
             jobs.append((TB3, TB3, 0))
             continue
         for family in families:
-            jobs += [(split, family, s) for s in params.seeds(split)]
+            jobs += [(split, family, s) for s in params.seeds(split, family)]
     return jobs
 
 

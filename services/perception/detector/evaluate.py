@@ -72,11 +72,11 @@ def tally_frames(
         dets = detector.forward_batch(fs.rgb[idx], depth, detector.decode_params.min_score)
         for i, (b, s) in zip(idx, dets, strict=True):
             keep = nms(b, s, detector.thresholds.nms_iou)
-            tally.add(b[keep], s[keep], labels[i], difficult[i])
+            tallies = [tally]
             if groups is not None:
-                by_group.setdefault(groups[i], DetectionTally()).add(
-                    b[keep], s[keep], labels[i], difficult[i]
-                )
+                tallies.append(by_group.setdefault(groups[i], DetectionTally()))
+            for t in tallies:
+                t.add(b[keep], s[keep], labels[i], difficult[i])
     return tally, by_group
 
 
@@ -161,7 +161,7 @@ def _frames_for(args) -> tuple[FrameSet, str, bool]:
     down by family."""
     params = DataParams()
     if args.family:
-        seeds = args.seeds if args.seeds is not None else params.seeds("test")
+        seeds = args.seeds if args.seeds is not None else range(*params.test_seeds)
         layouts = [family_layout(args.family, s) for s in seeds]
         n = args.frames or params.frames(args.family)
         sets = render_layouts(
