@@ -122,8 +122,8 @@ class BlockGraph:
 
     def __init__(self, shape: tuple[int, int], block: int):
         f = int(block)
-        if f < 2:
-            raise ValueError(f"a block graph needs blocks of 2 cells or more, got {block}")
+        if f < 1:
+            raise ValueError(f"a block graph needs blocks of 1 cell or more, got {block}")
         rows, cols = (int(v) for v in shape)
         self.shape, self.block = (rows, cols), f
         self.R, self.C = -(-rows // f), -(-cols // f)

@@ -115,8 +115,6 @@ def block_graph_distance(
     r, c = start_rc
     if not np.isfinite(costmap[r, c]):
         raise ValueError(f"start cell {start_rc} is not traversable")
-    if block == 1:
-        return cost_distance(costmap, start_rc, resolution_m, 1)
     graph = BlockGraph(costmap.shape, block)
     graph.update(costmap, 0, 0)
     dist = graph.distances((0, graph.R, 0, graph.C), start_rc, resolution_m)

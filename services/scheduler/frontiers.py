@@ -64,6 +64,13 @@ class Frontiers:
     def __len__(self) -> int:
         return int(self.id.shape[0])
 
+    @classmethod
+    def empty(cls, shape: tuple[int, int]) -> Frontiers:
+        """No clusters, on a grid of ``shape``."""
+        i, x = np.zeros(0, np.int64), np.zeros(0)
+        xy, rc = np.zeros((0, 2)), np.zeros((0, 2), np.int64)
+        return cls(i, i, x, xy, rc, xy, x, i, np.zeros(0, np.int32), tuple(shape))
+
     @property
     def labels(self) -> np.ndarray:
         """``(rows, cols)`` int32: 0 off-frontier, id + 1 on a kept cluster's cells. Drawn on
@@ -143,13 +150,9 @@ def extract_frontiers(
     reachable_cost = np.asarray(reachable_cost)
     _validate(occupancy, spec, reachable_cost)
     res = spec.resolution_m
-    none_cells = (np.zeros(0, np.int64), np.zeros(0, np.int32), occupancy.shape)
     window = _free_window(occupancy, params.free_threshold)
     if window is None:
-        none = np.zeros(0, dtype=np.int64)
-        return _frontiers(
-            spec, none, np.zeros(0), np.zeros((0, 2)), np.zeros((0, 2), np.int64), none_cells
-        )
+        return Frontiers.empty(occupancy.shape)
     sub = occupancy[window]
     n_labels, flat, lab = _label_raster_order(frontier_mask(sub, params.free_threshold))
     rows, cols = np.divmod(flat, sub.shape[1])

@@ -183,7 +183,7 @@ class Decision:
         f, t = self.frontiers, self.terms
         if f is None or t is None:
             n = 0
-            f = _empty_frontiers()
+            f = Frontiers.empty((0, 0))
             t = CandidateTerms(*(np.zeros(0) for _ in dataclasses.fields(CandidateTerms)))
         else:
             n = len(f)
@@ -196,22 +196,6 @@ class Decision:
             **{fld.name: getattr(t, fld.name) for fld in dataclasses.fields(CandidateTerms)},
             "chosen": f.id == self.frontier_id if n else np.zeros(0, dtype=bool),
         }
-
-
-def _empty_frontiers() -> Frontiers:
-    z = np.zeros(0)
-    return Frontiers(
-        np.zeros(0, np.int64),
-        np.zeros(0, np.int64),
-        z,
-        np.zeros((0, 2)),
-        np.zeros((0, 2), np.int64),
-        np.zeros((0, 2)),
-        z,
-        np.zeros(0, np.int64),
-        np.zeros(0, np.int32),
-        (0, 0),
-    )
 
 
 @dataclass(frozen=True)
