@@ -28,6 +28,7 @@ VARIANTS_FILE = CONFIG_DIR / "variants.yaml"
 SECTIONS: dict[str, str] = {
     "bus": "shared.bus:BusParams",
     "run": "shared.run_params:RunParams",
+    "robot": "shared.robot:RobotParams",
     "echo": "shared.echo:EchoParams",
     "sim": "sim_bridge.simulator:SimParams",
     "perception": "services.perception.pipeline:PerceptionParams",

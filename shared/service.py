@@ -240,8 +240,18 @@ class Service:
                       "partial": self._sync.partial}
                      if self._sync is not None else None),
             "loop": self.timer.to_dict(),
+            **self._robot_status(),
             **self.status_extra(),
         }
+
+    def _robot_status(self) -> dict:
+        """The robot body a service works with (config section ``robot``), where it reads it."""
+        robot = self.extra_params.get("robot")
+        if robot is None:
+            return {}
+        return {"robot": {"footprint_radius_m": robot.footprint_radius_m,
+                          "clearance_m": robot.clearance_m,
+                          "passage_radius_m": robot.passage_radius_m}}
 
     # --------------------------------------------------------------- loop
     def stop(self) -> None:
@@ -383,6 +393,15 @@ def add_common_args(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--log-level", default="INFO")
 
 
+def from_config(cls: type[Service], conf: Any, section: str | None = None) -> Service:
+    """The service of class ``cls`` configured by ``conf`` (a :class:`shared.config.Config`
+    holding at least ``bus``, ``run``, its own section and its ``EXTRA_SECTIONS``), as its
+    process builds it; not yet running."""
+    section = section or cls.NAME
+    return cls(conf[section], conf["bus"], conf.to_tree(), run=conf["run"],
+               extra_params={n: conf[n] for n in cls.EXTRA_SECTIONS})
+
+
 def main(cls: type[Service], section: str | None = None, argv: list[str] | None = None) -> int:
     """Entry point of a service process: parse arguments, load config, serve until signalled."""
     from shared import config as cfg
@@ -396,8 +415,7 @@ def main(cls: type[Service], section: str | None = None, argv: list[str] | None 
     names = dict.fromkeys(["bus", "run", section, *cls.EXTRA_SECTIONS])
     conf = cfg.load(args.config or cfg.DEFAULT_FILE, args.variant, args.set,
                     sections=cfg.section_classes(names))
-    service = cls(conf[section], conf["bus"], conf.to_tree(), run=conf["run"],
-                  extra_params={n: conf[n] for n in cls.EXTRA_SECTIONS})
+    service = from_config(cls, conf, section)
 
     def on_signal(signum, _frame):
         log.info("%s: signal %d, stopping", cls.NAME, signum)

@@ -29,7 +29,7 @@ from dataclasses import replace
 import numpy as np
 
 from sim_bridge.layouts.model import Box, Doorway, Layout, Wall
-from sim_bridge.robot import limit_velocity
+from sim_bridge.robot import RobotParams, limit_velocity
 from sim_bridge.scene import Scene
 from sim_bridge.sensors import CameraParams
 from sim_bridge.simulator import SimParams, Simulator
@@ -100,11 +100,11 @@ def measure(layout: Layout | None = None, repeats: int = 40, seed: int = 0) -> d
     figures["render_320x240_ms"] = _median_ms(lambda k: scene.render(poses[k]), repeats)
     figures["lidar_ms"] = _median_ms(lambda k: scene.lidar(poses[k], rng), repeats)
 
-    p = sim.params
+    p, robot = sim.params, sim.robot
     state = sim._state
 
     def kinematic(k: int) -> None:
-        v, w = limit_velocity(state.v_mps, state.w_rps, p.robot.max_linear_mps, 0.5, p.tick_s, p.robot)
+        v, w = limit_velocity(state.v_mps, state.w_rps, robot.max_linear_mps, 0.5, p.tick_s, robot)
         sim._move(replace(state, x_m=poses[k, 0], y_m=poses[k, 1], yaw_rad=poses[k, 2]), v, w)
 
     figures["kinematics_collision_ms"] = _median_ms(kinematic, repeats)
@@ -112,7 +112,7 @@ def measure(layout: Layout | None = None, repeats: int = 40, seed: int = 0) -> d
     wall: dict[bool, list[float]] = {True: [], False: []}
     frame = sim.frame
     for _ in range(2 * repeats):
-        cmd = _wander(frame.scan, p)
+        cmd = _wander(frame.scan, p, robot)
         t0 = time.perf_counter()
         frame = sim.step(*cmd)
         wall[frame.camera is not None].append(1e3 * (time.perf_counter() - t0))
@@ -133,16 +133,16 @@ def measure(layout: Layout | None = None, repeats: int = 40, seed: int = 0) -> d
     return figures
 
 
-def _wander(scan: np.ndarray, p: SimParams) -> tuple[float, float]:
+def _wander(scan: np.ndarray, p: SimParams, robot: RobotParams) -> tuple[float, float]:
     """A reactive explorer for the step benchmark: ahead at full speed while the front is
     clear, else turn on the spot (a robot pinned to a wall renders unrepresentative frames)."""
     lidar = p.sensors.lidar
     half = int(round(math.radians(35.0) / lidar.angle_increment_rad))
     front = np.concatenate([scan[:half], scan[-half:]])
     clear = np.where(front == np.inf, lidar.range_max_m, np.abs(front))
-    if clear.min() > 2.5 * p.robot.footprint_radius_m:
-        return p.robot.max_linear_mps, 0.0
-    return 0.0, p.robot.max_angular_rps
+    if clear.min() > 2.5 * robot.footprint_radius_m:
+        return robot.max_linear_mps, 0.0
+    return 0.0, robot.max_angular_rps
 
 
 BUDGETS = {"step_camera_tick_ms": 12.0, "lidar_ms": 2.0}

@@ -13,27 +13,10 @@ import numpy as np
 
 from shared.params import param
 from shared.pose import wrap_angle
+from shared.robot import RobotParams
 
-TB3_MANUAL = "ROBOTIS e-Manual, TurtleBot3 Waffle specifications"
-TB3_NAV2 = "turtlebot3_navigation2 param/waffle.yaml (velocity_smoother max_accel/max_decel)"
-
-
-@dataclass(frozen=True)
-class RobotParams:
-    """Limits and body of a TurtleBot3 Waffle."""
-
-    max_linear_mps: float = param(0.26, "maximum |forward speed|", source=TB3_MANUAL)
-    max_angular_rps: float = param(1.82, "maximum |yaw rate|", source=TB3_MANUAL)
-    max_linear_accel_mps2: float = param(2.5, "maximum rate of speeding up", source=TB3_NAV2)
-    max_linear_decel_mps2: float = param(2.5, "maximum rate of slowing down", source=TB3_NAV2)
-    max_angular_accel_rps2: float = param(3.2, "maximum rate of change of yaw rate", source=TB3_NAV2)
-    footprint_radius_m: float = param(0.22, "collision circle around the robot centre", source="design.md")
-
-    def __post_init__(self) -> None:
-        for name in ("max_linear_mps", "max_angular_rps", "max_linear_accel_mps2",
-                     "max_linear_decel_mps2", "max_angular_accel_rps2", "footprint_radius_m"):
-            if not getattr(self, name) > 0.0:
-                raise ValueError(f"robot {name} must be positive, got {getattr(self, name)}")
+__all__ = ["OdometryParams", "RobotParams", "RobotState", "integrate_pose", "limit_velocity",
+           "step_kinematics", "step_odometry"]
 
 
 @dataclass(frozen=True)

@@ -30,11 +30,12 @@ log = logging.getLogger(__name__)
 
 class SimBridgeService(Service):
     NAME = "sim"
+    EXTRA_SECTIONS = ("robot",)
     params: SimParams
     idle_period_s = 0.001
 
     def setup(self) -> None:
-        self.sim = Simulator(self.params)
+        self.sim = Simulator(self.params, robot=self.extra_params.get("robot"))
         self.state = "idle"
         self.layout = None
         self.lockstep = self.run_params.lockstep
@@ -71,8 +72,10 @@ class SimBridgeService(Service):
         seed = int(request.get("seed", rp.seed))
         layout_file = request.get("layout_file", rp.layout_file)
         start_index = int(request.get("start_index", rp.start_index))
-        self.layout = load_layout_arg(family=None if layout_file else family, seed=layout_seed,
-                                      path=layout_file or None)
+        if layout_file:
+            self.layout = load_layout_arg(path=layout_file)
+        else:
+            self.layout = load_layout_arg(family=family, seed=layout_seed)
         if start_index < 0:
             start_index = seed % len(self.layout.start_poses)
         self.window_s = float(request.get("window_s", rp.window_s))

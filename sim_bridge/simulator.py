@@ -47,7 +47,6 @@ class SimParams:
 
     tick_s: float = param(0.1, "sim time per control tick", source="design.md (Time)")
     sensors: SensorParams = param(SensorParams(), "camera and lidar")
-    robot: RobotParams = param(RobotParams(), "kinematic limits and footprint")
     odometry: OdometryParams = param(OdometryParams(), "odometry model")
     scene: SceneParams = param(SceneParams(), "scene appearance")
     collision_step_m: float = param(0.005, "longest stretch of motion between two footprint tests")
@@ -102,8 +101,10 @@ class EpisodeGroundTruth:
 class Simulator:
     """Kinematic robot, PhysX lidar and SAPIEN camera over a layout; see the module docstring."""
 
-    def __init__(self, params: SimParams | None = None, device=None):
+    def __init__(self, params: SimParams | None = None, device=None, robot: RobotParams | None = None):
+        """``robot``: the body and limits of config section ``robot`` (:mod:`shared.robot`)."""
         self.params = SimParams() if params is None else params
+        self.robot = RobotParams() if robot is None else robot
         self._device = device
         self._scene: Scene | None = None
         self._scene_key: tuple[str, int] | None = None
@@ -141,7 +142,7 @@ class Simulator:
         clearance = float(self._scene.clearance_m(np.array([[x, y]]))[0])
         if clearance < 0.0:
             raise ValueError(f"start pose {start_index} ({x:.3f}, {y:.3f}) of {layout.name!r} lies inside a solid")
-        if clearance < self.params.robot.footprint_radius_m:
+        if clearance < self.robot.footprint_radius_m:
             log.warning("start pose %d of %r touches a solid (clearance %.3f m)", start_index, layout.name, clearance)
         lidar_ss, depth_ss, odom_ss = np.random.SeedSequence(int(seed)).spawn(3)
         self._lidar_rng = np.random.default_rng(lidar_ss)
@@ -163,7 +164,7 @@ class Simulator:
             raise ValueError(f"velocity command must be finite, got v={cmd_v_mps}, w={cmd_w_rps}")
         p = self.params
         before = self._state
-        v, w = limit_velocity(before.v_mps, before.w_rps, v_cmd, w_cmd, p.tick_s, p.robot)
+        v, w = limit_velocity(before.v_mps, before.w_rps, v_cmd, w_cmd, p.tick_s, self.robot)
         x, y, yaw, blocked = self._move(before, v, w)
         self._state = RobotState(x, y, yaw, 0.0 if blocked else v, 0.0 if blocked else w)
         if blocked:
@@ -184,7 +185,7 @@ class Simulator:
         xs, ys, yaws = integrate_pose(s.x_m, s.y_m, s.yaw_rad, v, w, dt * np.arange(1, n + 1) / n)
         clear = self._scene.clearance_m(np.stack([np.concatenate([[s.x_m], xs]), np.concatenate([[s.y_m], ys])], 1))
         # Blocked: the footprint overlaps a solid and overlaps it more than one sample before.
-        bad = (clear[1:] < self.params.robot.footprint_radius_m) & (clear[1:] < clear[:-1])
+        bad = (clear[1:] < self.robot.footprint_radius_m) & (clear[1:] < clear[:-1])
         if not bad.any():
             return float(xs[-1]), float(ys[-1]), float(yaws[-1]), False
         k = int(np.argmax(bad))
@@ -238,7 +239,7 @@ class Simulator:
 
     def ground_truth(self) -> EpisodeGroundTruth:
         """Occupancy, reachable free area (grown from the episode's start pose, for this
-        robot's footprint radius) and doorways of the current layout; computed once per layout
+        robot's footprint plus clearance) and doorways of the current layout; computed once per layout
         and start pose."""
         if self._layout is None:
             raise RuntimeError("Simulator.ground_truth() before reset()")
@@ -246,7 +247,8 @@ class Simulator:
             layout = self._layout
             start = layout.start_poses[self._start_index]
             grow = replace(layout, start_poses=[start, *layout.start_poses])
-            gp = replace(gtm.GroundTruthParams(), robot_radius_m=self.params.robot.footprint_radius_m)
+            # The truth's reachable area is where the navigator may plan the robot's centre.
+            gp = replace(gtm.GroundTruthParams(), robot_radius_m=self.robot.passage_radius_m)
             gt = gtm.compute(grow, gp)
             d = layout.doorways
             self._ground_truth = EpisodeGroundTruth(
@@ -262,7 +264,7 @@ class Simulator:
 
     def render_topdown_png(self, px_per_m: float = 40.0) -> bytes:
         """PNG bytes of the layout seen from above with the robot's true pose and footprint."""
-        img = self.scene.topdown(self._state.pose_xyyaw, px_per_m, self.params.robot.footprint_radius_m)
+        img = self.scene.topdown(self._state.pose_xyyaw, px_per_m, self.robot.footprint_radius_m)
         ok, buf = cv2.imencode(".png", img)
         if not ok:
             raise RuntimeError("PNG encoding of the top-down view failed")

@@ -23,6 +23,14 @@ run:
   lockstep_timeout_s: 1.0
   realtime_factor: 1.0
   sync_timeout_s: 0.5
+robot:
+  max_linear_mps: 0.26
+  max_angular_rps: 1.82
+  max_linear_accel_mps2: 2.5
+  max_linear_decel_mps2: 2.5
+  max_angular_accel_rps2: 3.2
+  footprint_radius_m: 0.22
+  clearance_m: 0.05
 echo:
   reply: true
 sim:
@@ -48,13 +56,6 @@ sim:
       range_max_m: 3.5
       sigma_m: 0.01
       height_m: 0.132
-  robot:
-    max_linear_mps: 0.26
-    max_angular_rps: 1.82
-    max_linear_accel_mps2: 2.5
-    max_linear_decel_mps2: 2.5
-    max_angular_accel_rps2: 3.2
-    footprint_radius_m: 0.22
   odometry:
     drift: false
     linear_sigma_frac: 0.02
@@ -159,7 +160,6 @@ mapping:
   semantic_enabled: true
 navigator:
   costmap:
-    robot_radius_m: 0.22
     inflation_radius_m: 0.55
     cost_scaling_factor: 3.0
     occupied_threshold: 65
@@ -222,12 +222,20 @@ scheduler:
   goal_match_radius_m: 1.0
   finish_vanished_within_m: 1.5
   blacklist_radius_m: 0.5
+  blacklist_expiry_s: 60.0
+  retry_blacklisted_before_done: true
+  done_confirm_s: 2.0
+  on_the_way_ratio: 1.15
+  progress_window_s: 30.0
+  progress_min_gain_m2: 0.5
+  progress_min_approach_m: 0.5
   blacklist_clear_radius_m: 1.5
   hold_anchor_bonus: true
   return_to_start: false
   frontier:
     min_frontier_size_m: 0.75
     free_threshold: 25
+    bridge_cells: 1
   utility:
     strategy: doorway
     lambda_info: 1.0

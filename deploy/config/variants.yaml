@@ -28,5 +28,5 @@ no_semantic_layer:
 # Classic strategies on the same stack.
 nearest:
   scheduler: {utility: {strategy: nearest}}
-explore_lite:
-  scheduler: {utility: {strategy: explore_lite}}
+explore_lite:     # its published rule: an aborted or stalled goal is blacklisted for good
+  scheduler: {utility: {strategy: explore_lite}, blacklist_expiry_s: .inf, retry_blacklisted_before_done: false}

@@ -23,6 +23,11 @@ import cv2
 import numpy as np
 
 from shared.params import param
+from shared.robot import RobotParams
+
+# The inscribed radius is the robot's (config section ``robot``: footprint plus clearance), not
+# a costmap parameter; this default is the default robot's, for callers without a config.
+DEFAULT_INSCRIBED_M = RobotParams().passage_radius_m
 
 LETHAL = 254
 INSCRIBED = 253
@@ -34,9 +39,6 @@ MAX_NON_OBSTACLE = 252
 class CostmapParams:
     """Inflation and traversal-cost parameters (Nav2 inflation layer, NavFn cost weighting)."""
 
-    robot_radius_m: float = param(
-        0.22, "inscribed radius: cells this close to an obstacle are unreachable", source="Nav2"
-    )
     inflation_radius_m: float = param(
         0.55, "distance from an obstacle beyond which no inflation cost is added", source="Nav2"
     )
@@ -71,13 +73,8 @@ class CostmapParams:
     )
 
     def __post_init__(self) -> None:
-        if not self.robot_radius_m >= 0.0:
-            raise ValueError(f"robot_radius_m must be >= 0, got {self.robot_radius_m}")
-        if not self.inflation_radius_m >= self.robot_radius_m:
-            raise ValueError(
-                f"inflation_radius_m ({self.inflation_radius_m}) must be >= robot_radius_m "
-                f"({self.robot_radius_m})"
-            )
+        if not self.inflation_radius_m >= 0.0:
+            raise ValueError(f"inflation_radius_m must be >= 0, got {self.inflation_radius_m}")
         if not self.cost_scaling_factor >= 0.0:
             raise ValueError(f"cost_scaling_factor must be >= 0, got {self.cost_scaling_factor}")
         if not 0 <= self.occupied_threshold <= 100:
@@ -99,28 +96,46 @@ def _check_occupancy(occupancy: np.ndarray, resolution_m: float) -> np.ndarray:
     return occ
 
 
-def inflation_cost(distance_m: np.ndarray, params: CostmapParams) -> np.ndarray:
+def _check_inscribed(inscribed_radius_m: float, params: CostmapParams) -> float:
+    r = float(inscribed_radius_m)
+    if not (math.isfinite(r) and 0.0 <= r <= params.inflation_radius_m):
+        raise ValueError(
+            f"inscribed radius {r} m must be in [0, inflation_radius_m = {params.inflation_radius_m}]"
+        )
+    return r
+
+
+def inflation_cost(
+    distance_m: np.ndarray, params: CostmapParams, inscribed_radius_m: float = DEFAULT_INSCRIBED_M
+) -> np.ndarray:
     """Nav2's inflation cost for distances to the nearest obstacle: ``(...)`` float64 metres ->
-    ``(...)`` uint8 (254 at 0, 253 within the inscribed radius, 252 * exp(-k (d - r)) out to the
-    inflation radius, 0 beyond). The one place the inflation formula lives."""
+    ``(...)`` uint8 (254 at 0, 253 within the inscribed radius ``r`` (the robot's footprint plus
+    clearance, :class:`shared.robot.RobotParams`), 252 * exp(-k (d - r)) out to the inflation
+    radius, 0 beyond). The one place the inflation formula lives."""
+    r = _check_inscribed(inscribed_radius_m, params)
     d = np.asarray(distance_m, dtype=np.float64)
     cost = np.zeros(d.shape, dtype=np.uint8)
     near = d <= params.inflation_radius_m
-    beyond = np.maximum(d[near] - params.robot_radius_m, 0.0)
+    beyond = np.maximum(d[near] - r, 0.0)
     cost[near] = np.floor(MAX_NON_OBSTACLE * np.exp(-params.cost_scaling_factor * beyond))
-    cost[d <= params.robot_radius_m] = INSCRIBED
+    cost[d <= r] = INSCRIBED
     cost[d <= 0.0] = LETHAL
     return cost
 
 
-def nav2_cost(occupancy: np.ndarray, resolution_m: float, params: CostmapParams) -> np.ndarray:
+def nav2_cost(
+    occupancy: np.ndarray,
+    resolution_m: float,
+    params: CostmapParams,
+    inscribed_radius_m: float = DEFAULT_INSCRIBED_M,
+) -> np.ndarray:
     """ROS occupancy ``(rows, cols)`` int (-1 unknown, 0..100) -> ``(rows, cols)`` uint8 Nav2
     costs (0 free .. 252 inflated, 253 inscribed, 254 lethal, 255 unknown).
 
     As in Nav2 with ``inflate_unknown: false``, an unknown cell keeps 255 unless it lies within
     the inscribed radius of an obstacle, where it becomes 253.
     """
-    return build_layers(occupancy, resolution_m, params).nav2
+    return build_layers(occupancy, resolution_m, params, inscribed_radius_m).nav2
 
 
 def costs_from_nav2(cost_u8: np.ndarray, params: CostmapParams) -> np.ndarray:
@@ -135,12 +150,17 @@ def costs_from_nav2(cost_u8: np.ndarray, params: CostmapParams) -> np.ndarray:
     return out
 
 
-def build_costmap(occupancy: np.ndarray, resolution_m: float, params: CostmapParams) -> np.ndarray:
+def build_costmap(
+    occupancy: np.ndarray,
+    resolution_m: float,
+    params: CostmapParams,
+    inscribed_radius_m: float = DEFAULT_INSCRIBED_M,
+) -> np.ndarray:
     """occupancy int8 ``(rows, cols)`` ROS values (-1 unknown, 0..100) -> float64
     ``(rows, cols)`` traversal cost per cell: 1.0 on free space far from obstacles, rising with
     Nav2's exponential inflation decay toward the inscribed radius, ``np.inf`` for
     lethal/inscribed cells (and for unknown cells when not traversable)."""
-    return build_layers(occupancy, resolution_m, params).cost
+    return build_layers(occupancy, resolution_m, params, inscribed_radius_m).cost
 
 
 @dataclass(frozen=True)
@@ -156,7 +176,10 @@ class CostmapLayers:
 
 
 def build_layers(
-    occupancy: np.ndarray, resolution_m: float, params: CostmapParams
+    occupancy: np.ndarray,
+    resolution_m: float,
+    params: CostmapParams,
+    inscribed_radius_m: float = DEFAULT_INSCRIBED_M,
 ) -> CostmapLayers:
     """All costmap views of ``occupancy`` from a single distance transform.
 
@@ -169,7 +192,8 @@ def build_layers(
     occ = _check_occupancy(occupancy, resolution_m)
     unknown = occ < 0
     lethal = occ >= params.occupied_threshold
-    nav2_lut, byte_lut, cost_lut = _lookup_tables(float(resolution_m), params)
+    inscribed = _check_inscribed(inscribed_radius_m, params)
+    nav2_lut, byte_lut, cost_lut = _lookup_tables(float(resolution_m), params, inscribed)
     if not lethal.any():
         distance = np.full(occ.shape, np.inf)
         nav2 = np.where(unknown, nav2_lut[1, -1], nav2_lut[0, -1]).astype(np.uint8)
@@ -197,7 +221,7 @@ _HALF_BYTE = 128
 
 @functools.lru_cache(maxsize=32)
 def _lookup_tables(
-    resolution_m: float, params: CostmapParams
+    resolution_m: float, params: CostmapParams, inscribed_radius_m: float
 ) -> tuple[np.ndarray, np.ndarray | None, np.ndarray]:
     """``(2, n + 1)`` uint8 Nav2 cost by (unknown flag, squared cell distance, the last column
     for every distance beyond the inflation radius), that table indexed by one byte
@@ -206,7 +230,7 @@ def _lookup_tables(
     n = math.floor((params.inflation_radius_m / resolution_m) ** 2 + 1e-9) + 1
     d_m = np.sqrt(np.arange(n + 1, dtype=np.float64)) * resolution_m
     d_m[-1] = np.inf
-    known = inflation_cost(d_m, params)
+    known = inflation_cost(d_m, params, inscribed_radius_m)
     unknown = known.copy()
     unknown[unknown < INSCRIBED] = NO_INFORMATION
     nav2 = np.stack([known, unknown])

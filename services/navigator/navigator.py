@@ -29,6 +29,7 @@ import numpy as np
 from shared.grid import GridSpec
 from shared.params import param
 from shared.pose import wrap_angle
+from shared.robot import RobotParams
 
 from .costmap import CostmapLayers, CostmapParams, build_layers
 from .planner import PlannerParams, PlanResult, path_blocked, plan
@@ -196,9 +197,17 @@ class _Recovery:
 class Navigator:
     """NavigateToPose state machine; see the module docstring."""
 
-    def __init__(self, params: NavigatorParams | None = None) -> None:
+    def __init__(
+        self, params: NavigatorParams | None = None, robot: RobotParams | None = None
+    ) -> None:
+        """``robot``: the body of config section ``robot`` (:mod:`shared.robot`): the costmap's
+        inscribed radius is its footprint plus clearance, the collision checks use its
+        footprint."""
         self.params = params or NavigatorParams()
-        self.controller = RegulatedPurePursuit(self.params.rpp, self.params.costmap)
+        self.robot = robot if robot is not None else RobotParams()
+        self.controller = RegulatedPurePursuit(
+            self.params.rpp, self.params.costmap, self.robot.footprint_radius_m
+        )
         self.layers: CostmapLayers | None = None
         self.spec: GridSpec | None = None
         self._occupancy: np.ndarray | None = None
@@ -274,7 +283,9 @@ class Navigator:
             and np.array_equal(self._occupancy, occ)
         ):
             return
-        self.layers = build_layers(occ, spec.resolution_m, self.params.costmap)
+        self.layers = build_layers(
+            occ, spec.resolution_m, self.params.costmap, self.robot.passage_radius_m
+        )
         self.spec = spec
         self._occupancy = occ.copy()
 
@@ -350,7 +361,7 @@ class Navigator:
 
         if self._recovery is not None:
             v, w, done = self._recovery.step(
-                t_s, pose, p.recovery, self.layers, self.spec, p.costmap.robot_radius_m
+                t_s, pose, p.recovery, self.layers, self.spec, self.robot.footprint_radius_m
             )
             if not done:
                 return self._output(v, w)
@@ -445,6 +456,6 @@ class Navigator:
             self.params.recovery,
             self.layers,
             self.spec,
-            self.params.costmap.robot_radius_m,
+            self.robot.footprint_radius_m,
         )
         return self._output(v, w)

@@ -29,6 +29,7 @@ import numpy as np
 from shared.grid import GridSpec
 from shared.params import param
 from shared.pose import wrap_angle
+from shared.robot import RobotParams
 
 from .costmap import CostmapLayers, CostmapParams
 
@@ -144,10 +145,18 @@ class RegulatedPurePursuit:
     """Stateful path follower: :meth:`set_path`, then :meth:`compute` once per control step."""
 
     def __init__(
-        self, params: RppParams | None = None, costmap: CostmapParams | None = None
+        self,
+        params: RppParams | None = None,
+        costmap: CostmapParams | None = None,
+        footprint_radius_m: float | None = None,
     ) -> None:
+        """``footprint_radius_m``: the robot's collision circle (:class:`shared.robot.RobotParams`,
+        the default robot's when None), what the collision check projects forward."""
         self.params = params or RppParams()
         self.costmap_params = costmap or CostmapParams()
+        self.footprint_radius_m = (
+            RobotParams().footprint_radius_m if footprint_radius_m is None else float(footprint_radius_m)
+        )
         self.reset()
 
     def reset(self) -> None:
@@ -235,7 +244,7 @@ class RegulatedPurePursuit:
         if abs(v) > 1e-6:
             dt = res / abs(v)
         elif abs(w) > 1e-6:
-            dt = np.arctan2(res, self.costmap_params.robot_radius_m) / abs(w)
+            dt = np.arctan2(res, self.footprint_radius_m) / abs(w)
         else:
             return False
         n = int(np.floor(p.max_allowed_time_to_collision_s / dt))
@@ -247,7 +256,7 @@ class RegulatedPurePursuit:
         poses = poses[within] if within.any() else poses[:1]
         d = self._distance_at(poses[:, :2], layers, spec)
         d_now = self._distance_at(pose[None, :2], layers, spec)[0]
-        radius = self.costmap_params.robot_radius_m
+        radius = self.footprint_radius_m
         return bool(np.any((d <= radius) & (d < d_now)))
 
     def compute(

@@ -24,10 +24,11 @@ def _finite_or(x, default: float) -> float:
 
 class NavigatorService(Service):
     NAME = "navigator"
+    EXTRA_SECTIONS = ("robot",)
     params: NavigatorParams
 
     def setup(self) -> None:
-        self.nav = Navigator(self.params)
+        self.nav = Navigator(self.params, self.extra_params.get("robot"))
         self.outcomes: Counter[str] = Counter()
         self.last_status: dict = {}
         self._map_stamp: tuple | None = None

@@ -27,6 +27,10 @@ Definitions (each metric of ``metrics.json``; the README links here):
     The navigator's cumulative outcome totals of the last ``nav/status`` of the episode.
     ``completed_goals`` (the paper's completed navigation goals) = ``goals_succeeded``.
     ``goals_issued`` counts the distinct goal ids the scheduler published with state ``goal``.
+``goal_switches``
+    New goals the scheduler issued while the navigator still drove the previous one, by reason
+    (every key of :data:`services.scheduler.scheduling.SWITCH_REASONS`): the ``scheduler/goal``
+    reason of the tick a goal id first appears (:func:`~services.scheduler.scheduling.switch_reason`).
 ``collisions``
     ``sim/frame.collisions`` (the sim's cumulative count) of the last frame.
 ``degraded_ticks``
@@ -74,6 +78,7 @@ from scipy.optimize import linear_sum_assignment
 
 from services.mapping.semantic import SemanticParams
 from services.scheduler.frontiers import FrontierParams
+from services.scheduler.scheduling import SWITCH_REASONS, switch_reason
 from shared.grid import GridSpec
 from shared.params import param
 
@@ -292,7 +297,7 @@ class EpisodeMetrics:
         self._observations = _Series()  # (count,)
         self._anchors = _Series()  # (matched, anchors, doorways)
         self._nav = _Series()  # (succeeded, aborted, canceled)
-        self._goals = _Series()  # (goal id or -1,)
+        self._goals = _Series()  # (goal id or -1, switch reason or "")
         self._camera_ticks: set[int] = set()
 
     # ------------------------------------------------------------------ feeding
@@ -316,7 +321,7 @@ class EpisodeMetrics:
             ok = self.on_nav_status(h.tick, msg.succeeded_total, msg.aborted_total,
                                     msg.canceled_total)
         elif topic == "scheduler/goal":
-            ok = self.on_goal(h.tick, msg.state, msg.goal_id)
+            ok = self.on_goal(h.tick, msg.state, msg.goal_id, msg.reason)
         else:
             return
         if not ok:
@@ -376,9 +381,10 @@ class EpisodeMetrics:
         """One ``nav/status``: the navigator's cumulative goal outcome totals."""
         return self._nav.add(tick, (int(succeeded_total), int(aborted_total), int(canceled_total)))
 
-    def on_goal(self, tick: int, state: str, goal_id: int) -> bool:
-        """One ``scheduler/goal``: its state and goal id."""
-        return self._goals.add(tick, (int(goal_id) if state == "goal" else -1,))
+    def on_goal(self, tick: int, state: str, goal_id: int, reason: str = "") -> bool:
+        """One ``scheduler/goal``: its state, goal id and reason."""
+        switch = switch_reason(str(reason)) or ""
+        return self._goals.add(tick, (int(goal_id) if state == "goal" else -1, switch))
 
     # ------------------------------------------------------------------ results
     @property
@@ -407,7 +413,15 @@ class EpisodeMetrics:
         prec = [m / n for m, n, _ in cam if n]
         rec = [m / d for m, _, d in cam if d]
         last_a = anchors[-1] if anchors else (0, 0, len(self.gt.doorway_centres_xy))
-        goals = {g[0] for g in self._goals.upto(final_tick) if g[0] >= 0}
+        goal_rows = self._goals.upto(final_tick)
+        goals = {g[0] for g in goal_rows if g[0] >= 0}
+        switches = dict.fromkeys(SWITCH_REASONS, 0)
+        seen: set[int] = set()
+        for gid, why in goal_rows:
+            if gid >= 0 and gid not in seen:
+                seen.add(gid)
+                if why:
+                    switches[why] += 1
         cell_area = self.gt.spec.resolution_m**2
         n_reach = self.gt.reachable_cells
         best = max(sem, key=lambda r: r[0]) if sem else None
@@ -432,6 +446,7 @@ class EpisodeMetrics:
             "goals_succeeded": nav[-1][0] if nav else 0,
             "goals_aborted": nav[-1][1] if nav else 0,
             "goals_canceled": nav[-1][2] if nav else 0,
+            "goal_switches": switches,
             "completed_goals": nav[-1][0] if nav else 0,
             "collisions": frames[-1][3] if frames else 0,
             "degraded_ticks": sum(1 for f in frames if f[4]),

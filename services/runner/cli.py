@@ -1,4 +1,5 @@
-"""``doorway run`` (the main job) and ``doorway experiment`` (the paired protocol)."""
+"""``doorway run`` (the main job), ``doorway experiment`` (the paired protocol) and
+``doorway benchmark`` (every strategy on a suite of layouts, with failure labels)."""
 
 from __future__ import annotations
 
@@ -11,6 +12,10 @@ from pathlib import Path
 log = logging.getLogger(__name__)
 
 DEMO_WINDOW_S = 300.0
+# For --help only (importing the benchmark module takes a second); a test checks them against
+# services.experiment.benchmark.SUITES and DEFAULT_VARIANTS.
+BENCHMARK_SUITES = "report, tune, smoke"
+BENCHMARK_VARIANTS = "nearest,explore_lite,baseline,proposed"
 
 
 def _conf(args: argparse.Namespace, variant: str | None, extra_sets: list[str]):
@@ -130,6 +135,197 @@ def cmd_experiment(args: argparse.Namespace) -> int:
     return 1 if failed else 0
 
 
+def _port_free(port: int) -> bool:
+    """Nothing listens on 127.0.0.1:port (TIME_WAIT leftovers of a stopped stack do not count)."""
+    import socket
+
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        try:
+            s.bind(("127.0.0.1", port))
+        except OSError:
+            return False
+    return True
+
+
+def _router_sets(port: int) -> list[str]:
+    ep = f"tcp/127.0.0.1:{port}"
+    return [f"bus.router_listen=[{ep}]", f"bus.connect=[{ep}]"]
+
+
+class _Stacks:
+    """One stack per variant, started on first use and kept for all of its episodes; a stack
+    is dropped after a failed episode (its state is unknown) and started afresh for the next."""
+
+    MAX_START_FAILURES = 2
+
+    def __init__(self, root: Path, confs: dict):
+        self.root, self.confs = root, confs
+        self.up: dict[str, Path] = {}
+        self.start_failures: dict[str, int] = {}
+
+    def folder(self, variant: str) -> Path:
+        return self.root / "stacks" / variant
+
+    def ensure(self, variant: str) -> Path:
+        from services.runner.episode import EpisodeError, start_stack
+        from shared import supervisor
+
+        if variant in self.up:
+            return self.up[variant]
+        d = self.folder(variant)
+        if self.start_failures.get(variant, 0) >= self.MAX_START_FAILURES:
+            raise EpisodeError(f"the {variant} stack did not start ({self.MAX_START_FAILURES} "
+                               f"tries); see {d / 'logs'}")
+        if supervisor.is_up(d):  # left over from an interrupted benchmark in this folder
+            supervisor.stop(d)
+        try:
+            start_stack(self.confs[variant], d)
+        except Exception as exc:
+            self.start_failures[variant] = self.start_failures.get(variant, 0) + 1
+            raise EpisodeError(f"the {variant} stack did not start: {exc}") from exc
+        self.up[variant] = d
+        return d
+
+    def drop(self, variant: str) -> None:
+        from shared import supervisor
+
+        d = self.up.pop(variant, None)
+        if d is not None:
+            try:
+                supervisor.stop(d)
+            except Exception:  # noqa: BLE001 - a stack that is gone is stopped
+                log.warning("could not stop the stack in %s", d, exc_info=True)
+
+    def stop_all(self) -> None:
+        for v in list(self.up):
+            self.drop(v)
+
+
+def _benchmark_summarise(args: argparse.Namespace, bm, notes=()) -> int:
+    root = Path(args.out)
+    variants = [v.strip() for v in args.variants.split(",")] if args.variants else None
+    try:
+        written = bm.summarise_benchmark(root, variants=variants, reference=args.reference,
+                                         notes=notes)
+    except ValueError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    for path in written.values():
+        print(f"wrote {path}")
+    if not args.quiet:
+        s = json.loads(written[bm.SUMMARY_JSON].read_text())
+        for v, fams in s["tables"].items():
+            g = fams[bm.ALL]
+            labels = ", ".join(f"{k} {n}" for k, n in g["labels"].items() if n)
+            print(f"{v}: {g['ok']}/{g['episodes']} ok ({labels or 'no episodes'})")
+    return 0
+
+
+def cmd_benchmark(args: argparse.Namespace) -> int:
+    from services.experiment import benchmark as bm
+    from services.experiment import experiment as ex
+    from shared import config as cfg
+    from shared.config import REPO_ROOT
+
+    if args.summarise_only:
+        if not args.out:
+            print("error: --summarise-only needs --out DIR (the benchmark folder)", file=sys.stderr)
+            return 2
+        if not Path(args.out).is_dir():
+            print(f"error: no benchmark folder {args.out}", file=sys.stderr)
+            return 2
+        return _benchmark_summarise(args, bm)
+    try:
+        req = bm.resolve_request(
+            suite=args.suite, families=args.families, seeds=args.seeds, layouts=args.layout,
+            tb3=args.tb3, variants=args.variants, window=args.window,
+            episode_seed=args.episode_seed, reference=args.reference,
+            known_variants=cfg.variants())
+        try:
+            port = int(args.port)
+        except ValueError:
+            raise bm.BenchmarkInputError(f"--port must be an integer, got {args.port!r}") from None
+        if not 1024 <= port <= 65535 - len(req.variants) + 1:
+            raise bm.BenchmarkInputError(f"--port must be in 1024..{65536 - len(req.variants)} "
+                                         f"(one port per variant from it), got {port}")
+    except bm.BenchmarkInputError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    for w in req.warnings:
+        print(w, file=sys.stderr)
+    name = req.suite or "custom"
+    root = Path(args.out) if args.out else REPO_ROOT / "runs" / f"benchmark-{name}"
+    defaults = [] if args.keep_rgbd else ["recorder.mcap.exclude_topics=[sim/rgbd]"]
+    config = args.config or cfg.DEFAULT_FILE
+
+    def stack_sets(i: int) -> list[str]:
+        # defaults < the user's --set < what the benchmark fixes (the window)
+        return [*_router_sets(port + i), *defaults, *args.set, f"run.window_s={req.window_s}"]
+
+    # Every variant's configuration resolves before anything starts (ConfigError: exit 2).
+    confs = {v: cfg.load(config, v, stack_sets(i)) for i, v in enumerate(req.variants)}
+    try:
+        plan_rec = bm.merge_plan(bm.read_plan(root), bm.plan_record(req, args.set))
+    except bm.BenchmarkInputError as exc:
+        print(f"error: {exc} ({root})", file=sys.stderr)
+        return 2
+    plan = bm.plan_benchmark(req.layouts, req.variants, req.episode_seed)
+    todo = [e for e in plan if not ex.is_finished(ex.episode_dir(root, e.variant, e.layout, e.seed))]
+    busy = [port + i for i, v in enumerate(req.variants)
+            if any(e.variant == v for e in todo) and not _port_free(port + i)]
+    if busy:
+        print(f"error: port {busy[0]} on 127.0.0.1 is in use (another stack?); pick another "
+              f"--port (variant i of the benchmark routes on --port + i)", file=sys.stderr)
+        return 2
+    root.mkdir(parents=True, exist_ok=True)
+    bm.write_plan(root, plan_rec)
+    index = {v: i for i, v in enumerate(req.variants)}
+    print(f"benchmark -> {root}: {len(plan)} episodes ({len(todo)} to run), "
+          f"{len(req.layouts)} layouts x {len(req.variants)} variants, window {req.window_s:g} s, "
+          f"stacks on ports {port}..{port + len(req.variants) - 1}", file=sys.stderr)
+    from tqdm import tqdm
+
+    from services.runner.episode import run_episode
+
+    stacks = _Stacks(root, confs)
+    families = {e["layout"]: e["family"] for e in plan_rec["layouts"]}
+    bar = tqdm(total=len(plan), unit="episode", dynamic_ncols=True)
+
+    def one(ep: ex.PlannedEpisode, folder: Path) -> None:
+        stack_dir = stacks.ensure(ep.variant)
+        sets = [*stack_sets(index[ep.variant]), *layout_sets(ep.layout), f"run.seed={ep.seed}"]
+        try:
+            run_episode(cfg.load(config, ep.variant, sets), folder, attach=stack_dir,
+                        progress=False)
+        except Exception:
+            stacks.drop(ep.variant)
+            raise
+
+    def started(ep: ex.PlannedEpisode) -> None:
+        bar.set_description_str(f"{ep.variant} {ex.layout_slug(ep.layout)}")
+
+    def done(i: int, n: int, ep: ex.PlannedEpisode, outcome: str, label) -> None:
+        what = f"{label.label}" + (" (done before)" if outcome == "skipped" else "")
+        bar.set_postfix_str(f"last: {ep.variant} {ex.layout_slug(ep.layout)} {what}")
+        bar.update(1)
+
+    try:
+        report = bm.run_benchmark(plan, root, one, families=families, on_start=started,
+                                  on_done=done)
+    finally:
+        bar.close()
+        if stacks.up:
+            print(f"stopping {len(stacks.up)} stack(s)", file=sys.stderr)
+        stacks.stop_all()
+    for ep, err in report.failed:
+        rec = bm.read_label(ex.episode_dir(root, ep.variant, ep.layout, ep.seed)) or {}
+        print(f"crashed: {ep.variant} {ep.layout} seed {ep.seed}: {rec.get('reason', err)}",
+              file=sys.stderr)
+    rc = _benchmark_summarise(args, bm, notes=req.warnings)
+    return rc or (1 if report.failed else 0)
+
+
 def _common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--config", help="YAML configuration (default deploy/config/default.yaml)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a key")
@@ -165,3 +361,31 @@ def register(sub) -> None:
     e.add_argument("--out", help="experiment folder (default runs/experiment-...)")
     e.add_argument("--quiet", action="store_true")
     e.set_defaults(func=cmd_experiment)
+
+    b = sub.add_parser("benchmark", help="every strategy on a suite of layouts: failure labels, "
+                       "tables, paired comparisons, a figure")
+    b.add_argument("--config", help="YAML configuration (default deploy/config/default.yaml)")
+    b.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a key in every stack and episode")
+    b.add_argument("--suite", help=f"named suite: {BENCHMARK_SUITES} (services/experiment/"
+                   "benchmark.py SUITES)")
+    b.add_argument("--families", help="comma-separated families (with --seeds) instead of a suite")
+    b.add_argument("--seeds", help="layout seeds of each family: A-B, A or A,B,C-D")
+    b.add_argument("--layout", action="append", default=[], metavar="FILE",
+                   help="a layout file (or family:seed) to add; repeatable")
+    b.add_argument("--tb3", action="store_true", help="add the TurtleBot3 house (../shared/layouts)")
+    b.add_argument("--variants", help=f"comma-separated (default {BENCHMARK_VARIANTS})")
+    b.add_argument("--reference", help="compare each variant with this one (default the last), "
+                   "or 'all' for every pair")
+    b.add_argument("--window", help="episode length in sim seconds (default the suite's, or 600)")
+    b.add_argument("--episode-seed", help="start pose and noise seed, the same in every variant "
+                   "(default 1)")
+    b.add_argument("--out", help="benchmark folder (default runs/benchmark-<suite>)")
+    b.add_argument("--port", default="7447", help="router port of the first variant's stack; "
+                   "variant i uses PORT + i (default 7447)")
+    b.add_argument("--keep-rgbd", action="store_true",
+                   help="log sim/rgbd in episode.mcap too (by default it is left out)")
+    b.add_argument("--summarise-only", action="store_true",
+                   help="only label and summarise what --out holds; run nothing")
+    b.add_argument("--quiet", action="store_true")
+    b.set_defaults(func=cmd_benchmark)

@@ -90,6 +90,43 @@ def start_stack(conf: cfg.Config, run_dir: Path, timeout_s: float = 60.0) -> lis
     return names
 
 
+LAYOUT_DIR = "layout"
+
+
+def stage_layout(conf: cfg.Config, out_dir: Path) -> cfg.Config:
+    """The configuration with its layout file copied into ``out_dir/layout/`` (a map_server
+    YAML together with its image) and ``run.layout_file`` pointing at the copy, so that the run
+    folder holds everything the episode was run from. Without a layout file, ``conf`` itself.
+    The file is loaded once here, so that a file that cannot be run is an
+    :class:`EpisodeError` before any stack starts."""
+    import dataclasses
+
+    import yaml
+
+    from sim_bridge.layouts.cli import load_layout_arg
+
+    run = conf["run"]
+    if not run.layout_file:
+        return conf
+    src = Path(run.layout_file).resolve()
+    try:
+        load_layout_arg(path=src)
+    except ValueError as exc:
+        raise EpisodeError(f"cannot run layout {src}: {exc}") from exc
+    dest_dir = Path(out_dir).resolve() / LAYOUT_DIR
+    dest = dest_dir / src.name
+    if dest != src:
+        dest_dir.mkdir(parents=True, exist_ok=True)
+        shutil.copyfile(src, dest)
+        if src.suffix.lower() in (".yaml", ".yml"):
+            image = Path(str((yaml.safe_load(src.read_text()) or {}).get("image", "")))
+            if str(image) and not image.is_absolute():
+                (dest_dir / image).parent.mkdir(parents=True, exist_ok=True)
+                shutil.copyfile(src.parent / image, dest_dir / image)
+    staged = dataclasses.replace(run, layout_file=str(dest))
+    return cfg.Config({**conf.sections, "run": staged}, conf.variant, conf.sources)
+
+
 def episode_id(conf: cfg.Config) -> str:
     run = conf["run"]
     layout = Path(run.layout_file).stem if run.layout_file else f"{run.family}{run.layout_seed}"
@@ -101,6 +138,7 @@ def run_episode(conf: cfg.Config, out_dir: Path, *, attach: Path | None = None, 
     """Run the episode ``conf['run']`` describes and write ``out_dir``; see the module doc."""
     out_dir = Path(out_dir).resolve()
     out_dir.mkdir(parents=True, exist_ok=True)
+    conf = stage_layout(conf, out_dir)
     run_dir = attach if attach is not None else out_dir
     if attach is None:
         start_stack(conf, run_dir)

@@ -37,7 +37,7 @@ import cv2
 import numpy as np
 from skimage.graph import MCP_Geometric
 
-from services.navigator.costmap import CostmapParams, build_costmap
+from services.navigator.costmap import DEFAULT_INSCRIBED_M, CostmapParams, build_costmap
 from services.scheduler.block_graph import BlockGraph
 from shared.grid import GridSpec
 from shared.params import param
@@ -180,6 +180,7 @@ def _write_costmap(
     region: tuple[int, int, int, int],
     resolution_m: float,
     costmap_params: CostmapParams,
+    inscribed_radius_m: float,
     origin: tuple[int, int] = (0, 0),
 ) -> int:
     """Build the costmap of the cells ``region`` (block-aligned) and write it into ``graph``,
@@ -193,7 +194,7 @@ def _write_costmap(
     rows, cols = occupancy.shape
     g0, g1 = max(r0 - reach, 0), min(r1 + reach, rows)
     h0, h1 = max(c0 - reach, 0), min(c1 + reach, cols)
-    costmap = build_costmap(occupancy[g0:g1, h0:h1], resolution_m, costmap_params)
+    costmap = build_costmap(occupancy[g0:g1, h0:h1], resolution_m, costmap_params, inscribed_radius_m)
     return graph.update(
         costmap[r0 - g0 : r1 - g0, c0 - h0 : c1 - h0], r0 - origin[0], c0 - origin[1]
     )
@@ -204,6 +205,7 @@ def _block_graph_for(
     window: tuple[int, int, int, int],
     resolution_m: float,
     costmap_params: CostmapParams,
+    inscribed_radius_m: float,
     block: int,
     cache: PathCostCache | None,
 ) -> tuple[BlockGraph, tuple[int, int]]:
@@ -215,18 +217,25 @@ def _block_graph_for(
     if cache is None:
         r0, r1, c0, c1 = window
         graph = BlockGraph((r1 - r0, c1 - c0), block)
-        _write_costmap(graph, occupancy, window, resolution_m, costmap_params, (r0, c0))
+        _write_costmap(
+            graph, occupancy, window, resolution_m, costmap_params, inscribed_radius_m, (r0, c0)
+        )
         return graph, (r0, c0)
-    key = (occupancy.shape, float(resolution_m), costmap_params, block)
+    key = (occupancy.shape, float(resolution_m), costmap_params, float(inscribed_radius_m), block)
     if cache.graph is None or cache.key != key:
         graph = BlockGraph(occupancy.shape, block)
-        n = _write_costmap(graph, occupancy, window, resolution_m, costmap_params)
+        n = _write_costmap(
+            graph, occupancy, window, resolution_m, costmap_params, inscribed_radius_m
+        )
         cache.graph, cache.key = graph, key
         cache.rebuilds += 1
     else:
         graph = cache.graph
         assert cache.occupancy is not None
-        n = _update_graph(graph, occupancy, cache.occupancy, window, resolution_m, costmap_params)
+        n = _update_graph(
+            graph, occupancy, cache.occupancy, window, resolution_m, costmap_params,
+            inscribed_radius_m,
+        )
     cache.occupancy = occupancy.copy()
     cache.calls += 1
     cache.blocks_recomputed = n
@@ -240,6 +249,7 @@ def _update_graph(
     window: tuple[int, int, int, int],
     resolution_m: float,
     costmap_params: CostmapParams,
+    inscribed_radius_m: float,
 ) -> int:
     """Bring the window's blocks of ``graph`` (which holds the costmap of ``before`` where
     valid) to the costmap of ``occupancy``; returns the blocks recomputed.
@@ -281,7 +291,9 @@ def _update_graph(
     done = 0
     for left, top, width, height in boxes.tolist():
         region = (top * f, min((top + height) * f, rows), left * f, min((left + width) * f, cols))
-        done += _write_costmap(graph, occupancy, region, resolution_m, costmap_params)
+        done += _write_costmap(
+            graph, occupancy, region, resolution_m, costmap_params, inscribed_radius_m
+        )
     return done
 
 
@@ -316,6 +328,7 @@ def path_costs(
     costmap_params: CostmapParams,
     params: PathCostParams,
     cache: PathCostCache | None = None,
+    inscribed_radius_m: float = DEFAULT_INSCRIBED_M,
 ) -> PathCosts:
     """Path cost from the robot to every cell of an occupancy grid.
 
@@ -324,7 +337,8 @@ def path_costs(
     path cost (``inf`` unreachable or outside the crop). A robot off the grid, or with no
     traversable cell within ``start_search_radius_m``, gets all-``inf`` costs and ``start_rc``
     ``None``. ``cache`` (one per grid, e.g. per scheduler) carries the block graph from one
-    call to the next; the result does not depend on it.
+    call to the next; the result does not depend on it. ``inscribed_radius_m``: the robot's
+    footprint plus clearance (:class:`shared.robot.RobotParams`), as the navigator plans.
     """
     if occupancy.shape != tuple(spec.shape):
         raise ValueError(
@@ -343,7 +357,7 @@ def path_costs(
     r0, r1, c0, c1 = known_window(occupancy, robot_rc, margin)
     radius = math.ceil(params.start_search_radius_m / res)
     if block == 1:
-        costmap = build_costmap(occupancy[r0:r1, c0:c1], res, costmap_params)
+        costmap = build_costmap(occupancy[r0:r1, c0:c1], res, costmap_params, inscribed_radius_m)
         start = nearest_traversable(costmap, (robot_rc[0] - r0, robot_rc[1] - c0), radius)
         if start is None:
             return PathCosts(out, None, (r0, r1, c0, c1))
@@ -354,7 +368,9 @@ def path_costs(
     r0, r1 = _to_blocks(r0, r1, occupancy.shape[0], block)
     c0, c1 = _to_blocks(c0, c1, occupancy.shape[1], block)
     window = (r0, r1, c0, c1)
-    graph, (g_r, g_c) = _block_graph_for(occupancy, window, res, costmap_params, block, cache)
+    graph, (g_r, g_c) = _block_graph_for(
+        occupancy, window, res, costmap_params, inscribed_radius_m, block, cache
+    )
     local = (r0 - g_r, r1 - g_r, c0 - g_c, c1 - g_c)  # the window in graph cells
     start = nearest_traversable(
         graph.cost[local[0] : local[1], local[2] : local[3]],

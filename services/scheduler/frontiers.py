@@ -1,8 +1,11 @@
 """Frontier extraction: clusters of known-free cells bordering unknown space.
 
 A frontier cell is a known-free cell 8-adjacent to an unknown cell. Frontier cells are grouped
-into clusters by 8-connected components; a cluster's *goal point* is the frontier cell nearest its
-centroid among those the robot can reach. explore_lite sends the robot to the centroid itself,
+into clusters by 8-connected components of the frontier cells grown by ``bridge_cells``, so
+that cells a small gap apart are one cluster: at its range limit a lidar's beams are farther apart
+than a cell (360 beams at 3.5 m: 6 cm), which breaks the frontier along the range arc into pieces
+each shorter than the minimum size, and a long frontier would be dropped as a handful of crumbs. A
+cluster's *goal point* is the frontier cell nearest its centroid among those the robot can reach. explore_lite sends the robot to the centroid itself,
 which for a curved frontier often lies in unknown space or behind a wall; choosing a reachable
 frontier cell avoids that flaw.
 
@@ -40,6 +43,20 @@ class FrontierParams:
         "occupancy values 0..free_threshold count as known free",
         source="ROS map_saver (threshold_free)",
     )
+    bridge_cells: int = param(
+        1,
+        "frontier cells join one cluster when the squares around them grown by this many cells "
+        "touch, i.e. across gaps of up to twice as many cells (0: plain 8-connectivity)",
+        source="doorway-explorer: a lidar's beams at its range limit are 1.2 cells apart",
+    )
+
+    def __post_init__(self) -> None:
+        if not self.min_frontier_size_m >= 0.0:
+            raise ValueError(f"min_frontier_size_m must be >= 0, got {self.min_frontier_size_m}")
+        if not 0 <= self.free_threshold <= 100:
+            raise ValueError(f"free_threshold must be in 0..100, got {self.free_threshold}")
+        if not 0 <= self.bridge_cells <= 5:
+            raise ValueError(f"bridge_cells must be in 0..5, got {self.bridge_cells}")
 
 
 @dataclass(frozen=True)
@@ -117,13 +134,17 @@ def _free_window(occupancy: np.ndarray, free_threshold: int) -> tuple[slice, sli
     return (slice(max(r - 1, 0), min(r + h + 1, r1)), slice(max(c - 1, 0), min(c + w + 1, c1)))
 
 
-def _label_raster_order(mask: np.ndarray) -> tuple[int, np.ndarray, np.ndarray]:
-    """8-connected components of ``mask``: ``(n, flat, lab)``, ``flat`` the ascending flat
-    indices of the mask's cells and ``lab`` their labels 1..n, numbered in the raster order of
-    each component's first cell (OpenCV's own numbering is an implementation detail, so ids
-    never depend on it)."""
-    n1, raw = cv2.connectedComponents(mask.view(np.uint8), connectivity=8, ltype=cv2.CV_32S)
-    flat = np.flatnonzero(raw)
+def _label_raster_order(mask: np.ndarray, bridge: int = 0) -> tuple[int, np.ndarray, np.ndarray]:
+    """8-connected components of ``mask`` grown by ``bridge`` cells (so cells up to ``2 * bridge``
+    empty cells apart join): ``(n, flat, lab)``, ``flat`` the ascending flat indices of the mask's
+    cells and ``lab`` their labels 1..n, numbered in the raster order of each component's first
+    mask cell (OpenCV's own numbering is an implementation detail, so ids never depend on it)."""
+    grown = mask.view(np.uint8)
+    if bridge > 0:
+        grown = cv2.dilate(grown, np.ones((2 * bridge + 1, 2 * bridge + 1), np.uint8))
+    n1, raw = cv2.connectedComponents(grown, connectivity=8, ltype=cv2.CV_32S)
+    # Every component of the grown mask holds mask cells, so labels 1..n1-1 all occur.
+    flat = np.flatnonzero(mask)
     lab = raw.ravel()[flat]
     first = np.full(n1, flat.size, dtype=np.int64)
     np.minimum.at(first, lab, np.arange(flat.size))
@@ -154,7 +175,9 @@ def extract_frontiers(
     if window is None:
         return Frontiers.empty(occupancy.shape)
     sub = occupancy[window]
-    n_labels, flat, lab = _label_raster_order(frontier_mask(sub, params.free_threshold))
+    n_labels, flat, lab = _label_raster_order(
+        frontier_mask(sub, params.free_threshold), params.bridge_cells
+    )
     rows, cols = np.divmod(flat, sub.shape[1])
 
     counts = np.bincount(lab, minlength=n_labels + 1)

@@ -56,11 +56,26 @@ from services.scheduler.utility import (
 )
 from shared.grid import GridSpec
 from shared.params import param
+from shared.robot import RobotParams
 
 log = logging.getLogger(__name__)
 
 NAV_STATES = ("idle", "accepted", "active", "succeeded", "aborted", "canceled")  # nav/status@1
 _TERMINAL = ("succeeded", "aborted", "canceled")
+# Why a goal was given up while the navigator still drove it (Scheduler.switches):
+# another candidate beat it by switch_ratio, its frontier vanished, or it made no progress.
+SWITCH_REASONS = ("better_goal", "frontier_gone", "no_progress")
+_SWITCH_OF_DECISION = {
+    "hysteresis_switch": "better_goal",
+    "new_goal:vanished": "frontier_gone",
+    "new_goal:no_progress": "no_progress",
+}
+
+
+def switch_reason(reason: str) -> str | None:
+    """The switch (one of :data:`SWITCH_REASONS`) a decision's ``reason`` reports, or None: for
+    the recorder, which sees ``scheduler/goal.reason`` (``<reason>|<choice>``) only."""
+    return _SWITCH_OF_DECISION.get(reason.partition("|")[0])
 
 
 @dataclass(frozen=True)
@@ -91,6 +106,47 @@ class SchedulerParams:
     blacklist_radius_m: float = param(
         0.5, "no goal point within this distance of an aborted goal", source="issue 5"
     )
+    blacklist_expiry_s: float = param(
+        60.0,
+        "sim time after which a blacklisted point may be a goal again: an abort is a verdict "
+        "about one approach at one time (the map and the route change), not about the "
+        "frontier for good (inf: permanent, explore_lite's rule)",
+        source="doorway-explorer (issue 12)",
+    )
+    retry_blacklisted_before_done: bool = param(
+        True,
+        "when every remaining frontier is blacklisted, forget the blacklist and try them again "
+        "instead of declaring exploration done",
+        source="doorway-explorer (issue 12: no early done)",
+    )
+    done_confirm_s: float = param(
+        2.0,
+        "exploration is done only after no reachable frontier was found at every re-evaluation "
+        "for this long (sim time) with no goal held: a map update can break or cut off a "
+        "frontier for a moment",
+        source="doorway-explorer (issue 12: no early done)",
+    )
+    on_the_way_ratio: float = param(
+        1.15,
+        "a goal whose frontier vanished is still driven to the end when it lies on the way to "
+        "the new best goal: C(goal) + |goal - best| <= this ratio * C(best)",
+        source="doorway-explorer (issue 12: goals kept until reached)",
+    )
+    progress_window_s: float = param(
+        30.0,
+        "exploration progress check: a goal held this long (sim time) during which the known "
+        "area grew by less than progress_min_gain_m2 and the path cost to the goal fell by less "
+        "than progress_min_approach_m is given up (blacklisted, another goal chosen); inf: off",
+        source="doorway-explorer (issue 12; explore_lite progress_timeout 30 s)",
+    )
+    progress_min_gain_m2: float = param(
+        0.5, "known area a goal must add within progress_window_s to count as progress",
+        source="doorway-explorer (issue 12)",
+    )
+    progress_min_approach_m: float = param(
+        0.5, "fall of the path cost to the goal within progress_window_s that counts as progress",
+        source="doorway-explorer (issue 12)",
+    )
     blacklist_clear_radius_m: float = param(
         1.5,
         "a succeeded goal clears blacklisted points within this distance of it",
@@ -116,9 +172,15 @@ class SchedulerParams:
             raise ValueError(f"replan_period_s must be >= 0, got {self.replan_period_s}")
         if not self.switch_ratio >= 1.0:
             raise ValueError(f"switch_ratio must be >= 1, got {self.switch_ratio}")
-        for name in ("goal_match_radius_m", "blacklist_radius_m", "blacklist_clear_radius_m"):
+        for name in ("goal_match_radius_m", "blacklist_radius_m", "blacklist_clear_radius_m",
+                     "done_confirm_s", "progress_min_gain_m2", "progress_min_approach_m"):
             if not getattr(self, name) >= 0.0:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
+        for name in ("blacklist_expiry_s", "progress_window_s"):
+            if not getattr(self, name) > 0.0:
+                raise ValueError(f"{name} must be > 0 (inf: never), got {getattr(self, name)}")
+        if not self.on_the_way_ratio >= 1.0:
+            raise ValueError(f"on_the_way_ratio must be >= 1, got {self.on_the_way_ratio}")
 
 
 @dataclass(frozen=True)
@@ -210,12 +272,17 @@ class Scheduler:
     """Frontier goal scheduling for one robot; see the module docstring for the rules."""
 
     def __init__(
-        self, params: SchedulerParams | None = None, costmap: CostmapParams | None = None
+        self,
+        params: SchedulerParams | None = None,
+        costmap: CostmapParams | None = None,
+        robot: RobotParams | None = None,
     ) -> None:
-        """``costmap``: the navigator's traversal-cost rules (the service passes the navigator's
-        configured ones), so that C follows the planner that will drive the path."""
+        """``costmap``: the navigator's traversal-cost rules and ``robot`` the robot's body (the
+        service passes the configured ones), so that C follows the planner that will drive the
+        path, with the same inscribed radius (footprint plus clearance)."""
         self.params = params if params is not None else SchedulerParams()
         self.costmap = costmap if costmap is not None else CostmapParams()
+        self.robot = robot if robot is not None else RobotParams()
         block_graph.prepare(self.params.path_cost.downsample_cells)
         self.reset()
 
@@ -224,11 +291,16 @@ class Scheduler:
         self._goal: _Goal | None = None
         self._next_id = 1
         self._blacklist = np.zeros((0, 2))
+        self._blacklist_t = np.zeros(0)  # sim time each point was blacklisted
         self._start_xy: np.ndarray | None = None
         self._last_eval_t: float | None = None
         self._last: Decision | None = None
         self._done = False
         self._returned = False
+        self._no_frontier_since: float | None = None
+        # Exploration progress of the current goal: (sim time, known cells, path cost to it).
+        self._checkpoint: tuple[float, int, float] | None = None
+        self._issued_t: float | None = None
         # The previous replan's block graph: a replan rebuilds only what the map changed.
         self._path_cache = PathCostCache()
         self.counters = {
@@ -241,13 +313,19 @@ class Scheduler:
             "vanished": 0,
             "switches": 0,
             "stale_nav_status": 0,
+            "blacklist_expired": 0,
+            "blacklist_retries": 0,
         }
+        # Every goal given up while the navigator still drove it, by why (SWITCH_REASONS).
+        self.switches = dict.fromkeys(SWITCH_REASONS, 0)
 
     def status(self) -> dict:
-        """Counters, blacklist size and the last decision, for the service's ``status``."""
+        """Counters, switches by reason, blacklist size and the last decision, for the
+        service's ``status``."""
         return {
             "strategy": self.params.utility.strategy,
             "counters": dict(self.counters),
+            "switches": dict(self.switches),
             "blacklist_size": int(self._blacklist.shape[0]),
             "next_goal_id": self._next_id,
             "last_decision": None if self._last is None else self._last.summary(),
@@ -297,7 +375,7 @@ class Scheduler:
         if self._start_xy is None:
             self._start_xy = pose[:2].copy()
 
-        event = self._apply_nav_status(nav_status)
+        event = self._apply_nav_status(nav_status, t_s)
         # Sim times are sums of tick periods: the tolerance keeps 10 ticks of 0.1 s a period.
         elapsed = math.inf if self._last_eval_t is None else t_s - self._last_eval_t
         due = (
@@ -316,7 +394,7 @@ class Scheduler:
 
     # -- internals -------------------------------------------------------------------------
 
-    def _apply_nav_status(self, nav_status: dict | None) -> str | None:
+    def _apply_nav_status(self, nav_status: dict | None, t_s: float) -> str | None:
         if nav_status is None:
             return None
         try:
@@ -338,15 +416,28 @@ class Scheduler:
         if goal.returning:
             self._returned = True  # reached, or given up on: the start is not retried
         if state == "aborted" and not goal.returning:
-            self._blacklist = np.vstack([self._blacklist, goal.xy[None, :]])
+            self._add_to_blacklist(goal.xy, t_s)
         elif state == "succeeded":
             d = np.linalg.norm(self._blacklist - goal.xy[None, :], axis=1)
-            self._blacklist = self._blacklist[d > self.params.blacklist_clear_radius_m]
+            keep = d > self.params.blacklist_clear_radius_m
+            self._blacklist, self._blacklist_t = self._blacklist[keep], self._blacklist_t[keep]
         self._goal = None
         return state
 
-    def _mask_blacklist(self, cost: np.ndarray, spec: GridSpec) -> None:
-        """Set the path cost of cells near blacklisted points to inf, in place."""
+    def _add_to_blacklist(self, xy: np.ndarray, t_s: float) -> None:
+        self._blacklist = np.vstack([self._blacklist, np.asarray(xy, np.float64)[None, :]])
+        self._blacklist_t = np.append(self._blacklist_t, t_s)
+
+    def _expire_blacklist(self, t_s: float) -> None:
+        """Forget points blacklisted ``blacklist_expiry_s`` or longer ago."""
+        keep = t_s - self._blacklist_t < self.params.blacklist_expiry_s
+        if not keep.all():
+            self.counters["blacklist_expired"] += int((~keep).sum())
+            self._blacklist, self._blacklist_t = self._blacklist[keep], self._blacklist_t[keep]
+
+    def _mask_blacklist(self, cost: np.ndarray, spec: GridSpec) -> np.ndarray:
+        """A copy of the path cost with cells near blacklisted points set to inf."""
+        cost = cost.copy()
         res = spec.resolution_m
         rad = self.params.blacklist_radius_m
         rc = spec.world_to_cell(self._blacklist)
@@ -362,13 +453,58 @@ class Scheduler:
             ys = oy + (np.arange(r0, r1) + 0.5) * res
             near = (xs[None, :] - xy[0]) ** 2 + (ys[:, None] - xy[1]) ** 2 <= rad**2
             cost[r0:r1, c0:c1][near] = np.inf
+        return cost
+
+    def _frontiers(self, occupancy: np.ndarray, spec: GridSpec, cost: np.ndarray) -> Frontiers:
+        """Frontier clusters reachable at ``cost``, blacklisted points excluded; when the
+        blacklist excludes every one (and ``retry_blacklisted_before_done``), the blacklist is
+        forgotten and they are candidates again."""
+        fp = self.params.frontier
+        if not self._blacklist.shape[0]:
+            return extract_frontiers(occupancy, spec, cost, fp)
+        fr = extract_frontiers(occupancy, spec, self._mask_blacklist(cost, spec), fp)
+        if len(fr) or not self.params.retry_blacklisted_before_done:
+            return fr
+        fr = extract_frontiers(occupancy, spec, cost, fp)
+        if len(fr):
+            self.counters["blacklist_retries"] += 1
+            self._blacklist, self._blacklist_t = np.zeros((0, 2)), np.zeros(0)
+        return fr
 
     def _issue(self, xy: np.ndarray, returning: bool = False, anchor: float = 0.0) -> _Goal:
         goal = _Goal(self._next_id, np.asarray(xy, dtype=np.float64).copy(), returning, anchor)
         self._next_id += 1
         self.counters["goals_issued"] += 1
         self._goal = goal
+        self._checkpoint = None
+        self._issued_t = self._last_eval_t  # the evaluation that issues it
         return goal
+
+    def _switch(self, reason: str) -> None:
+        """Count a goal given up while the navigator was still driving it."""
+        self.switches[reason] += 1
+        self.counters["switches"] += 1
+
+    def _goal_cost(self, cost: np.ndarray, spec: GridSpec, xy: np.ndarray) -> float:
+        """Path cost from the robot to the cell of ``xy`` (inf off the grid or unreachable)."""
+        rc = spec.world_to_cell(xy)
+        return float(cost[rc[0], rc[1]]) if bool(spec.inside(rc)) else math.inf
+
+    def _stuck(self, t_s: float, known_cells: int, goal_cost: float, res_m: float) -> bool:
+        """The exploration progress check of the current goal (see ``progress_window_s``):
+        True when the goal has made no progress for the whole window."""
+        p = self.params
+        cp = self._checkpoint
+        if cp is None:
+            # The window starts when the goal was issued, from what its first check sees.
+            since = self._issued_t if self._issued_t is not None else t_s
+            cp = self._checkpoint = (since, known_cells, goal_cost)
+        gained_m2 = (known_cells - cp[1]) * res_m**2
+        approached = cp[2] - goal_cost if math.isfinite(goal_cost) else -math.inf
+        if gained_m2 >= p.progress_min_gain_m2 or approached >= p.progress_min_approach_m:
+            self._checkpoint = (t_s, known_cells, goal_cost)
+            return False
+        return t_s - cp[0] >= p.progress_window_s - 1e-9
 
     def _evaluate(
         self,
@@ -381,8 +517,10 @@ class Scheduler:
     ) -> Decision:
         p = self.params
         self.counters["evaluations"] += 1
+        self._expire_blacklist(t_s)
         costs = path_costs(
-            occupancy, spec, robot_xy, self.costmap, p.path_cost, cache=self._path_cache
+            occupancy, spec, robot_xy, self.costmap, p.path_cost, cache=self._path_cache,
+            inscribed_radius_m=self.robot.passage_radius_m,
         )
         nan = float("nan")
         base = {
@@ -404,13 +542,27 @@ class Scheduler:
             log.warning("no traversable cell near the robot at %s; holding the goal", robot_xy)
             return self._decision(base, "robot_cell_blocked")
         cost = costs.cost_m
-        if self._blacklist.shape[0]:
-            self._mask_blacklist(cost, spec)
-        fr = extract_frontiers(occupancy, spec, cost, p.frontier)
+        goal = self._goal
+        if goal is not None and not goal.returning and event is None:
+            known = int(np.count_nonzero(occupancy >= 0))
+            if self._stuck(t_s, known, self._goal_cost(cost, spec, goal.xy), spec.resolution_m):
+                log.info("goal %d made no progress in %.0f s: given up", goal.goal_id,
+                         p.progress_window_s)
+                self._switch("no_progress")
+                self._add_to_blacklist(goal.xy, t_s)
+                self._goal = None
+                event = "no_progress"
+        fr = self._frontiers(occupancy, spec, cost)
         if len(fr) == 0:
             if not np.any((occupancy >= 0) & (occupancy <= p.frontier.free_threshold)):
                 return self._decision(base, "waiting_for_map")  # nothing known yet: not done
+            if self._no_frontier_since is None:
+                self._no_frontier_since = t_s
+            if not self._done and t_s - self._no_frontier_since < p.done_confirm_s - 1e-9:
+                # A frontier can vanish for a moment: the current goal, if any, is held.
+                return self._decision(base, "done_pending")
             return self._finish(base)
+        self._no_frontier_since = None
 
         info = information_gain(occupancy < 0, spec, fr.goal_rc, p.utility.sensor_radius_m)
         attraction = anchor_attraction(
@@ -436,7 +588,13 @@ class Scheduler:
         if d[match] > p.goal_match_radius_m:
             if float(np.hypot(*(robot_xy - goal.xy))) <= p.finish_vanished_within_m:
                 return self._decision(base, "vanished_finishing")
+            via = self._goal_cost(cost, spec, goal.xy) + float(
+                np.hypot(*(fr.goal_xy_m[idx] - goal.xy))
+            )
+            if via <= p.on_the_way_ratio * float(fr.goal_cost_m[idx]):
+                return self._decision(base, "vanished_on_the_way")
             self.counters["vanished"] += 1
+            self._switch("frontier_gone")
             self._issue(fr.goal_xy_m[idx], anchor=float(terms.anchor[idx]))
             return self._decision(base, "new_goal:vanished", idx, idx, choice)
         # The largest anchor term the goal has had (see hold_anchor_bonus).
@@ -451,7 +609,7 @@ class Scheduler:
         if exceeds_by_ratio(
             float(terms.score[idx]), current, p.switch_ratio, p.utility.ratio_floor
         ):
-            self.counters["switches"] += 1
+            self._switch("better_goal")
             self._issue(fr.goal_xy_m[idx], anchor=float(terms.anchor[idx]))
             return self._decision(base, "hysteresis_switch", idx, idx, choice)
         return self._decision(base, "hysteresis_keep", match, idx, choice)

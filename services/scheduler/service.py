@@ -33,12 +33,13 @@ def _finite(x: float | None) -> float:
 
 class SchedulerService(Service):
     NAME = "scheduler"
-    EXTRA_SECTIONS = ("navigator",)
+    EXTRA_SECTIONS = ("navigator", "robot")
     params: SchedulerParams
 
     def setup(self) -> None:
         nav = self.extra_params.get("navigator")
-        self.core = Scheduler(self.params, nav.costmap if nav is not None else CostmapParams())
+        self.core = Scheduler(self.params, nav.costmap if nav is not None else CostmapParams(),
+                              self.extra_params.get("robot"))
         self.join({"map/occupancy": 0, "anchors/state": 0, "sim/frame": 0, "nav/status": 1}, self.on_tick,
                   optional=("nav/status", "anchors/state"))
 

@@ -25,6 +25,7 @@ from scipy import ndimage
 
 from shared.grid import GridSpec
 from shared.params import param
+from shared.robot import RobotParams
 from sim_bridge.layouts.model import Box, Doorway, Layout
 
 logger = logging.getLogger(__name__)
@@ -40,7 +41,9 @@ class GroundTruthParams:
 
     resolution_m: float = param(0.05, "cell size of the ground-truth grid", source="design.md Conventions")
     robot_radius_m: float = param(
-        0.22, "footprint radius of the robot (TurtleBot3 Waffle)", source="design.md Robot"
+        RobotParams().footprint_radius_m,
+        "radius the robot's centre keeps from obstacles; the sim passes its robot's footprint "
+        "plus clearance", source="shared.robot (config section robot)"
     )
     robot_height_m: float = param(
         0.2, "objects whose bottom face is below this height block the robot",

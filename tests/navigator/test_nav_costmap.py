@@ -19,7 +19,8 @@ from services.navigator.costmap import (
 )
 
 RES = 0.05
-NAV2 = CostmapParams(robot_radius_m=0.22, inflation_radius_m=0.55, cost_scaling_factor=3.0)
+NAV2 = CostmapParams(inflation_radius_m=0.55, cost_scaling_factor=3.0)
+R_NAV2 = 0.22  # Nav2's TurtleBot3 inscribed radius, so that the hand-computed values hold
 
 
 def _single_obstacle() -> np.ndarray:
@@ -29,7 +30,7 @@ def _single_obstacle() -> np.ndarray:
 
 
 def test_nav2_cost_matches_hand_computed_inflation():
-    c = nav2_cost(_single_obstacle(), RES, NAV2)
+    c = nav2_cost(_single_obstacle(), RES, NAV2, R_NAV2)
     assert c[20, 20] == LETHAL
     assert c[20, 24] == INSCRIBED  # 0.20 m
     # 0.25 m: floor(252 exp(-3 * 0.03)) = floor(230.3)
@@ -42,7 +43,7 @@ def test_nav2_cost_matches_hand_computed_inflation():
 
 
 def test_costs_fall_monotonically_away_from_obstacle():
-    c = nav2_cost(_single_obstacle(), RES, NAV2).astype(int)
+    c = nav2_cost(_single_obstacle(), RES, NAV2, R_NAV2).astype(int)
     row = c[20, 20:]
     assert np.all(np.diff(row) <= 0)
 
@@ -55,7 +56,7 @@ def test_float_costmap_free_inscribed_unknown():
     assert cost[0, 40] == 1.0  # far from the obstacle
     assert np.isinf(cost[20, 20]) and np.isinf(cost[20, 23])
     assert cost[5, 1] == p.unknown_cost
-    inflated = cost[20, 25]
+    inflated = cost[20, 26]  # 0.30 m, beyond the default robot's 0.27 m inscribed radius
     assert 1.0 < inflated < np.inf
     blocked = build_costmap(occ, RES, CostmapParams(unknown_traversable=False))
     assert np.isinf(blocked[5, 1])
@@ -65,7 +66,7 @@ def test_float_costmap_free_inscribed_unknown():
 def test_unknown_within_inscribed_radius_is_inscribed_else_no_information():
     occ = _single_obstacle()
     occ[20, 21:26] = -1
-    c = nav2_cost(occ, RES, NAV2)
+    c = nav2_cost(occ, RES, NAV2, R_NAV2)
     assert c[20, 22] == INSCRIBED
     assert c[20, 25] == NO_INFORMATION
 
@@ -92,9 +93,20 @@ def test_bad_occupancy_is_a_value_error(occ):
         build_costmap(occ, RES, CostmapParams())
 
 
+def test_inscribed_radius_is_the_robots_and_follows_it():
+    occ = _single_obstacle()
+    # 0.25 m from the obstacle: inflated for a 0.22 m robot, inscribed for a 0.27 m one.
+    assert nav2_cost(occ, RES, NAV2, 0.22)[20, 25] == 230
+    assert nav2_cost(occ, RES, NAV2, 0.27)[20, 25] == INSCRIBED
+    assert np.isinf(build_costmap(occ, RES, NAV2, 0.27)[20, 25])
+    assert np.isfinite(build_costmap(occ, RES, NAV2, 0.22)[20, 25])
+
+
 def test_bad_params_are_value_errors():
+    with pytest.raises(ValueError, match="inscribed radius"):
+        build_costmap(_single_obstacle(), RES, CostmapParams(inflation_radius_m=0.2), 0.3)
     with pytest.raises(ValueError, match="inflation_radius_m"):
-        CostmapParams(robot_radius_m=0.3, inflation_radius_m=0.2)
+        CostmapParams(inflation_radius_m=-1.0)
     with pytest.raises(ValueError, match="unknown_cost"):
         CostmapParams(unknown_cost=0.5)
 

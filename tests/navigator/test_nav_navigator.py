@@ -7,8 +7,10 @@ import pytest
 from nav_worlds import box, clearance_m, drive, room
 
 from services.navigator.navigator import Navigator, NavigatorParams
+from shared.robot import RobotParams
 
 P = NavigatorParams()
+ROBOT = RobotParams()
 
 
 def _cluttered():
@@ -54,7 +56,7 @@ def test_drives_through_clutter_to_the_goal_without_entering_inflated_space():
     assert final["state"] == "succeeded" and final["goal_id"] == "g1"
     assert np.hypot(*(poses[-1, :2] - [5.2, 5.2])) <= P.goal_tolerance_m + 0.05
     clearance = min(clearance_m(occ, spec, p[:2]) for p in poses)
-    assert clearance > P.costmap.robot_radius_m
+    assert clearance > ROBOT.footprint_radius_m
     assert final["recoveries"] == 0
     states = [o.status["state"] for o in outs]
     assert states[0] == "active" and set(states[:-1]) == {"active"}
@@ -115,7 +117,7 @@ def test_blocked_route_with_open_alternative_replans_through_it():
     assert final["state"] == "succeeded"
     assert first["path"][:, 1].max() < 3.0  # first route: through gap A
     assert poses[:, 1].max() > 4.6  # driven route: through gap B
-    assert min(clearance_m(a_closed, spec, p[:2]) for p in poses[30:]) > P.costmap.robot_radius_m
+    assert min(clearance_m(a_closed, spec, p[:2]) for p in poses[30:]) > ROBOT.footprint_radius_m
 
 
 def test_blocked_route_triggers_recoveries_then_a_replan():

@@ -11,9 +11,11 @@ from nav_worlds import RES_M, box, room
 from services.navigator.costmap import CostmapParams, build_costmap, build_layers
 from services.navigator.planner import PlannerParams, path_blocked, plan
 from shared.grid import GridSpec
+from shared.robot import RobotParams
 
 P = PlannerParams()
 C = CostmapParams()
+INSCRIBED_M = RobotParams().passage_radius_m  # build_costmap's default robot
 
 
 def _plan_xy(occ, spec, start_xy, goal_xy, params=P):
@@ -52,8 +54,8 @@ def test_path_never_crosses_inflated_walls():
     assert r.status == "ok"
     assert np.all(np.isfinite(cost[r.path_rc[:, 0], r.path_rc[:, 1]]))
     d = build_layers(occ, RES_M, C).distance_m[r.path_rc[:, 0], r.path_rc[:, 1]]
-    assert d.min() > C.robot_radius_m
-    assert r.path_xy[:, 1].max() > 3.0 + C.robot_radius_m  # it went around through the gap
+    assert d.min() > INSCRIBED_M
+    assert r.path_xy[:, 1].max() > 3.0 + INSCRIBED_M  # it went around through the gap
 
 
 def test_goal_in_a_wall_moves_to_the_nearest_reachable_cell():

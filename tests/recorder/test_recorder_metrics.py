@@ -156,6 +156,22 @@ def test_activation_observations_updates_and_goals():
     assert em.final("window", final_tick=0)["activation_ratio"] == 0.05
 
 
+def test_goal_switches_are_counted_once_per_new_goal_by_reason():
+    em = EpisodeMetrics(crafted_truth())
+    decisions = [("goal", 1, "new_goal:initial|geometric"), ("goal", 1, "hold|geometric"),
+                 ("goal", 2, "hysteresis_switch|geometric"), ("goal", 2, "hold|geometric"),
+                 ("goal", 3, "new_goal:vanished|nearest"), ("goal", 4, "new_goal:succeeded"),
+                 ("goal", 5, "new_goal:no_progress"), ("goal", 6, "new_goal:vanished"),
+                 ("done", -1, "done")]
+    for k, (state, gid, reason) in enumerate(decisions):
+        em.on_goal(k, state, gid, reason)
+    out = em.final("done")
+    assert out["goal_switches"] == {"better_goal": 1, "frontier_gone": 2, "no_progress": 1}
+    assert out["goals_issued"] == 6
+    assert em.final("done", final_tick=3)["goal_switches"] == {
+        "better_goal": 1, "frontier_gone": 0, "no_progress": 0}
+
+
 def test_ground_truth_from_the_sims_payload_and_bad_input():
     reach = np.zeros(GT_SPEC.shape, np.uint8)
     reach[1, 1] = 1

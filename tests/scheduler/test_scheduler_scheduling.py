@@ -171,7 +171,14 @@ def test_vanished_goal_is_replaced_unless_the_robot_is_close():
 def test_done_without_reachable_frontiers_and_optional_return_to_start():
     closed = corridor(left_open=False, right_open=False)
     spec = spec_for(closed)
-    d = Scheduler().tick(0.0, closed, spec, pose(15, 40), NO_ANCHORS, None)
+    s = Scheduler()
+    # Done only once no frontier was found for done_confirm_s at every re-evaluation.
+    wait = SP.done_confirm_s
+    pending = s.tick(0.0, closed, spec, pose(15, 40), NO_ANCHORS, None)
+    assert (pending.done, pending.reason, pending.state) == (False, "done_pending", "idle")
+    almost = s.tick(wait - SP.replan_period_s, closed, spec, pose(15, 40), NO_ANCHORS, None)
+    assert almost.reason == "done_pending"
+    d = s.tick(wait, closed, spec, pose(15, 40), NO_ANCHORS, None)
     assert (d.done, d.goal_id, d.goal_xy_m, d.reason, d.state) == (True, -1, None, "done", "done")
     assert len(d.candidates()["id"]) == 0
 
@@ -179,13 +186,16 @@ def test_done_without_reachable_frontiers_and_optional_return_to_start():
     start = pose(15, 40)
     first = s.tick(0.0, corridor(), spec, start, NO_ANCHORS, None)
     assert not first.done
-    back = s.tick(1.0, closed, spec, pose(15, 20), NO_ANCHORS, None)
+    # The goal is held while done is pending.
+    pending = s.tick(1.0, closed, spec, pose(15, 20), NO_ANCHORS, None)
+    assert (pending.reason, pending.goal_id, pending.state) == ("done_pending", 1, "goal")
+    back = s.tick(1.0 + wait, closed, spec, pose(15, 20), NO_ANCHORS, None)
     assert (back.done, back.reason, back.goal_id) == (True, "done:return_to_start", 2)
     assert back.state == "goal"
     np.testing.assert_allclose(back.goal_xy_m, start[:2])
-    held = s.tick(2.0, closed, spec, pose(15, 30), NO_ANCHORS, None)
+    held = s.tick(2.0 + wait, closed, spec, pose(15, 30), NO_ANCHORS, None)
     assert (held.reason, held.goal_id) == ("done:returning", 2)
-    end = s.tick(2.1, closed, spec, start, NO_ANCHORS, status(back, "succeeded"))
+    end = s.tick(2.1 + wait, closed, spec, start, NO_ANCHORS, status(back, "succeeded"))
     assert (end.done, end.reason, end.goal_id) == (True, "done", -1)
 
 
@@ -193,7 +203,9 @@ def test_unreachable_frontiers_mean_done_but_a_boxed_in_robot_does_not():
     occ = corridor()
     occ[:, 30] = OCCUPIED  # robot between a wall and the closed right end ...
     occ[:, 91] = OCCUPIED
-    d = Scheduler().tick(0.0, occ, spec_for(occ), pose(15, 60), NO_ANCHORS, None)
+    s = Scheduler()
+    s.tick(0.0, occ, spec_for(occ), pose(15, 60), NO_ANCHORS, None)
+    d = s.tick(SP.done_confirm_s, occ, spec_for(occ), pose(15, 60), NO_ANCHORS, None)
     assert d.done and d.reason == "done"
     walled = np.full((40, 40), OCCUPIED, np.int8)
     b = Scheduler().tick(0.0, walled, spec_for(walled), pose(20, 20), NO_ANCHORS, None)
@@ -252,7 +264,7 @@ def test_an_unknown_map_is_waiting_not_done():
 def test_an_aborted_return_to_start_is_not_retried():
     closed = corridor(left_open=False, right_open=False)
     spec = spec_for(closed)
-    s = Scheduler(dataclasses.replace(SP, return_to_start=True))
+    s = Scheduler(dataclasses.replace(SP, return_to_start=True, done_confirm_s=0.0))
     back = s.tick(0.0, closed, spec, pose(15, 40), NO_ANCHORS, None)
     assert back.reason == "done:return_to_start"
     end = s.tick(0.1, closed, spec, pose(15, 40), NO_ANCHORS, status(back, "aborted"))

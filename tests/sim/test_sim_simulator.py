@@ -36,8 +36,8 @@ def test_driving_into_a_wall_stops_the_robot_before_it_penetrates(sim):
     layout = square_room()
     sim.reset(layout, 0, seed=1)
     p = sim.params
-    r = p.robot.footprint_radius_m
-    frames = [sim.step(p.robot.max_linear_mps, 0.0) for _ in range(90)]  # 2.3 m of command
+    r = sim.robot.footprint_radius_m
+    frames = [sim.step(sim.robot.max_linear_mps, 0.0) for _ in range(90)]  # 2.3 m of command
     xs = np.array([f.pose_xyyaw[0] for f in frames])
     assert xs.max() <= FACE_M - r + 1e-9
     assert xs[-1] >= FACE_M - r - p.collision_step_m
@@ -46,7 +46,7 @@ def test_driving_into_a_wall_stops_the_robot_before_it_penetrates(sim):
     assert all(f.velocity.tolist() == [0.0, 0.0] for f in blocked)
     assert all(sim.scene.clearance_m(f.pose_xyyaw[None, :2])[0] >= r - 1e-9 for f in frames)
     # Backing away is free again.
-    f = sim.step(-p.robot.max_linear_mps, 0.0)
+    f = sim.step(-sim.robot.max_linear_mps, 0.0)
     assert not f.collided and f.pose_xyyaw[0] < xs[-1]
     assert f.collisions == frames[-1].collisions
 
@@ -147,7 +147,7 @@ def test_ground_truth_and_topdown_view(sim):
     xs, ys = gt.spec.cell_centres()
     inside = (np.abs(xs) < FACE_M) & (np.abs(ys) < FACE_M)
     area = (gt.reachable & inside).sum() * gt.spec.resolution_m**2
-    free_square = (2 * (FACE_M - sim.params.robot.footprint_radius_m)) ** 2
+    free_square = (2 * (FACE_M - sim.robot.passage_radius_m)) ** 2
     assert 0.9 * free_square < area < 1.02 * free_square
     np.testing.assert_allclose(gt.doorway_centres_xy, [(d.cx, d.cy) for d in layout.doorways])
     np.testing.assert_allclose(gt.doorway_widths_m, [d.width_m for d in layout.doorways])

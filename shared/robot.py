@@ -1,0 +1,51 @@
+"""The robot's body and limits, declared once for every process (config section ``robot``).
+
+The sim collides the footprint with the scene and limits the commanded velocity; the navigator
+plans with the footprint plus the clearance and checks its commands for collisions with the
+footprint; the scheduler prices paths on the navigator's costmap; the ground truth's reachable
+area is where the footprint plus the clearance fits. Every one of them takes these values from
+this section, so changing the robot changes all of them together (issue 12).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from shared.params import param
+
+TB3_MANUAL = "ROBOTIS e-Manual, TurtleBot3 Waffle specifications"
+TB3_NAV2 = "turtlebot3_navigation2 param/waffle.yaml (velocity_smoother max_accel/max_decel)"
+
+
+@dataclass(frozen=True)
+class RobotParams:
+    """Limits and body of a TurtleBot3 Waffle."""
+
+    max_linear_mps: float = param(0.26, "maximum |forward speed|", source=TB3_MANUAL)
+    max_angular_rps: float = param(1.82, "maximum |yaw rate|", source=TB3_MANUAL)
+    max_linear_accel_mps2: float = param(2.5, "maximum rate of speeding up", source=TB3_NAV2)
+    max_linear_decel_mps2: float = param(2.5, "maximum rate of slowing down", source=TB3_NAV2)
+    max_angular_accel_rps2: float = param(3.2, "maximum rate of change of yaw rate", source=TB3_NAV2)
+    footprint_radius_m: float = param(
+        0.22, "collision circle around the robot centre: the sim's collisions, the controller's "
+        "collision check", source="design.md")
+    clearance_m: float = param(
+        0.05, "gap the planner keeps between the footprint and an obstacle: cells closer than "
+        "footprint + clearance are not traversable for the navigator, the scheduler and the "
+        "ground truth's reachable area", source="doorway-explorer (issue 12)")
+
+    def __post_init__(self) -> None:
+        for name in ("max_linear_mps", "max_angular_rps", "max_linear_accel_mps2",
+                     "max_linear_decel_mps2", "max_angular_accel_rps2", "footprint_radius_m"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0.0):
+                raise ValueError(f"robot {name} must be positive, got {v}")
+        if not (math.isfinite(self.clearance_m) and self.clearance_m >= 0.0):
+            raise ValueError(f"robot clearance_m must be >= 0, got {self.clearance_m}")
+
+    @property
+    def passage_radius_m(self) -> float:
+        """Footprint plus clearance (m): the least distance to an obstacle at which the robot's
+        centre may be planned, and the radius of the ground truth's reachable area."""
+        return self.footprint_radius_m + self.clearance_m
