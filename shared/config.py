@@ -196,6 +196,14 @@ class Config:
         return yaml.safe_dump(self.to_tree(), sort_keys=False)
 
 
+def section_from_tree(name: str, tree: Mapping) -> Any:
+    """The params of section ``name`` from a (partial) tree such as :meth:`Config.to_tree`
+    gives: validated as a file's would be (defaults for what the tree leaves out); raises
+    :class:`ConfigError`."""
+    cls = section_classes([name])[name]
+    return _build(cls, _merge(to_tree(cls()), tree, cls, name))
+
+
 def load(
     file: str | Path | None = DEFAULT_FILE,
     variant: str | None = None,

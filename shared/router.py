@@ -12,6 +12,7 @@ from shared.service import Service, main
 
 class RouterService(Service):
     NAME = "router"
+    SECTION = "bus"
     SESSION_AS_ROUTER = True
 
     def status_extra(self) -> dict:
@@ -19,4 +20,4 @@ class RouterService(Service):
 
 
 if __name__ == "__main__":
-    raise SystemExit(main(RouterService, section="bus"))
+    raise SystemExit(main(RouterService))

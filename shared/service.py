@@ -73,6 +73,7 @@ class Service:
     """
 
     NAME: ClassVar[str] = ""
+    SECTION: ClassVar[str] = ""  # its own config section; empty: NAME
     SESSION_AS_ROUTER: ClassVar[bool] = False
     EXTRA_SECTIONS: ClassVar[tuple[str, ...]] = ()  # other config sections this service reads
     idle_period_s: float = 0.05
@@ -208,6 +209,14 @@ class Service:
         """Apply a runtime configuration change; returns a JSON-able reply."""
         raise ValueError(f"{self.NAME} does not accept runtime configuration")
 
+    def on_reconfigure(self, changed: list[str]) -> None:
+        """Rebuild what depends on the config sections ``changed`` (``self.params`` and
+        ``self.extra_params`` hold the new values) before an episode that names another
+        configuration; a service that cannot raises, and the reset fails."""
+        raise ValueError(
+            f"{self.NAME} cannot change {', '.join(changed)} between episodes: restart the stack "
+            "with that configuration")
+
     def on_idle(self, now_wall_s: float) -> None:
         """Periodic work when no input is pending (timeouts, free-run stepping)."""
 
@@ -318,12 +327,46 @@ class Service:
         return 0
 
     def _reset(self, request: dict) -> dict:
-        """Every reset names its episode; joined inputs of other episodes are ignored."""
+        """Every reset names its episode; joined inputs of other episodes are ignored. A reset
+        may carry the episode's resolved configuration (``config``, a tree as
+        :meth:`shared.config.Config.to_tree` gives), so that one stack serves episodes of
+        several variants (:meth:`_episode_config`)."""
+        if request.get("config") is not None:
+            self._episode_config(request["config"])
         self.episode = str(request.get("episode", ""))
         self.last_tick = -1
         if self._sync is not None:
             self._sync.reset()
         return self.on_reset(request)
+
+    def _episode_config(self, tree: Any) -> None:
+        """Take this service's sections of an episode's configuration ``tree``: a no-op when
+        they equal the running ones, else :meth:`on_reconfigure` with the new values (the old
+        ones are kept when it raises)."""
+        from shared import config as cfg
+
+        if not isinstance(tree, dict):
+            raise ValueError("reset config must be a mapping of config sections")
+        own = self.SECTION or self.NAME
+        names = [own, *self.EXTRA_SECTIONS]
+        try:
+            new = {n: cfg.section_from_tree(n, tree.get(n) or {}) for n in names}
+        except cfg.ConfigError as exc:
+            raise ValueError(f"reset config: {exc}") from exc
+        old_params, old_extra, old_tree = self.params, dict(self.extra_params), self.config_tree
+        current = {own: self.params, **{n: self.extra_params.get(n) for n in self.EXTRA_SECTIONS}}
+        changed = [n for n in names if new[n] != current[n]]
+        if not changed:
+            return
+        self.params = new[own]
+        self.extra_params.update({n: new[n] for n in self.EXTRA_SECTIONS})
+        self.config_tree = {**self.config_tree, **{n: to_tree(new[n]) for n in names}}
+        try:
+            self.on_reconfigure(changed)
+        except Exception:
+            self.params, self.extra_params, self.config_tree = old_params, old_extra, old_tree
+            raise
+        log.info("%s: reconfigured %s for episode", self.NAME, ", ".join(changed))
 
     def _idle(self) -> None:
         if self._sync is not None:
@@ -397,7 +440,7 @@ def from_config(cls: type[Service], conf: Any, section: str | None = None) -> Se
     """The service of class ``cls`` configured by ``conf`` (a :class:`shared.config.Config`
     holding at least ``bus``, ``run``, its own section and its ``EXTRA_SECTIONS``), as its
     process builds it; not yet running."""
-    section = section or cls.NAME
+    section = section or cls.SECTION or cls.NAME
     return cls(conf[section], conf["bus"], conf.to_tree(), run=conf["run"],
                extra_params={n: conf[n] for n in cls.EXTRA_SECTIONS})
 
@@ -411,7 +454,7 @@ def main(cls: type[Service], section: str | None = None, argv: list[str] | None 
     args = parser.parse_args(argv)
     logging.basicConfig(level=args.log_level.upper(),
                         format=f"%(asctime)s {cls.NAME} %(levelname)s %(name)s: %(message)s")
-    section = section or cls.NAME
+    section = section or cls.SECTION or cls.NAME
     names = dict.fromkeys(["bus", "run", section, *cls.EXTRA_SECTIONS])
     conf = cfg.load(args.config or cfg.DEFAULT_FILE, args.variant, args.set,
                     sections=cfg.section_classes(names))

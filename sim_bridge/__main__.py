@@ -1,4 +1,4 @@
 from shared.service import main
 from sim_bridge.service import SimBridgeService
 
-raise SystemExit(main(SimBridgeService, section="sim"))
+raise SystemExit(main(SimBridgeService))

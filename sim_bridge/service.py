@@ -30,6 +30,7 @@ log = logging.getLogger(__name__)
 
 class SimBridgeService(Service):
     NAME = "sim"
+    SECTION = "sim"
     EXTRA_SECTIONS = ("robot",)
     params: SimParams
     idle_period_s = 0.001
@@ -222,4 +223,4 @@ class SimBridgeService(Service):
 
 
 if __name__ == "__main__":
-    raise SystemExit(main(SimBridgeService, section="sim"))
+    raise SystemExit(main(SimBridgeService))

@@ -35,6 +35,9 @@ class NavigatorService(Service):
         self.join({"scheduler/goal": 0, "map/occupancy": 0, "sim/frame": 0}, self.on_tick,
                   optional=("scheduler/goal",))
 
+    def on_reconfigure(self, changed: list[str]) -> None:
+        self.nav = Navigator(self.params, self.extra_params.get("robot"))
+
     def on_reset(self, request: dict) -> dict:
         self.nav.reset()
         self.outcomes.clear()

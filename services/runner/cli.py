@@ -153,44 +153,65 @@ def _router_sets(port: int) -> list[str]:
     return [f"bus.router_listen=[{ep}]", f"bus.connect=[{ep}]"]
 
 
+# Sections a running service takes from an episode's reset (on_reconfigure); variants that
+# differ only in these (and the per-episode run section) share one stack.
+RECONFIGURABLE_SECTIONS = ("scheduler", "navigator", "run")
+
+
+def stack_groups(confs: dict) -> dict[str, str]:
+    """Variant -> the first variant of its stack group: variants whose configurations agree
+    outside :data:`RECONFIGURABLE_SECTIONS` run on one stack, each episode's reset carrying its
+    own configuration (``shared.service.Service._episode_config``)."""
+    groups: dict[str, str] = {}
+    first_of: dict[str, str] = {}
+    for v, conf in confs.items():
+        tree = {k: t for k, t in conf.to_tree().items() if k not in RECONFIGURABLE_SECTIONS}
+        key = json.dumps(tree, sort_keys=True, default=str)
+        groups[v] = first_of.setdefault(key, v)
+    return groups
+
+
 class _Stacks:
-    """One stack per variant, started on first use and kept for all of its episodes; a stack
-    is dropped after a failed episode (its state is unknown) and started afresh for the next."""
+    """One stack per stack group (:func:`stack_groups`), started on first use and kept for all
+    of its episodes; a stack is dropped after a failed episode (its state is unknown) and
+    started afresh for the next."""
 
     MAX_START_FAILURES = 2
 
     def __init__(self, root: Path, confs: dict):
         self.root, self.confs = root, confs
+        self.group = stack_groups(confs)
         self.up: dict[str, Path] = {}
         self.start_failures: dict[str, int] = {}
 
     def folder(self, variant: str) -> Path:
-        return self.root / "stacks" / variant
+        return self.root / "stacks" / self.group[variant]
 
     def ensure(self, variant: str) -> Path:
         from services.runner.episode import EpisodeError, start_stack
         from shared import supervisor
 
-        if variant in self.up:
-            return self.up[variant]
+        g = self.group[variant]
+        if g in self.up:
+            return self.up[g]
         d = self.folder(variant)
-        if self.start_failures.get(variant, 0) >= self.MAX_START_FAILURES:
-            raise EpisodeError(f"the {variant} stack did not start ({self.MAX_START_FAILURES} "
+        if self.start_failures.get(g, 0) >= self.MAX_START_FAILURES:
+            raise EpisodeError(f"the {g} stack did not start ({self.MAX_START_FAILURES} "
                                f"tries); see {d / 'logs'}")
         if supervisor.is_up(d):  # left over from an interrupted benchmark in this folder
             supervisor.stop(d)
         try:
-            start_stack(self.confs[variant], d)
+            start_stack(self.confs[g], d)
         except Exception as exc:
-            self.start_failures[variant] = self.start_failures.get(variant, 0) + 1
-            raise EpisodeError(f"the {variant} stack did not start: {exc}") from exc
-        self.up[variant] = d
+            self.start_failures[g] = self.start_failures.get(g, 0) + 1
+            raise EpisodeError(f"the {g} stack did not start: {exc}") from exc
+        self.up[g] = d
         return d
 
     def drop(self, variant: str) -> None:
         from shared import supervisor
 
-        d = self.up.pop(variant, None)
+        d = self.up.pop(self.group[variant], None)
         if d is not None:
             try:
                 supervisor.stop(d)
@@ -198,8 +219,8 @@ class _Stacks:
                 log.warning("could not stop the stack in %s", d, exc_info=True)
 
     def stop_all(self) -> None:
-        for v in list(self.up):
-            self.drop(v)
+        for g in list(self.up):
+            self.drop(g)
 
 
 def _benchmark_summarise(args: argparse.Namespace, bm, notes=()) -> int:
@@ -264,7 +285,11 @@ def cmd_benchmark(args: argparse.Namespace) -> int:
         return [*_router_sets(port + i), *defaults, *args.set, f"run.window_s={req.window_s}"]
 
     # Every variant's configuration resolves before anything starts (ConfigError: exit 2).
-    confs = {v: cfg.load(config, v, stack_sets(i)) for i, v in enumerate(req.variants)}
+    # Variants that one stack can serve share it and its port (stack_groups).
+    group = stack_groups({v: cfg.load(config, v, stack_sets(0)) for v in req.variants})
+    firsts = list(dict.fromkeys(group.values()))
+    index = {v: firsts.index(group[v]) for v in req.variants}
+    confs = {v: cfg.load(config, v, stack_sets(index[v])) for v in req.variants}
     try:
         plan_rec = bm.merge_plan(bm.read_plan(root), bm.plan_record(req, args.set))
     except bm.BenchmarkInputError as exc:
@@ -272,18 +297,17 @@ def cmd_benchmark(args: argparse.Namespace) -> int:
         return 2
     plan = bm.plan_benchmark(req.layouts, req.variants, req.episode_seed)
     todo = [e for e in plan if not ex.is_finished(ex.episode_dir(root, e.variant, e.layout, e.seed))]
-    busy = [port + i for i, v in enumerate(req.variants)
-            if any(e.variant == v for e in todo) and not _port_free(port + i)]
+    busy = sorted({port + index[v] for v in req.variants
+                   if any(e.variant == v for e in todo) and not _port_free(port + index[v])})
     if busy:
         print(f"error: port {busy[0]} on 127.0.0.1 is in use (another stack?); pick another "
-              f"--port (variant i of the benchmark routes on --port + i)", file=sys.stderr)
+              f"--port (stack i of the benchmark routes on --port + i)", file=sys.stderr)
         return 2
     root.mkdir(parents=True, exist_ok=True)
     bm.write_plan(root, plan_rec)
-    index = {v: i for i, v in enumerate(req.variants)}
     print(f"benchmark -> {root}: {len(plan)} episodes ({len(todo)} to run), "
           f"{len(req.layouts)} layouts x {len(req.variants)} variants, window {req.window_s:g} s, "
-          f"stacks on ports {port}..{port + len(req.variants) - 1}", file=sys.stderr)
+          f"{len(firsts)} stack(s) on ports {port}..{port + len(firsts) - 1}", file=sys.stderr)
     from tqdm import tqdm
 
     from services.runner.episode import run_episode

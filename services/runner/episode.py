@@ -159,15 +159,18 @@ def _drive(bus: Bus, conf: cfg.Config, out_dir: Path, progress: bool, wall_timeo
     run = conf["run"]
     eid = episode_id(conf)
     (out_dir / "config.yaml").write_text(conf.to_yaml())
+    # Every reset carries the episode's configuration: a stack started with another variant's
+    # serves this episode with this one's (shared.service.Service._episode_config).
+    tree = conf.to_tree()
     request = {"episode": eid, "family": run.family, "layout_seed": run.layout_seed, "seed": run.seed,
                "layout_file": run.layout_file, "start_index": run.start_index,
                "window_s": run.window_s, "lockstep": run.lockstep,
-               "lockstep_timeout_s": run.lockstep_timeout_s}
+               "lockstep_timeout_s": run.lockstep_timeout_s, "config": tree}
     info = bus.ask("sim", "reset", request, timeout_s=120.0)
     meta = {"variant": conf.variant or "default", "layout": info["layout_name"],
             "family": info["family"], "layout_seed": info["layout_seed"], "seed": run.seed,
             "start_index": info["start_index"]}
-    common = {**info, "episode": eid, "out_dir": str(out_dir), "meta": meta}
+    common = {**info, "episode": eid, "out_dir": str(out_dir), "meta": meta, "config": tree}
     for name in RESET_ORDER:
         bus.ask(name, "reset", common)
     bus.ask("sim", "start", {})

@@ -8,24 +8,39 @@ Rules:
 
 * **New goal** when there is none, or when the current goal succeeded, aborted or was canceled
   (a navigation status for the current goal id), or vanished: no candidate's goal point lies
-  within ``goal_match_radius_m`` of it at a re-evaluation.
+  within ``goal_match_radius_m`` of it at a re-evaluation. A vanished goal is still driven to
+  the end when the robot is within ``finish_vanished_within_m`` of it or when it lies on the
+  way to the new best goal (``on_the_way_ratio``): the lidar clears a frontier from metres
+  away, and such goals would otherwise end canceled just before they are reached.
 * **Re-evaluation** every ``replan_period_s`` of sim time. The current goal is matched to the
   nearest candidate (its terms recomputed from the new map); the strategy's best candidate
   replaces it only when its score (eq. 13 for ``doorway`` and ``utility``, ``-C`` for
   ``nearest``, minus explore_lite's cost for ``explore_lite``) beats the current one's by
   ``switch_ratio`` under :func:`~services.scheduler.utility.exceeds_by_ratio`, so a goal does not
   flip before arrival for a marginally better one. An issued goal keeps its point and id while
-  it holds. With ``hold_anchor_bonus`` (``doorway`` only) the current goal is scored with the
-  largest anchor term it has had since it was issued: the doorway that earned the bonus has
-  not moved when its anchor decays out of view. Between re-evaluations a tick only applies navigation results and repeats the
-  decision (``reason`` ``hold``), which keeps a 10 Hz loop cheap.
-* **Blacklist**: an aborted goal's point is blacklisted; cells within ``blacklist_radius_m`` of a
-  blacklisted point cannot be goal points (their clusters may still offer another cell). A
-  success clears blacklisted points within ``blacklist_clear_radius_m`` of the succeeded goal:
-  reaching a nearby point shows the region is reachable after all. A canceled goal is not
-  blacklisted (cancellation says nothing about reachability).
-* **Done** when no reachable frontier remains; with ``return_to_start`` the scheduler then sends
-  one goal back to the first pose seen after :meth:`Scheduler.reset`.
+  it holds; a goal the robot is within ``commit_within_m`` of is not switched at all. With
+  ``hold_anchor_bonus`` (``doorway`` only) the current goal is scored with the largest anchor
+  term it has had since it was issued: the doorway that earned the bonus has not moved when
+  its anchor decays out of view. Between re-evaluations a tick only applies navigation results
+  and repeats the decision (``reason`` ``hold``), which keeps a 10 Hz loop cheap.
+* **Switches**: a goal given up while the navigator still drives it is counted in
+  :attr:`Scheduler.switches` by reason (:data:`SWITCH_REASONS`: a better goal, its frontier
+  gone, no progress).
+* **Progress check** (of exploration, beside the navigator's check of motion): a goal held for
+  ``progress_window_s`` during which neither the known area grew by ``progress_min_gain_m2``
+  nor the path cost to the goal fell by ``progress_min_approach_m`` is given up: blacklisted,
+  and another goal is chosen (``new_goal:no_progress``).
+* **Blacklist**: an aborted (or stalled) goal's point is blacklisted for ``blacklist_expiry_s``;
+  cells within ``blacklist_radius_m`` of a blacklisted point cannot be goal points (their
+  clusters may still offer another cell). A success clears blacklisted points within
+  ``blacklist_clear_radius_m`` of the succeeded goal: reaching a nearby point shows the region
+  is reachable after all. A canceled goal is not blacklisted (cancellation says nothing about
+  reachability). When every remaining frontier is blacklisted, the blacklist is forgotten and
+  they are tried again (``retry_blacklisted_before_done``), rather than declaring done.
+* **Done** when no reachable frontier was found at every re-evaluation for ``done_confirm_s``
+  (``done_pending`` meanwhile, the current goal held): a map update can cut a frontier off or
+  break it up for a moment. With ``return_to_start`` the scheduler then sends one goal back to
+  the first pose seen after :meth:`Scheduler.reset`.
 
 Goal ids increase by one for every goal issued since the last reset, starting at 1; ``-1`` means
 no goal. Everything is a function of the inputs, so a replay gives the same decisions.
@@ -90,6 +105,12 @@ class SchedulerParams:
         "a re-evaluation switches goals only if the best score beats the current goal's by this "
         "ratio (exceeds_by_ratio)",
         source="doorway-explorer: explore_lite goals flip before arrival",
+    )
+    commit_within_m: float = param(
+        2.5,
+        "a goal the robot is this close to (straight line) is not switched for a better one: "
+        "finishing it costs seconds, leaving it leaves its frontier behind",
+        source="doorway-explorer (issue 12: goals kept until reached)",
     )
     goal_match_radius_m: float = param(
         1.0,
@@ -173,6 +194,7 @@ class SchedulerParams:
         if not self.switch_ratio >= 1.0:
             raise ValueError(f"switch_ratio must be >= 1, got {self.switch_ratio}")
         for name in ("goal_match_radius_m", "blacklist_radius_m", "blacklist_clear_radius_m",
+                     "commit_within_m",
                      "done_confirm_s", "progress_min_gain_m2", "progress_min_approach_m"):
             if not getattr(self, name) >= 0.0:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
@@ -194,7 +216,10 @@ class Decision:
     ``hysteresis_keep`` (re-evaluated, a better one not better by ``switch_ratio``), ``hold``
     (no re-evaluation this tick), ``done``, ``done:return_to_start``, ``done:returning``,
     ``robot_cell_blocked`` (no traversable cell at the robot; the current goal, if any, is held),
-    ``waiting_for_map`` (no known free cell yet, so no frontier and not done either).
+    ``waiting_for_map`` (no known free cell yet, so no frontier and not done either),
+    ``done_pending`` (no frontier, not yet for ``done_confirm_s``), ``vanished_on_the_way``,
+    ``committed_keep`` (a better candidate, but the robot is within ``commit_within_m``),
+    ``new_goal:no_progress``.
     ``choice`` says how the goal's frontier won among the candidates (``geometric``,
     ``anchor_bonus_retained``, ``anchor_bonus_below_retain_ratio``, ``nearest``,
     ``explore_lite``; ``""`` without a frontier goal). The terms (``info_m2`` .. ``utility``) are
@@ -603,6 +628,8 @@ class Scheduler:
         )
         if idx == match:
             return self._decision(base, "keep", idx, idx, choice)
+        if float(np.hypot(*(robot_xy - goal.xy))) <= p.commit_within_m:
+            return self._decision(base, "committed_keep", match, idx, choice)
         current = float(terms.score[match])
         if p.hold_anchor_bonus and p.utility.strategy == "doorway":
             current += p.utility.lambda_anchor * (goal.anchor - float(terms.anchor[match]))

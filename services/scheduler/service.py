@@ -37,11 +37,17 @@ class SchedulerService(Service):
     params: SchedulerParams
 
     def setup(self) -> None:
-        nav = self.extra_params.get("navigator")
-        self.core = Scheduler(self.params, nav.costmap if nav is not None else CostmapParams(),
-                              self.extra_params.get("robot"))
+        self.core = self._core()
         self.join({"map/occupancy": 0, "anchors/state": 0, "sim/frame": 0, "nav/status": 1}, self.on_tick,
                   optional=("nav/status", "anchors/state"))
+
+    def _core(self) -> Scheduler:
+        nav = self.extra_params.get("navigator")
+        return Scheduler(self.params, nav.costmap if nav is not None else CostmapParams(),
+                         self.extra_params.get("robot"))
+
+    def on_reconfigure(self, changed: list[str]) -> None:
+        self.core = self._core()  # another strategy or robot: a new core, as at start
 
     def on_reset(self, request: dict) -> dict:
         self.core.reset()

@@ -351,9 +351,20 @@ def test_cli_summarise_only(tmp_path, capsys, no_stack):
     assert main(["benchmark", "--summarise-only", "--out", str(tmp_path / "none")]) == 2
 
 
-def test_cli_runs_one_stack_per_variant_and_resumes(tmp_path, monkeypatch, capsys, free_port):
-    """The CLI with the stack and episode faked: one stack per variant on its own port, the
-    user's --set in every episode, sim/rgbd left out of the log, a crash restarts its stack."""
+def test_variants_that_differ_in_the_scheduler_only_share_a_stack():
+    from services.runner.cli import stack_groups
+    from shared import config as cfg
+
+    names = ["nearest", "explore_lite", "baseline", "proposed", "reduced_gate", "no_gate"]
+    groups = stack_groups({v: cfg.load(None, v) for v in names})
+    assert groups == {"nearest": "nearest", "explore_lite": "nearest", "baseline": "nearest",
+                      "proposed": "nearest", "reduced_gate": "reduced_gate", "no_gate": "no_gate"}
+
+
+def test_cli_runs_one_stack_for_the_strategies_and_resumes(tmp_path, monkeypatch, capsys, free_port):
+    """The CLI with the stack and episode faked: the strategies share one stack (each reset
+    carries its variant's configuration), the user's --set in every episode, sim/rgbd left out
+    of the log, a crash restarts the stack."""
     from services.runner import episode
     from shared import supervisor
     from shared.cli import main
@@ -390,16 +401,15 @@ def test_cli_runs_one_stack_per_variant_and_resumes(tmp_path, monkeypatch, capsy
             "nearest,proposed", "--window", "30", "--out", str(out), "--port", str(free_port),
             "--set", "run.lockstep_timeout_s=2", "--quiet"]
     assert main(argv) == 1  # one crashed episode
+    port = [f"tcp/127.0.0.1:{free_port}"]
     assert [(v, ports) for v, ports, _ in starts] == [
-        ("nearest", [f"tcp/127.0.0.1:{free_port}"]),
-        ("proposed", [f"tcp/127.0.0.1:{free_port + 1}"]),
-        ("proposed", [f"tcp/127.0.0.1:{free_port + 1}"])]  # restarted after the crash
+        ("nearest", port), ("nearest", port)]  # restarted after the crash
     assert starts[0][2] == out / "stacks" / "nearest"
     assert len(episodes) == 6
-    assert all(e[2] == out / "stacks" / e[0] for e in episodes)
+    assert [e[0] for e in episodes[:2]] == ["nearest", "proposed"]
+    assert all(e[2] == out / "stacks" / "nearest" and e[3] == port for e in episodes)
     assert all(e[4] == 2 and e[5] == ("sim/rgbd",) for e in episodes)
-    assert episodes[1][3] == [f"tcp/127.0.0.1:{free_port + 1}"]
-    assert sorted(stops) == sorted([out / "stacks" / "proposed"] * 2 + [out / "stacks" / "nearest"])
+    assert stops == [out / "stacks" / "nearest"] * 2
     s = json.loads((out / "benchmark.json").read_text())
     assert s["tables"]["proposed"]["all"]["labels"]["crashed"] == 1
     assert s["window_s"] == 30.0
@@ -411,7 +421,7 @@ def test_cli_runs_one_stack_per_variant_and_resumes(tmp_path, monkeypatch, capsy
     episodes.clear()
     assert main(argv) == 0
     assert [(e[0], e[1]) for e in episodes] == [("proposed", "apartment")]
-    assert [s[0] for s in starts] == ["proposed"]
+    assert [s[0] for s in starts] == ["nearest"]
     capsys.readouterr()
     assert main([*argv[:-1], "--window", "60"]) == 2
     assert "holds a benchmark with window 30.0" in capsys.readouterr().err

@@ -131,7 +131,7 @@ def test_canceled_goal_is_not_blacklisted_and_stale_status_is_ignored():
 def test_hysteresis_keeps_the_goal_for_a_slightly_better_one_and_switches_for_a_clearly_better():
     occ = corridor()
     spec = spec_for(occ)
-    s = Scheduler()
+    s = Scheduler(dataclasses.replace(SP, commit_within_m=0.0))
     d = s.tick(0.0, occ, spec, pose(15, 40), NO_ANCHORS, None)
     assert d.frontier_id == 0
     period = SP.replan_period_s
@@ -147,6 +147,20 @@ def test_hysteresis_keeps_the_goal_for_a_slightly_better_one_and_switches_for_a_
     )
     assert (clear.goal_id, clear.reason, clear.frontier_id) == (2, "hysteresis_switch", 1)
     assert s.counters["switches"] == 1
+
+
+def test_a_goal_the_robot_is_close_to_is_not_switched_for_a_better_one():
+    occ = corridor()
+    spec = spec_for(occ)
+    s = Scheduler()
+    d = s.tick(0.0, occ, spec, pose(15, 40), NO_ANCHORS, None)
+    # Closer to the right end, but still within commit_within_m (2.5 m) of the left-end goal.
+    col = 10 + int(SP.commit_within_m / RES) - 1
+    held = s.tick(SP.replan_period_s, occ, spec, pose(15, col), NO_ANCHORS, None)
+    score = held.terms.score
+    assert exceeds_by_ratio(score[1], score[0], SP.switch_ratio, SP.utility.ratio_floor)
+    assert (held.goal_id, held.reason) == (d.goal_id, "committed_keep")
+    assert s.counters["switches"] == 0
 
 
 def test_vanished_goal_is_replaced_unless_the_robot_is_close():

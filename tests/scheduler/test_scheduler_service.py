@@ -84,3 +84,42 @@ def test_anchor_pulls_the_goal_and_status_is_queryable(loopback):
     assert status["last_decision"]["goal_id"] == 1 and status["sync"]["fired"] == 3
     cache = status["path_cost_cache"]
     assert cache["rebuilds"] == 1 and cache["calls"] == status["counters"]["evaluations"] >= 1
+
+
+def test_a_reset_naming_another_variant_reconfigures_the_running_service(loopback):
+    from services.anchors.anchors import AnchorParams
+    from services.anchors.service import AnchorsService
+    from shared import config as cfg
+
+    sched = loopback.add(SchedulerService(SchedulerParams(), loopback.bus))
+    loopback.add(AnchorsService(AnchorParams(), loopback.bus))
+    loopback.connect()
+    nearest = cfg.load(None, "nearest").to_tree()
+    reply = loopback.query("doorway/tb3/scheduler/reset", {"episode": EP, "config": nearest})
+    assert reply == {"strategy": "nearest"} and sched.core.params.utility.strategy == "nearest"
+    status = loopback.query("doorway/tb3/scheduler/status")
+    assert status["strategy"] == "nearest"
+    config = loopback.query("doorway/tb3/scheduler/config")
+    assert config["scheduler"]["utility"]["strategy"] == "nearest"
+    # The same configuration again changes nothing; the proposed one switches back.
+    core = sched.core
+    loopback.query("doorway/tb3/scheduler/reset", {"episode": EP, "config": nearest})
+    assert sched.core is core
+    proposed = cfg.load(None, "proposed").to_tree()
+    assert loopback.query("doorway/tb3/scheduler/reset", {"episode": EP, "config": proposed}) == {
+        "strategy": "doorway"}
+    # A service that cannot change a section between episodes refuses the reset, saying so,
+    # and keeps its configuration; a malformed one is refused too.
+    other = cfg.load(None, "no_anchor_memory").to_tree()
+    replies = list(loopback.client.get("doorway/tb3/anchors/reset",
+                                       payload=json.dumps({"episode": EP, "config": other}).encode(),
+                                       timeout=5.0))
+    assert replies[0].ok is None
+    assert "cannot change anchors between episodes" in replies[0].err.payload.to_bytes().decode()
+    assert loopback.query("doorway/tb3/anchors/config")["anchors"]["lambda_"] == 0.7
+    bad = {**proposed, "scheduler": {"switch_ratio": "fast"}}
+    replies = list(loopback.client.get("doorway/tb3/scheduler/reset",
+                                       payload=json.dumps({"episode": EP, "config": bad}).encode(),
+                                       timeout=5.0))
+    assert replies[0].ok is None and "switch_ratio" in replies[0].err.payload.to_bytes().decode()
+    assert sched.core.params.utility.strategy == "doorway"
