@@ -144,13 +144,14 @@ def run_episode(conf: cfg.Config, out_dir: Path, *, attach: Path | None = None, 
         start_stack(conf, run_dir)
     bus = Bus(conf["bus"])
     t0 = time.monotonic()
+    log_start = _log_sizes(run_dir)
     try:
         ep = _drive(bus, conf, out_dir, progress, wall_timeout_s)
     finally:
         bus.close()
         if attach is None and not keep_up:
             supervisor.stop(run_dir)
-        _collect_logs(run_dir, out_dir)
+        _collect_logs(run_dir, out_dir, log_start)
     ep.wall_s = time.monotonic() - t0
     return ep
 
@@ -232,10 +233,28 @@ def _export_map(bus: Bus, out_dir: Path) -> None:
     export_map_yaml(occ.grid, GridSpec(tuple(occ.origin_xy_m), occ.resolution_m, occ.grid.shape), out_dir)
 
 
-def _collect_logs(run_dir: Path, out_dir: Path) -> None:
+def _log_sizes(run_dir: Path) -> dict[str, int]:
+    """Bytes in each of the stack's log files now: where this episode's lines begin."""
     logs = Path(run_dir) / "logs"
-    if logs.is_dir() and Path(run_dir).resolve() != out_dir.resolve():
-        shutil.copytree(logs, out_dir / "logs", dirs_exist_ok=True)
+    return {p.name: p.stat().st_size for p in logs.glob("*") if p.is_file()} if logs.is_dir() else {}
+
+
+def _collect_logs(run_dir: Path, out_dir: Path, start: dict[str, int]) -> None:
+    """Copy what the stack's processes logged during the episode (from ``start``, the sizes
+    at its beginning) into ``out_dir/logs``: an attached stack serves many episodes, and each
+    episode folder keeps its own lines only."""
+    logs = Path(run_dir) / "logs"
+    if not logs.is_dir() or Path(run_dir).resolve() == out_dir.resolve():
+        return
+    dest = out_dir / "logs"
+    dest.mkdir(parents=True, exist_ok=True)
+    for p in sorted(logs.glob("*")):
+        if not p.is_file():
+            continue
+        with p.open("rb") as f:
+            offset = start.get(p.name, 0)
+            f.seek(offset if offset <= p.stat().st_size else 0)  # rotated or truncated: all
+            (dest / p.name).write_bytes(f.read())
 
 
 def default_out_dir(conf: cfg.Config) -> Path:
