@@ -158,6 +158,18 @@ mapping:
     footprint_radius_cells: 0
     active_threshold: 0.001
   semantic_enabled: true
+  depth:
+    enabled: true
+    z_min_m: 0.01
+    z_max_m: 0.2
+    max_range_m: 3.0
+    wall_band_m: 0.1
+    pixel_stride: 4
+    p_hit: 0.7
+    p_miss: 0.4
+    clamp_min_logodds: -2.0
+    clamp_max_logodds: 3.5
+    occupied_threshold: 0.65
 navigator:
   costmap:
     inflation_radius_m: 0.55
@@ -219,9 +231,11 @@ navigator:
 scheduler:
   replan_period_s: 1.0
   switch_ratio: 1.3
+  commit_within_m: 2.5
   goal_match_radius_m: 1.0
   finish_vanished_within_m: 1.5
   blacklist_radius_m: 0.5
+  stall_blacklist_radius_m: 1.0
   blacklist_expiry_s: 60.0
   retry_blacklisted_before_done: true
   done_confirm_s: 2.0
@@ -235,6 +249,7 @@ scheduler:
   frontier:
     min_frontier_size_m: 0.75
     free_threshold: 25
+    fallback_min_size_m: 0.25
     bridge_cells: 1
   utility:
     strategy: doorway

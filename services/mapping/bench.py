@@ -1,8 +1,10 @@
 """Mapping benchmark: ``python -m services.mapping.bench``.
 
 Times one occupancy update (360 beams, 3.5 m range) on a 400 x 400 grid, the ROS export of the
-grid, and one semantic-support cycle (eq. 15 observations, eq. 16 decay, conflict reset).
-Prints a table, then one JSON line of medians in milliseconds.
+grid, one semantic-support cycle (eq. 15 observations, eq. 16 decay, conflict reset), one
+depth-camera obstacle layer update (a 320 x 240 depth image with the sim's noise model of a
+floor, a 3 cm plate and a wall, every 4th pixel) and the merge of both layers into
+``map/occupancy``. Prints a table, then one JSON line of medians in milliseconds.
 """
 
 from __future__ import annotations
@@ -16,9 +18,11 @@ import numpy as np
 from shared.bench import measure_ms
 from shared.grid import GridSpec
 
+from .depth_obstacles import DepthObstacleLayer, DepthObstacleParams, camera_to_odom, combine
 from .occupancy import OccupancyGrid, OccupancyParams
 from .quantise import quantise_semantic
 from .semantic import SemanticLayer, SemanticParams
+from .synthetic_depth import camera_pose, pinhole_K, render_depth
 
 BEAMS = 360
 RANGE_MIN_M, RANGE_MAX_M = 0.12, 3.5
@@ -65,11 +69,40 @@ def main(argv: list[str] | None = None) -> dict:
     semantic_ms = _time_ms(semantic, args.repeats)
     quantise_ms = _time_ms(lambda: quantise_semantic(layer.support), args.repeats // 4 or 1)
 
+    from sim_bridge.sensors import CameraParams, apply_depth_noise
+
+    cam = CameraParams()
+    K = pinhole_K(cam.width_px, cam.height_px, cam.hfov_rad)
+    views = []
+    for _ in range(16):
+        x, y, yaw = *rng.uniform(-6.0, 6.0, 2), rng.uniform(-np.pi, np.pi)
+        T = camera_pose(x, y, yaw, cam.height_m)
+        c, s = np.cos(yaw), np.sin(yaw)
+        px, py = x + 1.5 * c, y + 1.5 * s
+        wx, wy = x + 2.5 * c, y + 2.5 * s
+        boxes = [(px - 0.25, py - 0.25, 0.0, px + 0.25, py + 0.25, 0.03),
+                 (wx - 0.6, wy - 0.6, 0.0, wx + 0.6, wy + 0.6, 2.5)]
+        depth = apply_depth_noise(render_depth(K, T, (cam.height_px, cam.width_px), boxes), cam, rng)
+        views.append((depth, T, np.array([x, y, yaw])))
+    depth_layer = DepthObstacleLayer(spec, DepthObstacleParams())
+    j = iter(range(10**9))
+
+    def depth_update():
+        depth, T, pose = views[next(j) % len(views)]
+        depth_layer.update(depth, K, camera_to_odom(T, pose, pose))
+
+    for _ in range(len(views)):
+        depth_update()
+    depth_ms = _time_ms(depth_update, args.repeats)
+    combine_ms = _time_ms(lambda: combine(grid.to_ros(), depth_layer.occupied()), args.repeats // 4 or 1)
+
     rows = [
         ("occupancy update (360 beams, 3.5 m)", update_ms),
         ("occupancy to_ros (probability + int8)", to_ros_ms),
         ("semantic step (observe + decay + conflicts)", semantic_ms),
         ("semantic quantise to uint8", quantise_ms),
+        ("depth layer update (320x240, every 4th px)", depth_ms),
+        ("map/occupancy: to_ros + depth layer merge", combine_ms),
     ]
     print(f"mapping bench on a {spec.rows} x {spec.cols} grid, median of {args.repeats} runs")
     # Timings on a shared machine depend on its load: print it beside them.
@@ -82,6 +115,8 @@ def main(argv: list[str] | None = None) -> dict:
         "map_to_ros_ms": round(to_ros_ms[0], 3),
         "semantic_step_ms": round(semantic_ms[0], 3),
         "semantic_quantise_ms": round(quantise_ms[0], 3),
+        "depth_update_ms": round(depth_ms[0], 3),
+        "map_combined_ms": round(combine_ms[0], 3),
     }
     print(json.dumps(figures))
     return figures

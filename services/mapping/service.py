@@ -1,26 +1,48 @@
-"""The mapping service: sim/frame + perception/observations in, map/occupancy + map/semantic out.
+"""The mapping service: sim/frame + sim/rgbd + perception/observations in, map/occupancy +
+map/semantic out.
 
-Every tick: the scan updates the log-odds grid (from the odometry pose, as a real robot would
-have it). On camera ticks the verified observations run one semantic cycle (eq. 15, then the
-decay of eq. 16, then the conflict reset against the occupancy prior): a "cycle" of the paper
-is a processed camera frame, as for the anchors. Queryable ``map`` returns the latest
-``map/occupancy`` message (for ``doorway map export``).
+Every tick: the scan updates the lidar's log-odds grid (from the odometry pose, as a real robot
+would have it). On camera ticks the depth image updates the depth-camera obstacle layer
+(``depth_obstacles.py``: points 0.01-0.2 m above the floor, which the lidar's scan plane passes
+over), and the verified observations run one semantic cycle (eq. 15, then the decay of eq. 16,
+then the conflict reset against the lidar's occupancy prior): a "cycle" of the paper is a
+processed camera frame, as for the anchors. ``map/occupancy`` is the lidar grid with every cell
+the depth layer says is occupied set to 100 (:func:`depth_obstacles.combine`). Queryable ``map``
+returns the latest ``map/occupancy`` message (for ``doorway map export``).
+
+The join needs ``sim/rgbd`` only on the ticks ``sim/frame`` announces as camera ticks (as
+perception's does), and only while the camera is live: from the episode's first image on (the
+sim publishes a tick's image before its frame, so the first camera tick already has it). So in
+lockstep every camera frame is integrated on its own tick, bit for bit the same in every run. A
+camera tick whose image never comes is handled without it after the sync timeout, and the
+service stops waiting for images until the next one arrives: a stack without a camera, or with
+a dead one, must not hold up the map (which the navigator waits for) on every camera tick.
 """
 
 from __future__ import annotations
 
+import logging
+import time
 from dataclasses import dataclass
 
 import numpy as np
 
+from services.mapping.depth_obstacles import (
+    DepthObstacleLayer,
+    DepthObstacleParams,
+    camera_to_odom,
+    combine,
+)
 from services.mapping.occupancy import OccupancyGrid, OccupancyParams
 from services.mapping.quantise import SEMANTIC_LEVELS, quantise_semantic
 from services.mapping.semantic import SemanticLayer, SemanticParams
 from shared.grid import GridSpec
-from shared.messages import MapOccupancy, MapSemantic, Observations, SimFrame
+from shared.messages import MapOccupancy, MapSemantic, Observations, SimFrame, SimRgbd
 from shared.params import param
 from shared.schema import encode
-from shared.service import Service, main
+from shared.service import LoopTimer, Service, main
+
+log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -30,6 +52,9 @@ class MappingParams:
     occupancy: OccupancyParams = param(OccupancyParams(), "log-odds occupancy grid")
     semantic: SemanticParams = param(SemanticParams(), "semantic-support layer (eq. 15-16)")
     semantic_enabled: bool = param(True, "maintain the semantic layer (off: the strict ablation)")
+    depth: DepthObstacleParams = param(
+        DepthObstacleParams(), "depth-camera obstacle layer merged into map/occupancy "
+        "(switch: depth.enabled)")
 
 
 class MappingService(Service):
@@ -40,11 +65,35 @@ class MappingService(Service):
         self.grid: OccupancyGrid | None = None
         self.semantic: SemanticLayer | None = None
         self.last_occupancy: MapOccupancy | None = None
+        self.depth: DepthObstacleLayer | None = None
         self.cycles = 0
         self.updates_last = 0
-        self.join({"sim/frame": 0, "perception/observations": 0}, self.on_tick,
-                  optional=("perception/observations",))
+        self._reset_depth_counters()
+        self.depth_timer = LoopTimer()
+        if self.params.depth.enabled:
+            self.join({"sim/frame": 0, "perception/observations": 0, "sim/rgbd": 0}, self.on_tick,
+                      requires=self._needs, optional=("perception/observations", "sim/rgbd"))
+        else:
+            self.join({"sim/frame": 0, "perception/observations": 0}, self.on_tick,
+                      optional=("perception/observations",))
         self.queryable("map", self.on_map)
+
+    def _reset_depth_counters(self) -> None:
+        self.camera_live = False  # images are arriving: camera ticks wait for theirs
+        self.depth_frames_missed = 0
+        self.depth_frames_rejected = 0
+
+    def _on_joined_input(self, topic: str, msg) -> None:
+        if topic == "sim/rgbd" and msg.header.episode == self.episode:
+            self.camera_live = True  # an image came (even a late one): wait for them
+        super()._on_joined_input(topic, msg)
+
+    def _needs(self, tick: int, msgs: dict) -> tuple[str, ...]:
+        """The inputs tick ``tick`` waits for: ``sim/rgbd`` only on camera ticks."""
+        frame: SimFrame | None = msgs.get("sim/frame")
+        if frame is None or (frame.camera_tick and self.camera_live):
+            return ("sim/frame", "perception/observations", "sim/rgbd")
+        return ("sim/frame", "perception/observations")
 
     def on_reset(self, request: dict) -> dict:
         bounds = request.get("bounds_m")
@@ -53,8 +102,10 @@ class MappingService(Service):
         spec = self.params.occupancy.grid_for(tuple(float(b) for b in bounds))
         self.grid = OccupancyGrid(spec, self.params.occupancy)
         self.semantic = SemanticLayer(spec, self.params.semantic)
+        self.depth = DepthObstacleLayer(spec, self.params.depth) if self.params.depth.enabled else None
         self.last_occupancy = None
         self.cycles = self.updates_last = 0
+        self._reset_depth_counters()
         return {"grid": spec.to_dict()}
 
     @property
@@ -69,6 +120,8 @@ class MappingService(Service):
         obs: Observations | None = msgs.get("perception/observations")
         self.grid.update(frame.odom_xyyaw, frame.scan_m, frame.scan_angle_min_rad,
                          frame.scan_angle_increment_rad, frame.scan_range_min_m, frame.scan_range_max_m)
+        if self.depth is not None:
+            self._update_depth(frame, msgs.get("sim/rgbd"))
         prob = self.grid.probability()
         self.updates_last = 0
         if obs is not None and obs.camera_tick and self.params.semantic_enabled:
@@ -79,7 +132,8 @@ class MappingService(Service):
         spec = self.spec
         hdr = self.header(tick, frame.header.sim_time_s)
         occ = MapOccupancy(header=hdr, origin_xy_m=spec.origin_xy_m, resolution_m=spec.resolution_m,
-                           grid=self.grid.to_ros())
+                           grid=combine(self.grid.to_ros(),
+                                        self.depth.occupied() if self.depth is not None else None))
         self.last_occupancy = occ
         self.publish("map/occupancy", occ)
         self.publish("map/semantic", MapSemantic(
@@ -87,6 +141,24 @@ class MappingService(Service):
             resolution_m=spec.resolution_m, scale=1.0 / SEMANTIC_LEVELS, active_cells=active,
             updates=self.updates_last,
             grid=quantise_semantic(self.semantic.support, self.params.semantic.active_threshold)))
+
+    def _update_depth(self, frame: SimFrame, rgbd: SimRgbd | None) -> None:
+        assert self.depth is not None
+        if rgbd is None:
+            if frame.camera_tick:
+                self.depth_frames_missed += 1
+                self.camera_live = False
+            return
+        t0 = time.perf_counter()
+        try:
+            T = camera_to_odom(rgbd.T_world_cam, frame.pose_xyyaw, frame.odom_xyyaw)
+            self.depth.update(rgbd.depth_m, rgbd.K, T)
+        except ValueError as exc:
+            self.depth_frames_rejected += 1
+            if self.depth_frames_rejected <= 3:
+                log.warning("mapping: depth frame of tick %d not used: %s", frame.header.tick, exc)
+            return
+        self.depth_timer.add((time.perf_counter() - t0) * 1e3)
 
     def on_map(self, request: dict) -> bytes:
         if self.last_occupancy is None:
@@ -105,7 +177,16 @@ class MappingService(Service):
             "active_cells": self.semantic.active_cells(),
             "max_active_cells": self.semantic.max_active_cells,
             "activation_ratio": self.semantic.activation_ratio(),
+            "depth": self._depth_status(),
         }
+
+    def _depth_status(self) -> dict:
+        if self.depth is None:
+            return {"enabled": False}
+        return {"enabled": True, "frames": self.depth.frames, "occupied_cells": self.depth.occupied_cells(),
+                "hit_cells_last": self.depth.hit_cells_last, "points_last": self.depth.points_last,
+                "frames_missed": self.depth_frames_missed, "frames_rejected": self.depth_frames_rejected,
+                "camera_live": self.camera_live, "latency": self.depth_timer.to_dict()}
 
 
 if __name__ == "__main__":

@@ -43,6 +43,13 @@ class FrontierParams:
         "occupancy values 0..free_threshold count as known free",
         source="ROS map_saver (threshold_free)",
     )
+    fallback_min_size_m: float = param(
+        0.25,
+        "when no cluster reaches min_frontier_size_m, clusters down to this size are the "
+        "candidates, and exploration is done only when none of these remains either: a "
+        "doorway seen at an angle leaves a frontier shorter than the minimum",
+        source="doorway-explorer (issue 12: no early done)",
+    )
     bridge_cells: int = param(
         1,
         "frontier cells join one cluster when the squares around them grown by this many cells "
@@ -53,6 +60,10 @@ class FrontierParams:
     def __post_init__(self) -> None:
         if not self.min_frontier_size_m >= 0.0:
             raise ValueError(f"min_frontier_size_m must be >= 0, got {self.min_frontier_size_m}")
+        if not 0.0 <= self.fallback_min_size_m <= self.min_frontier_size_m:
+            raise ValueError(
+                f"fallback_min_size_m must be in [0, min_frontier_size_m], got "
+                f"{self.fallback_min_size_m}")
         if not 0 <= self.free_threshold <= 100:
             raise ValueError(f"free_threshold must be in 0..100, got {self.free_threshold}")
         if not 0 <= self.bridge_cells <= 5:

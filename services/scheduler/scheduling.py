@@ -28,15 +28,20 @@ Rules:
   gone, no progress).
 * **Progress check** (of exploration, beside the navigator's check of motion): a goal held for
   ``progress_window_s`` during which neither the known area grew by ``progress_min_gain_m2``
-  nor the path cost to the goal fell by ``progress_min_approach_m`` is given up: blacklisted,
-  and another goal is chosen (``new_goal:no_progress``).
-* **Blacklist**: an aborted (or stalled) goal's point is blacklisted for ``blacklist_expiry_s``;
+  nor the path cost to the goal fell by ``progress_min_approach_m`` below its least value so
+  far is given up: blacklisted over ``stall_blacklist_radius_m``, and another goal is chosen
+  (``new_goal:no_progress``).
+* **Blacklist**: an aborted (or stalled) goal's point is blacklisted for ``blacklist_expiry_s``,
+  and so is a reached one (what the robot can see from there it has seen);
   cells within ``blacklist_radius_m`` of a blacklisted point cannot be goal points (their
   clusters may still offer another cell). A success clears blacklisted points within
   ``blacklist_clear_radius_m`` of the succeeded goal: reaching a nearby point shows the region
   is reachable after all. A canceled goal is not blacklisted (cancellation says nothing about
-  reachability). When every remaining frontier is blacklisted, the blacklist is forgotten and
-  they are tried again (``retry_blacklisted_before_done``), rather than declaring done.
+  reachability). When every remaining frontier is blacklisted, the oldest entries are forgotten
+  until one is a candidate again (``retry_blacklisted_before_done``), rather than declaring
+  done.
+* **Small frontiers**: when no cluster reaches ``frontier.min_frontier_size_m``, clusters down
+  to ``frontier.fallback_min_size_m`` are the candidates.
 * **Done** when no reachable frontier was found at every re-evaluation for ``done_confirm_s``
   (``done_pending`` meanwhile, the current goal held): a map update can cut a frontier off or
   break it up for a moment. With ``return_to_start`` the scheduler then sends one goal back to
@@ -127,6 +132,12 @@ class SchedulerParams:
     blacklist_radius_m: float = param(
         0.5, "no goal point within this distance of an aborted goal", source="issue 5"
     )
+    stall_blacklist_radius_m: float = param(
+        1.0,
+        "a goal given up for no progress blacklists this disc (not blacklist_radius_m): a "
+        "pocket the robot cannot get into draws it back from every cell of its frontier",
+        source="doorway-explorer (issue 12: no stalls)",
+    )
     blacklist_expiry_s: float = param(
         60.0,
         "sim time after which a blacklisted point may be a goal again: an abort is a verdict "
@@ -194,7 +205,7 @@ class SchedulerParams:
         if not self.switch_ratio >= 1.0:
             raise ValueError(f"switch_ratio must be >= 1, got {self.switch_ratio}")
         for name in ("goal_match_radius_m", "blacklist_radius_m", "blacklist_clear_radius_m",
-                     "commit_within_m",
+                     "commit_within_m", "stall_blacklist_radius_m",
                      "done_confirm_s", "progress_min_gain_m2", "progress_min_approach_m"):
             if not getattr(self, name) >= 0.0:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
@@ -315,8 +326,8 @@ class Scheduler:
         """Forget the goal, the blacklist, the start pose and the goal-id counter."""
         self._goal: _Goal | None = None
         self._next_id = 1
-        self._blacklist = np.zeros((0, 2))
-        self._blacklist_t = np.zeros(0)  # sim time each point was blacklisted
+        # Blacklist rows [x_m, y_m, sim time listed (s), radius (m)].
+        self._blacklist = np.zeros((0, 4))
         self._start_xy: np.ndarray | None = None
         self._last_eval_t: float | None = None
         self._last: Decision | None = None
@@ -340,6 +351,7 @@ class Scheduler:
             "stale_nav_status": 0,
             "blacklist_expired": 0,
             "blacklist_retries": 0,
+            "fallback_evaluations": 0,  # only clusters under min_frontier_size_m were left
         }
         # Every goal given up while the navigator still drove it, by why (SWITCH_REASONS).
         self.switches = dict.fromkeys(SWITCH_REASONS, 0)
@@ -364,7 +376,7 @@ class Scheduler:
     @property
     def blacklist_xy_m(self) -> np.ndarray:
         """``(B, 2)`` float64 blacklisted goal points (m)."""
-        return self._blacklist.copy()
+        return self._blacklist[:, :2].copy()
 
     def tick(
         self,
@@ -443,32 +455,36 @@ class Scheduler:
         if state == "aborted" and not goal.returning:
             self._add_to_blacklist(goal.xy, t_s)
         elif state == "succeeded":
-            d = np.linalg.norm(self._blacklist - goal.xy[None, :], axis=1)
-            keep = d > self.params.blacklist_clear_radius_m
-            self._blacklist, self._blacklist_t = self._blacklist[keep], self._blacklist_t[keep]
+            d = np.linalg.norm(self._blacklist[:, :2] - goal.xy[None, :], axis=1)
+            self._blacklist = self._blacklist[d > self.params.blacklist_clear_radius_m]
+            if not goal.returning:
+                # The robot has seen what it can from here: a frontier left at this point
+                # (unknown the lidar cannot reach from it) would draw it back at once.
+                self._add_to_blacklist(goal.xy, t_s)
         self._goal = None
         return state
 
-    def _add_to_blacklist(self, xy: np.ndarray, t_s: float) -> None:
-        self._blacklist = np.vstack([self._blacklist, np.asarray(xy, np.float64)[None, :]])
-        self._blacklist_t = np.append(self._blacklist_t, t_s)
+    def _add_to_blacklist(self, xy: np.ndarray, t_s: float, radius_m: float | None = None) -> None:
+        r = self.params.blacklist_radius_m if radius_m is None else radius_m
+        row = np.array([[float(xy[0]), float(xy[1]), t_s, r]])
+        self._blacklist = np.vstack([self._blacklist, row])
 
     def _expire_blacklist(self, t_s: float) -> None:
         """Forget points blacklisted ``blacklist_expiry_s`` or longer ago."""
-        keep = t_s - self._blacklist_t < self.params.blacklist_expiry_s
+        keep = t_s - self._blacklist[:, 2] < self.params.blacklist_expiry_s
         if not keep.all():
             self.counters["blacklist_expired"] += int((~keep).sum())
-            self._blacklist, self._blacklist_t = self._blacklist[keep], self._blacklist_t[keep]
+            self._blacklist = self._blacklist[keep]
 
     def _mask_blacklist(self, cost: np.ndarray, spec: GridSpec) -> np.ndarray:
         """A copy of the path cost with cells near blacklisted points set to inf."""
         cost = cost.copy()
         res = spec.resolution_m
-        rad = self.params.blacklist_radius_m
-        rc = spec.world_to_cell(self._blacklist)
-        k = int(math.ceil(rad / res)) + 1
+        rc = spec.world_to_cell(self._blacklist[:, :2])
         rows, cols = cost.shape
-        for (r, c), xy in zip(rc, self._blacklist, strict=True):
+        for (r, c), (x, y, _, rad) in zip(rc, self._blacklist.tolist(), strict=True):
+            xy = (x, y)
+            k = int(math.ceil(rad / res)) + 1
             r0, r1 = max(r - k, 0), min(r + k + 1, rows)
             c0, c1 = max(c - k, 0), min(c + k + 1, cols)
             if r0 >= r1 or c0 >= c1:
@@ -481,19 +497,32 @@ class Scheduler:
         return cost
 
     def _frontiers(self, occupancy: np.ndarray, spec: GridSpec, cost: np.ndarray) -> Frontiers:
-        """Frontier clusters reachable at ``cost``, blacklisted points excluded; when the
-        blacklist excludes every one (and ``retry_blacklisted_before_done``), the blacklist is
-        forgotten and they are candidates again."""
+        """Frontier clusters reachable at ``cost``, blacklisted points excluded; clusters down
+        to ``frontier.fallback_min_size_m`` when none reaches the minimum size; when the
+        blacklist excludes every one (and ``retry_blacklisted_before_done``), its oldest
+        entries are forgotten until one is a candidate again."""
         fp = self.params.frontier
-        if not self._blacklist.shape[0]:
-            return extract_frontiers(occupancy, spec, cost, fp)
-        fr = extract_frontiers(occupancy, spec, self._mask_blacklist(cost, spec), fp)
-        if len(fr) or not self.params.retry_blacklisted_before_done:
+        sizes = (fp, dataclasses.replace(fp, min_frontier_size_m=fp.fallback_min_size_m))
+        listed = bool(self._blacklist.shape[0])
+        masked = self._mask_blacklist(cost, spec) if listed else cost
+        for i, params in enumerate(sizes):
+            fr = extract_frontiers(occupancy, spec, masked, params)
+            if len(fr):
+                self.counters["fallback_evaluations"] += i
+                return fr
+        if not listed or not self.params.retry_blacklisted_before_done:
             return fr
-        fr = extract_frontiers(occupancy, spec, cost, fp)
-        if len(fr):
+        while self._blacklist.shape[0]:
+            # Forget the oldest verdict first, until a frontier is a candidate again.
+            k = int(np.argmin(self._blacklist[:, 2]))
+            self._blacklist = np.delete(self._blacklist, k, axis=0)
             self.counters["blacklist_retries"] += 1
-            self._blacklist, self._blacklist_t = np.zeros((0, 2)), np.zeros(0)
+            masked = self._mask_blacklist(cost, spec) if self._blacklist.shape[0] else cost
+            for i, params in enumerate(sizes):
+                fr = extract_frontiers(occupancy, spec, masked, params)
+                if len(fr):
+                    self.counters["fallback_evaluations"] += i
+                    return fr
         return fr
 
     def _issue(self, xy: np.ndarray, returning: bool = False, anchor: float = 0.0) -> _Goal:
@@ -517,7 +546,10 @@ class Scheduler:
 
     def _stuck(self, t_s: float, known_cells: int, goal_cost: float, res_m: float) -> bool:
         """The exploration progress check of the current goal (see ``progress_window_s``):
-        True when the goal has made no progress for the whole window."""
+        True when the goal has made no progress for the whole window. Progress is measured
+        against the known area at the last progress and the least path cost to the goal so
+        far, so a path cost that flips between two routes (a narrow gap seen open and shut
+        from one scan to the next) is not mistaken for approach."""
         p = self.params
         cp = self._checkpoint
         if cp is None:
@@ -527,7 +559,7 @@ class Scheduler:
         gained_m2 = (known_cells - cp[1]) * res_m**2
         approached = cp[2] - goal_cost if math.isfinite(goal_cost) else -math.inf
         if gained_m2 >= p.progress_min_gain_m2 or approached >= p.progress_min_approach_m:
-            self._checkpoint = (t_s, known_cells, goal_cost)
+            self._checkpoint = (t_s, known_cells, min(cp[2], goal_cost))
             return False
         return t_s - cp[0] >= p.progress_window_s - 1e-9
 
@@ -574,7 +606,7 @@ class Scheduler:
                 log.info("goal %d made no progress in %.0f s: given up", goal.goal_id,
                          p.progress_window_s)
                 self._switch("no_progress")
-                self._add_to_blacklist(goal.xy, t_s)
+                self._add_to_blacklist(goal.xy, t_s, p.stall_blacklist_radius_m)
                 self._goal = None
                 event = "no_progress"
         fr = self._frontiers(occupancy, spec, cost)

@@ -11,8 +11,39 @@ Walls are cut full height at doorways; frames, leaves and the header above a fra
 follow from the :class:`Doorway` records (the scene builder adds them).
 
 Everything random comes from ``numpy.random.default_rng(seed)``, so one family and seed give one
-layout, bit for bit. A candidate that fails the ground-truth check (every doorway side, start pose
-and room reachable) is discarded and the generator draws again from the same stream.
+layout, bit for bit. A candidate that fails the final check (:func:`layout_problem`) is discarded
+and the generator draws again from the same stream.
+
+Passages a TurtleBot3 can live in (issue 12). With ``W = passage_width_m`` (0.75 m, a real
+interior door's clear opening), every layout of every family satisfies:
+
+1. *Doorways*: every doorway's clear opening, measured on the actual geometry, is at least
+   ``W``: between its jambs (the wall ends of an ``open`` doorway) and, for a ``leaf`` doorway,
+   between the swung leaf and the opposite jamb (:func:`passages.doorway_clear_widths_m`).
+   Doorways are drawn at least ``W`` wide, and a leaf's angle is drawn so that it leaves
+   ``W + doorway_clear_slack_m`` (:func:`passages.min_leaf_angle_rad`).
+2. *The way in*: a *wide robot*, a disc of radius ``W / 2 - passage_tolerance_m`` (0.35 m: half
+   a 0.05 m ground-truth cell of discretisation tolerance), tested with
+   :func:`ground_truth.traversable` on the layout's rasterized occupancy, with each room the
+   free region of the walls with every doorway shut and its *main area* the largest
+   8-connected region of wide-robot cells in it:
+
+   a. every room's main area is reachable by the wide robot from the first start pose, and
+      every doorway is reachable by it on both sides (as :func:`layout_problem` requires of the
+      real robot);
+   b. through every doorway the wide robot gets from the main area of the room on one side to
+      the main area of the room on the other, using only those two rooms and that doorway's
+      opening: so the approach to every door, the way from each door into its room and the
+      way between a room's doors are all at least ``W``;
+   c. in a corridor no wide-robot space is cut off from the corridor's main area: furniture
+      never narrows a corridor below ``W``.
+
+   Pockets elsewhere (behind a table, between a bed and a wall) may be narrower.
+
+The furnisher enforces 2 object by object on a room grid aligned with the layout's grid
+(:class:`furnish.RoomFurnisher` with ``wide_radius_m``); compact-family dividers leave
+``divider_gap_m`` >= ``W``; :func:`layout_problem` checks 1 and 2 on the finished layout
+(:func:`passages.passage_problem`).
 """
 
 from __future__ import annotations
@@ -28,9 +59,10 @@ from scipy.sparse.csgraph import connected_components, minimum_spanning_tree
 
 from shared.params import param
 from sim_bridge.layouts import ground_truth as gtm
+from sim_bridge.layouts import passages
 from sim_bridge.layouts.floorplan import DoorCut, Room, adjacency, door_record, plan_walls
 from sim_bridge.layouts.furnish import RoomFurnisher, RoomShell, door_zone_depth_m, hsv
-from sim_bridge.layouts.model import Box, Cylinder, Layout
+from sim_bridge.layouts.model import LEAF_THICKNESS_M, Box, Cylinder, Layout
 
 logger = logging.getLogger(__name__)
 
@@ -78,7 +110,22 @@ class FamilyParams:
         (0.3, 0.35, 0.35), "relative frequency of open, framed and leaf doorways", source="doorway-explorer"
     )
     leaf_angle_rad: tuple[float, float] = param(
-        (1.35, 1.57), "how far door leaves stand open (from closed)", source="doorway-explorer"
+        (1.35, 1.57),
+        "how far door leaves stand open (from closed); per door the lower end rises so that the leaf "
+        "leaves passage_width_m + doorway_clear_slack_m clear", source="doorway-explorer",
+    )
+    passage_width_m: float = param(
+        0.75, "least clear width of every doorway and of every passage on a room's way in "
+        "(corridors, door approaches, between a room's doors)",
+        source="issue 12: a real interior door's clear opening",
+    )
+    passage_tolerance_m: float = param(
+        0.025, "discretisation tolerance of the rasterized passage check: the wide robot's radius is "
+        "passage_width_m / 2 less this (half a 0.05 m ground-truth cell)", source="issue 12",
+    )
+    doorway_clear_slack_m: float = param(
+        0.05, "clear width beyond passage_width_m that a swung leaf is drawn to leave, so that its "
+        "slanted cells pass the rasterized check at any grid alignment (one cell)", source="issue 12",
     )
     door_zone_margin_m: float = param(
         0.15, "keep-out in front of a doorway reaches this far past each jamb", source="doorway-explorer"
@@ -86,7 +133,8 @@ class FamilyParams:
     clutter_per_m2: float = param(0.12, "floor objects per square metre of room", source="doorway-explorer")
     compact_clutter_per_m2: float = param(0.22, "floor objects per square metre, compact family", source="doorway-explorer")
     divider_gap_m: tuple[float, float] = param(
-        (0.6, 0.8), "clear passage a compact-family divider leaves to the opposite wall", source="doorway-explorer"
+        (0.8, 1.0), "clear passage a compact-family divider leaves to the opposite wall (>= passage_width_m)",
+        source="issue 12: at least a real interior door's clear opening",
     )
     passage_slack_m: float = param(
         0.05, "clearance beyond the robot radius that furniture must leave in passages", source="doorway-explorer"
@@ -177,6 +225,7 @@ def generate(family: str, seed: int, params: FamilyParams | None = None) -> Layo
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
         raise ValueError(f"seed must be a non-negative int, got {seed!r}")
     params = params or FamilyParams()
+    _check_params(params)
     rng = np.random.default_rng(int(seed))
     gt = gtm.GroundTruthParams()
     for attempt in range(params.max_attempts):
@@ -192,11 +241,28 @@ def generate(family: str, seed: int, params: FamilyParams | None = None) -> Layo
         if len(layout.start_poses) < params.start_pose_count:
             problem = "too few start poses"
         else:
-            problem = layout_problem(layout, rooms, gt, occ)
+            problem = layout_problem(layout, rooms, gt, occ, params)
         if problem is None:
             return layout
         logger.warning("%s seed %d attempt %d discarded: %s", family, seed, attempt, problem)
     raise RuntimeError(f"no valid {family} layout for seed {seed} in {params.max_attempts} attempts")
+
+
+def _check_params(p: FamilyParams) -> None:
+    """Raise ValueError when the passage parameters cannot give the guarantees of the module."""
+    passages.wide_radius_m(p.passage_width_m, p.passage_tolerance_m)
+    for name in ("doorway_width_m", "compact_doorway_width_m", "divider_gap_m"):
+        lo, hi = getattr(p, name)
+        if not (math.isfinite(lo) and math.isfinite(hi) and p.passage_width_m <= lo <= hi):
+            raise ValueError(
+                f"{name} {(lo, hi)} must be an ordered range starting at passage_width_m "
+                f"({p.passage_width_m} m) or more"
+            )
+    lo, hi = p.leaf_angle_rad
+    if not (0.0 < lo <= hi <= 0.5 * math.pi):
+        raise ValueError(f"leaf_angle_rad {(lo, hi)} must be an ordered range within (0, pi/2]")
+    if not (math.isfinite(p.doorway_clear_slack_m) and p.doorway_clear_slack_m >= 0):
+        raise ValueError(f"doorway_clear_slack_m must be >= 0, got {p.doorway_clear_slack_m}")
 
 
 # Plans -----------------------------------------------------------------------------------------
@@ -340,11 +406,14 @@ def _zone_rects(cut: DoorCut, rooms: list[Room], t: float, p: FamilyParams, gt: 
     return out
 
 
-def _overlaps(a, b) -> bool:
-    """Zones conflict when one of them is a leaf's swing and they overlap in the same room."""
+def _overlaps(a, b, gap_m: float) -> bool:
+    """Zones in the same room conflict when one of them is a leaf's swing and they overlap, or
+    when both are and they leave less than ``gap_m`` between them (so that two swung leaves
+    never box in the way past them)."""
+    g = gap_m if a[5] and b[5] else 0.0
     return (
         a[0] == b[0] and (a[5] or b[5])
-        and a[1] < b[3] and b[1] < a[3] and a[2] < b[4] and b[2] < a[4]
+        and a[1] < b[3] + g and b[1] < a[3] + g and a[2] < b[4] + g and b[2] < a[4] + g
     )
 
 
@@ -359,6 +428,10 @@ def _doors(rooms: list[Room], tree: list[tuple[int, int]], rng: np.random.Genera
     cuts: list[DoorCut] = []
     zones: list[tuple] = []
     styles = ("open", "framed", "leaf")
+    # Narrowest door whose leaf, swung to the widest angle, leaves the clear target.
+    leaf_clear = p.passage_width_m + p.doorway_clear_slack_m
+    leaf_min_w = (leaf_clear + 0.5 * LEAF_THICKNESS_M) / math.sin(p.leaf_angle_rad[1]) + 0.5 * LEAF_THICKNESS_M
+    leaf_min_w += 1e-9
     weights = np.asarray(p.style_weights, dtype=np.float64)
     weights = weights / weights.sum()
     for a, b in [tuple(sorted(e)) for e in tree] + extras:
@@ -374,7 +447,11 @@ def _doors(rooms: list[Room], tree: list[tuple[int, int]], rng: np.random.Genera
             if trial == _TRIES_PER_ITEM // 2 and style == "leaf":
                 style = "framed"
             room_w = hi - lo - 2 * (p.door_corner_clearance_m + 0.5 * t)
-            width = float(rng.uniform(widths[0], min(widths[1], room_w)))
+            w_hi = min(widths[1], room_w)
+            if style == "leaf" and leaf_min_w > w_hi:
+                style = "framed"
+            w_lo = max(widths[0], leaf_min_w) if style == "leaf" else widths[0]
+            width = float(rng.uniform(w_lo, w_hi))
             margin = p.door_corner_clearance_m + 0.5 * t + 0.5 * width
             along = float(rng.uniform(lo + margin, hi - margin))
             swing = -1
@@ -384,10 +461,13 @@ def _doors(rooms: list[Room], tree: list[tuple[int, int]], rng: np.random.Genera
                     swing = b if kinds[0] == "corridor" else a
                 else:
                     swing = a if rng.random() < 0.5 else b
+            # The leaf leaves the clear target: its least angle rises for narrow doors.
+            least = passages.min_leaf_angle_rad(width, leaf_clear)
+            angle_lo = min(max(p.leaf_angle_rad[0], least if least is not None else math.inf), p.leaf_angle_rad[1])
             cut = DoorCut(a, b, horizontal, line, along, width, style, swing, bool(rng.random() < 0.5),
-                          float(rng.uniform(*p.leaf_angle_rad)))
+                          float(rng.uniform(angle_lo, p.leaf_angle_rad[1])))
             rects = _zone_rects(cut, rooms, t, p, gt)
-            if not any(_overlaps(r, z) for r in rects for z in zones):
+            if not any(_overlaps(r, z, p.passage_width_m) for r in rects for z in zones):
                 placed = cut
                 break
         if placed is None:
@@ -535,9 +615,14 @@ def _build(family: str, seed: int, rooms: list[Room], cuts: list[DoorCut], t: fl
     )
     frame_colors = [d.frame_color for d in doorways]
     density = p.compact_clutter_per_m2 if family == "compact" else p.clutter_per_m2
+    # The ground-truth grid's origin (the plan's corner less the margin; furniture stays inside):
+    # the furnishers' room grids share its lattice, so that their passage checks are the final one's.
+    lattice = (bounds[0] - gt.margin_m, bounds[1] - gt.margin_m)
+    wide = passages.wide_radius_m(p.passage_width_m, p.passage_tolerance_m)
     for room in rooms:
         shell = _room_shell(room, bounds, cuts, doorways, t, p.outer_wall_thickness_m)
-        f = RoomFurnisher(shell, walls, doorways, rng, gt, p.passage_slack_m, p.keep_fraction, p.door_zone_margin_m)
+        f = RoomFurnisher(shell, walls, doorways, rng, gt, p.passage_slack_m, p.keep_fraction, p.door_zone_margin_m,
+                          wide_radius_m=wide, corridor=room.kind == "corridor", lattice_xy_m=lattice)
         if family == "compact" and room.kind != "corridor" and rng.random() < _DIVIDER_PROB:
             _try_divider(f, rng, p)
         for name in _RECIPES.get(room.kind, ()):
@@ -556,16 +641,23 @@ def _build(family: str, seed: int, rooms: list[Room], cuts: list[DoorCut], t: fl
     return layout
 
 
-def _start_poses(rooms: list[Room], occ: np.ndarray, spec, rng: np.random.Generator, p: FamilyParams,
-                 gt: gtm.GroundTruthParams) -> list[tuple[float, float, float]]:
-    """Start poses in distinct rooms (corridor last; rooms repeat when there are too few), on
-    cells of the building's traversable region with the start clearance, at least a metre apart."""
-    clear = gtm.clearance_m(occ, spec.resolution_m)
-    labels, n = ndimage.label(clear >= gt.robot_radius_m, structure=np.ones((3, 3), dtype=bool))
+def _largest_inner(mask: np.ndarray) -> np.ndarray:
+    """The largest 8-connected component of ``mask`` not touching the grid border."""
+    labels, n = ndimage.label(mask, structure=np.ones((3, 3), dtype=bool))
     sizes = np.bincount(labels.ravel(), minlength=n + 1)
     sizes[np.unique(np.concatenate([labels[0], labels[-1], labels[:, 0], labels[:, -1]]))] = 0
     sizes[0] = 0
-    main = labels == int(np.argmax(sizes))
+    return labels == int(np.argmax(sizes)) if sizes.any() else np.zeros(mask.shape, dtype=bool)
+
+
+def _start_poses(rooms: list[Room], occ: np.ndarray, spec, rng: np.random.Generator, p: FamilyParams,
+                 gt: gtm.GroundTruthParams) -> list[tuple[float, float, float]]:
+    """Start poses in distinct rooms (corridor last; rooms repeat when there are too few), on
+    cells of the building's traversable region with the start clearance that the wide robot of
+    the passage rule also reaches (never in a narrow pocket), at least a metre apart."""
+    clear = gtm.clearance_m(occ, spec.resolution_m)
+    main = _largest_inner(clear >= gt.robot_radius_m)
+    main &= _largest_inner(clear >= passages.wide_radius_m(p.passage_width_m, p.passage_tolerance_m))
     good = main & (clear >= gt.robot_radius_m + p.start_clearance_m)
     gx, gy = spec.cell_centres()
     order = [int(i) for i in rng.permutation(len(rooms))]
@@ -589,11 +681,15 @@ def _start_poses(rooms: list[Room], occ: np.ndarray, spec, rng: np.random.Genera
 
 
 def layout_problem(layout: Layout, rooms: list[Room] | None = None,
-                   gt: gtm.GroundTruthParams | None = None, occupied: np.ndarray | None = None) -> str | None:
+                   gt: gtm.GroundTruthParams | None = None, occupied: np.ndarray | None = None,
+                   params: FamilyParams | None = None) -> str | None:
     """Why ``layout`` fails the family guarantees, or None when every doorway side, every start
-    pose and (given ``rooms``) every room is reachable by the robot. ``occupied`` may pass the
-    layout's rasterization on its ground-truth grid when it is at hand."""
+    pose and (given ``rooms``) every room is reachable by the robot, and the passage rule of the
+    module holds (with ``params``' passage width; given ``rooms``, those of kind ``corridor`` are
+    corridors). ``occupied`` may pass the layout's rasterization on its ground-truth grid when
+    it is at hand."""
     gt = gt or gtm.GroundTruthParams()
+    params = params or FamilyParams()
     spec = gtm.grid_spec(layout, gt)
     occ = gtm.rasterize(layout, spec, gt) if occupied is None else occupied
     reach = gtm.reachable_from_occupancy(layout, occ, spec, gt)
@@ -610,4 +706,6 @@ def layout_problem(layout: Layout, rooms: list[Room] | None = None,
             inside = (gx > r.x0) & (gx < r.x1) & (gy > r.y0) & (gy < r.y1)
             if not (reach & inside).any():
                 return f"room {i} ({r.kind}) is not reachable"
-    return None
+    corridors = np.array([r.centre for r in rooms or () if r.kind == "corridor"], dtype=np.float64)
+    return passages.passage_problem(layout, occ, spec, gt, params.passage_width_m, params.passage_tolerance_m,
+                                    corridors)

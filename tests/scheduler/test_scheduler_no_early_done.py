@@ -78,12 +78,27 @@ def test_blacklisted_frontiers_are_retried_rather_than_declared_done():
     d2 = s.tick(0.1, occ, spec, pose(15, 40), NO_ANCHORS, status(d1, "aborted"))
     assert (d2.state, d2.reason, d2.goal_id) == ("goal", "new_goal:aborted", 2)
     assert s.counters["blacklist_retries"] == 1 and s.blacklist_xy_m.shape == (0, 2)
+    np.testing.assert_allclose(d2.goal_xy_m, d1.goal_xy_m)
     # explore_lite's rule: blacklisted for good, and then done.
     lite = Scheduler(dataclasses.replace(SP, retry_blacklisted_before_done=False,
                                          blacklist_expiry_s=np.inf, done_confirm_s=0.0))
     d1 = lite.tick(0.0, occ, spec, pose(15, 40), NO_ANCHORS, None)
     d2 = lite.tick(0.1, occ, spec, pose(15, 40), NO_ANCHORS, status(d1, "aborted"))
     assert (d2.state, d2.reason) == ("done", "done")
+
+
+def test_a_short_frontier_is_a_goal_when_no_long_one_is_left():
+    occ = corridor(left_open=False, right_open=False)
+    occ[15:17, 60:62] = UNKNOWN  # a patch not yet seen: a ring of 12 frontier cells (0.6 m)
+    spec = spec_for(occ)
+    s = Scheduler()
+    d = s.tick(0.0, occ, spec, pose(15, 40), NO_ANCHORS, None)
+    assert (d.state, d.reason) == ("goal", "new_goal:initial")
+    assert SP.frontier.fallback_min_size_m <= d.frontiers.size_m[0] < SP.frontier.min_frontier_size_m
+    assert s.counters["fallback_evaluations"] == 1
+    occ[15:17, 60:62] = 0  # seen: no frontier at all, done once confirmed
+    s = Scheduler(dataclasses.replace(SP, done_confirm_s=0.0))
+    assert s.tick(0.0, occ, spec, pose(15, 40), NO_ANCHORS, None).reason == "done"
 
 
 def test_a_goal_without_progress_is_given_up_for_another():
@@ -138,3 +153,28 @@ def test_a_vanished_goal_off_the_way_is_a_counted_switch():
                NO_ANCHORS, None)
     assert (v.goal_id, v.reason) == (d.goal_id + 1, "new_goal:vanished")
     assert s.switches == {"better_goal": 0, "frontier_gone": 1, "no_progress": 0}
+
+
+def test_a_path_cost_that_flips_between_two_routes_is_not_progress():
+    occ = corridor()
+    spec = spec_for(occ)
+    s = Scheduler()
+    s.tick(0.0, occ, spec, pose(15, 40), NO_ANCHORS, None)
+    # The robot rocks between 1.5 m and 1.0 m from its goal: every other check the path cost
+    # falls by 0.5 m, but never below its least value so far.
+    t, d = 0.0, None
+    while t < SP.progress_window_s + 2 * SP.replan_period_s:
+        t += SP.replan_period_s
+        col = 30 if round(t / SP.replan_period_s) % 2 else 40
+        d = s.tick(t, occ, spec, pose(15, col), NO_ANCHORS, None)
+        if d.goal_id != 1:
+            break
+    assert (d.goal_id, d.reason) == (2, "new_goal:no_progress")
+    assert t <= SP.progress_window_s + SP.replan_period_s
+    # The given-up goal's whole disc of stall_blacklist_radius_m is excluded.
+    cost = np.ones(occ.shape)
+    masked = s._mask_blacklist(cost, spec)
+    xs, ys = spec.cell_centres()
+    dist = np.hypot(xs - cell_xy(15, 10)[0], ys - cell_xy(15, 10)[1])
+    assert np.isinf(masked[dist <= SP.stall_blacklist_radius_m - 1e-9]).all()
+    assert np.isfinite(masked[dist > SP.stall_blacklist_radius_m + 1e-9]).all()

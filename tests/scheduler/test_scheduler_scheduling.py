@@ -98,7 +98,8 @@ def test_aborted_goal_is_blacklisted_and_a_success_nearby_clears_it():
     k = int(np.floor(SP.blacklist_radius_m / RES + 1e-9))
     np.testing.assert_allclose(d2.goal_xy_m, cell_xy(35 - k - 1, 10))
     d3 = s.tick(0.2, occ, spec, robot, NO_ANCHORS, status(d2, "succeeded"))
-    assert s.blacklist_xy_m.shape == (0, 2)
+    # The abort nearby is forgotten; the reached point itself is listed (seen from there).
+    np.testing.assert_allclose(s.blacklist_xy_m, [d2.goal_xy_m])
     assert (d3.goal_id, d3.reason) == (3, "new_goal:succeeded")
     np.testing.assert_allclose(d3.goal_xy_m, d1.goal_xy_m)
 
@@ -111,8 +112,24 @@ def test_success_far_away_does_not_clear_the_blacklist():
     d2 = s.tick(0.1, occ, spec, pose(15, 40), NO_ANCHORS, status(d1, "aborted"))
     # The whole left end lies within the blacklist radius: the right end is next.
     np.testing.assert_allclose(d2.goal_xy_m, cell_xy(15, 90))
-    s.tick(0.2, occ, spec, pose(15, 40), NO_ANCHORS, status(d2, "succeeded"))
-    np.testing.assert_allclose(s.blacklist_xy_m, [d1.goal_xy_m])
+    tall = corridor(rows=(5, 65))  # both ends offer cells outside the blacklisted discs
+    s.tick(0.2, tall, spec_for(tall), pose(15, 40), NO_ANCHORS, status(d2, "succeeded"))
+    np.testing.assert_allclose(s.blacklist_xy_m, [d1.goal_xy_m, d2.goal_xy_m])
+    assert s.counters["blacklist_retries"] == 0
+
+
+def test_when_every_frontier_is_blacklisted_the_oldest_verdict_goes_first():
+    occ = corridor()
+    spec = spec_for(occ)
+    s = Scheduler()
+    d1 = s.tick(0.0, occ, spec, pose(15, 40), NO_ANCHORS, None)
+    d2 = s.tick(0.1, occ, spec, pose(15, 40), NO_ANCHORS, status(d1, "aborted"))
+    d3 = s.tick(0.2, occ, spec, pose(15, 40), NO_ANCHORS, status(d2, "succeeded"))
+    # Both ends listed: the older entry (the left end's abort) is forgotten, and tried again.
+    assert (d3.state, d3.reason) == ("goal", "new_goal:succeeded")
+    np.testing.assert_allclose(d3.goal_xy_m, d1.goal_xy_m)
+    np.testing.assert_allclose(s.blacklist_xy_m, [d2.goal_xy_m])
+    assert s.counters["blacklist_retries"] == 1
 
 
 def test_canceled_goal_is_not_blacklisted_and_stale_status_is_ignored():

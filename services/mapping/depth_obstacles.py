@@ -1,0 +1,298 @@
+"""Depth-camera obstacle layer: what the lidar's scan plane passes over.
+
+The 2-D lidar scans 0.132 m above the floor and never sees a base plate 2-6 cm high, yet the
+robot is blocked by anything whose bottom lies below its height (the ground truth's obstacle
+rule, ``sim_bridge.layouts.ground_truth.GroundTruthParams.robot_height_m``). As Nav2's
+``ObstacleLayer`` with a depth-camera point-cloud source beside the laser source does, this layer
+turns each depth image into world points and keeps its own log-odds grid (same
+:class:`shared.grid.GridSpec` as the lidar's):
+
+* a point whose height ``z`` lies in the obstacle band ``[z_min_m, z_max_m]`` is an obstacle hit
+  in its cell (Nav2 ``min_obstacle_height`` / ``max_obstacle_height``);
+* a point below ``z_min_m`` is floor: a free observation of its cell, *for this layer only*;
+* a point above ``z_max_m`` (ceiling, table tops, the upper part of walls) is ignored: it does not
+  block the robot;
+* walls are the lidar's to map: a cell holding a point just above the band (in ``(z_max_m,
+  z_max_m + wall_band_m]``), or next to one (its 8 neighbours, for the depth noise at range), is
+  the foot of a wall or of another tall obstacle, and the frame leaves it unchanged. So this layer
+  marks what reaches no higher than the band: base plates, low steps, cables. (Nav2's obstacle
+  layer marks the foot of every wall too: ``wall_band_m = 0``.) The cost: an object whose bottom
+  lies between the scan plane and ``z_max_m`` and that also reaches above ``z_max_m`` is mapped by
+  neither layer; no layout here has one;
+* a point farther than ``max_range_m`` (depth along the optical axis) is neither hit nor floor,
+  and invalid pixels (depth 0) are ignored.
+
+Each frame updates a cell once (OctoMap's rule, as the lidar grid): ``logit(p_hit)`` if any of
+its points was a hit, else ``logit(p_miss)`` if any was floor; log-odds are clamped. So a stale
+plate is cleared only by the camera seeing floor where it was, never by lidar rays passing over
+it at 0.132 m.
+
+Combination (:func:`combine`, what the mapping service publishes as ``map/occupancy``): a cell
+this layer says is occupied (probability at or above ``occupied_threshold``) reads 100; every
+other cell reads the lidar layer's value (so a cell the lidar says is occupied stays occupied). A
+cell only this layer knows as occupied is thereby known; floor this layer saw but the lidar did
+not stays unknown (the explored area stays the lidar's).
+
+Noise: the sim's axial depth noise (``sim_bridge.sensors.depth_sigma_m``, Nguyen et al. 2012) is
+``sigma(z) = 0.0012 + 0.0019 (z - 0.4)^2`` m; a floor point seen from a camera at height ``h``
+at distance ``d`` gets a height error of ``sigma(d) h / d``: 0.9 mm at 3 m from 0.2 m, a tenth
+of ``z_min_m``, so the floor never enters the band.
+
+Pure: numpy only, no bus. Pixels are subsampled every ``pixel_stride`` in both directions.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from services.mapping.occupancy import logit
+from shared.grid import OCCUPIED, GridSpec
+from shared.params import param
+from sim_bridge.layouts.ground_truth import GroundTruthParams
+
+ROBOT_HEIGHT_M = GroundTruthParams().robot_height_m
+
+
+@dataclass(frozen=True)
+class DepthObstacleParams:
+    """The depth-camera obstacle layer (Nav2 ObstacleLayer with a point-cloud source)."""
+
+    enabled: bool = param(
+        True, "keep the depth-camera obstacle layer and merge it into map/occupancy (off: the "
+        "lidar alone)", source="Nav2 costmap ObstacleLayer observation_sources")
+    z_min_m: float = param(
+        0.01, "points below this height are floor (free for this layer); the sim's depth noise "
+        "puts floor points within 1 mm of z = 0 up to 3 m", source="Nav2 ObstacleLayer "
+        "min_obstacle_height; sim_bridge.sensors depth noise")
+    z_max_m: float = param(
+        ROBOT_HEIGHT_M, "points at or below this height are obstacles: anything whose bottom lies "
+        "below the robot's height blocks it", source="sim_bridge.layouts.ground_truth "
+        "GroundTruthParams.robot_height_m (Nav2 max_obstacle_height)")
+    max_range_m: float = param(
+        3.0, "points deeper than this (along the optical axis) are ignored",
+        source="Nav2 ObstacleLayer obstacle_max_range / raytrace_max_range")
+    wall_band_m: float = param(
+        0.1, "a cell holding a point up to this far above z_max_m (or next to one) is a wall's or "
+        "another tall obstacle's, which the lidar maps: left unchanged by the frame (0: every "
+        "point in the band marks, as Nav2's ObstacleLayer)", source="doorway-explorer")
+    pixel_stride: int = param(
+        4, "use every n-th pixel of every n-th row", source="doorway-explorer (2 ms budget)")
+    p_hit: float = param(0.7, "occupancy probability of a cell holding an obstacle point",
+                         source="OctoMap")
+    p_miss: float = param(0.4, "occupancy probability of a cell holding only floor points",
+                          source="OctoMap")
+    clamp_min_logodds: float = param(-2.0, "lower clamp of a cell's log-odds", source="OctoMap")
+    clamp_max_logodds: float = param(3.5, "upper clamp of a cell's log-odds", source="OctoMap")
+    occupied_threshold: float = param(
+        0.65, "this layer says occupied at or above this probability",
+        source="Nav2 map_server occupied_thresh")
+
+    def __post_init__(self) -> None:
+        if not (np.isfinite(self.z_min_m) and np.isfinite(self.z_max_m) and self.z_min_m < self.z_max_m):
+            raise ValueError(f"need finite z_min_m < z_max_m, got {self.z_min_m}, {self.z_max_m}")
+        if not (np.isfinite(self.max_range_m) and self.max_range_m > 0.0):
+            raise ValueError(f"max_range_m must be > 0, got {self.max_range_m}")
+        if not (np.isfinite(self.wall_band_m) and self.wall_band_m >= 0.0):
+            raise ValueError(f"wall_band_m must be >= 0, got {self.wall_band_m}")
+        if not (isinstance(self.pixel_stride, int) and self.pixel_stride >= 1):
+            raise ValueError(f"pixel_stride must be an integer >= 1, got {self.pixel_stride!r}")
+        if not 0.5 < self.p_hit < 1.0:
+            raise ValueError(f"p_hit must be in (0.5, 1), got {self.p_hit}")
+        if not 0.0 < self.p_miss < 0.5:
+            raise ValueError(f"p_miss must be in (0, 0.5), got {self.p_miss}")
+        if not self.clamp_min_logodds < 0.0 < self.clamp_max_logodds:
+            raise ValueError("clamp bounds must satisfy clamp_min_logodds < 0 < clamp_max_logodds, "
+                             f"got {self.clamp_min_logodds}, {self.clamp_max_logodds}")
+        if not 0.5 < self.occupied_threshold < 1.0:
+            raise ValueError(f"occupied_threshold must be in (0.5, 1), got {self.occupied_threshold}")
+
+
+def camera_to_odom(T_world_cam: np.ndarray, pose_xyyaw: np.ndarray, odom_xyyaw: np.ndarray) -> np.ndarray:
+    """``(4, 4)`` camera-to-map transform on the odometry pose.
+
+    ``T_world_cam`` is the camera pose the sim rendered from (true robot pose ``pose_xyyaw``);
+    the camera's mount on the robot, ``inv(T_world_base) T_world_cam``, is carried over to the
+    odometry pose ``odom_xyyaw`` the lidar layer is built from, as TF's odom -> base -> camera
+    chain would. Identical to ``T_world_cam`` when odometry is the true pose.
+    """
+    T = _check_transform(T_world_cam)
+    pose, odom = (np.asarray(p, dtype=np.float64) for p in (pose_xyyaw, odom_xyyaw))
+    for name, p in (("pose_xyyaw", pose), ("odom_xyyaw", odom)):
+        if p.shape != (3,) or not np.all(np.isfinite(p)):
+            raise ValueError(f"{name} must be 3 finite numbers, got {p!r}")
+    if np.array_equal(pose, odom):
+        return T
+    return _planar(odom) @ np.linalg.inv(_planar(pose)) @ T
+
+
+def _planar(p: np.ndarray) -> np.ndarray:
+    c, s = np.cos(p[2]), np.sin(p[2])
+    t = np.eye(4)
+    t[:2, :2] = ((c, -s), (s, c))
+    t[:2, 3] = p[:2]
+    return t
+
+
+def _check_transform(T_world_cam: np.ndarray) -> np.ndarray:
+    T = np.asarray(T_world_cam, dtype=np.float64)
+    if T.shape != (4, 4) or not np.all(np.isfinite(T)):
+        raise ValueError(f"T_world_cam must be a finite (4, 4) transform, got shape {T.shape}")
+    return T
+
+
+def _check_K(K: np.ndarray) -> np.ndarray:
+    K = np.asarray(K, dtype=np.float64)
+    if K.shape != (3, 3) or not np.all(np.isfinite(K)) or not (K[0, 0] > 0 and K[1, 1] > 0):
+        raise ValueError(f"K must be a finite (3, 3) camera matrix with fx, fy > 0, got {K!r}")
+    return K
+
+
+def _check_depth(depth_m: np.ndarray) -> np.ndarray:
+    d = np.asarray(depth_m)
+    if d.ndim != 2 or d.shape[0] < 1 or d.shape[1] < 1:
+        raise ValueError(f"depth_m must be an (H, W) image, got shape {d.shape}")
+    if not np.issubdtype(d.dtype, np.floating):
+        raise ValueError(f"depth_m must hold floating-point metres, got dtype {d.dtype}")
+    if not np.all(np.isfinite(d)):
+        raise ValueError("depth_m holds NaN or infinite values: invalid pixels must read 0")
+    if d.min() < 0.0:
+        raise ValueError(f"depth_m holds negative depths (min {float(d.min())}): invalid pixels must read 0")
+    return d
+
+
+def depth_points(depth_m: np.ndarray, K: np.ndarray, T_world_cam: np.ndarray, stride: int = 1,
+                 max_range_m: float = np.inf) -> np.ndarray:
+    """World points of a depth image.
+
+    ``depth_m`` ``(H, W)`` float metres along the optical axis, 0 invalid; ``K`` ``(3, 3)`` OpenCV
+    intrinsics; ``T_world_cam`` ``(4, 4)`` camera-to-world, OpenCV optical axes (x right, y down,
+    z forward). Uses pixels ``(stride // 2 + i * stride)`` of each axis with ``0 < depth <=
+    max_range_m``. Returns ``(N, 3)`` float64 world x, y, z in metres.
+    """
+    return _Projector().points(_check_depth(depth_m), _check_K(K), _check_transform(T_world_cam),
+                               int(stride), float(max_range_m))
+
+
+class _Projector:
+    """Pixel rays of the subsampled image, kept while the image size, K and stride stay."""
+
+    def __init__(self) -> None:
+        self._key: tuple | None = None
+        self._rays: tuple[np.ndarray, np.ndarray] = (np.zeros(0), np.zeros(0))
+
+    def points(self, depth: np.ndarray, K: np.ndarray, T: np.ndarray, stride: int,
+               max_range_m: float, with_depth: bool = False):
+        h, w = depth.shape
+        off = stride // 2
+        key = (h, w, stride, K.tobytes())
+        if key != self._key:
+            v, u = np.mgrid[off:h:stride, off:w:stride]
+            self._rays = ((u.ravel() - K[0, 2]) / K[0, 0] - K[0, 1] * (v.ravel() - K[1, 2]) / (K[0, 0] * K[1, 1]),
+                          (v.ravel() - K[1, 2]) / K[1, 1])
+            self._key = key
+        rx, ry = self._rays
+        d = depth[off::stride, off::stride].ravel().astype(np.float64)
+        keep = (d > 0.0) & (d <= max_range_m)
+        d, rx, ry = d[keep], rx[keep], ry[keep]
+        R, t = T[:3, :3], T[:3, 3]
+        # p_world = R (rx d, ry d, d) + t, one row of R at a time.
+        pts = np.stack([(R[i, 0] * rx + R[i, 1] * ry + R[i, 2]) * d + t[i] for i in range(3)], axis=1)
+        return (pts, d) if with_depth else pts
+
+
+class DepthObstacleLayer:
+    """Log-odds obstacle grid on ``spec`` from depth images (module docstring)."""
+
+    def __init__(self, spec: GridSpec, params: DepthObstacleParams | None = None) -> None:
+        self.params = params or DepthObstacleParams()
+        self._l_hit = logit(self.params.p_hit)
+        self._l_miss = logit(self.params.p_miss)
+        self._l_occ = logit(self.params.occupied_threshold)
+        self._projector = _Projector()
+        self.reset(spec)
+
+    def reset(self, spec: GridSpec | None = None) -> None:
+        """Forget everything (optionally on a new grid)."""
+        if spec is not None:
+            if spec.rows <= 0 or spec.cols <= 0:
+                raise ValueError(f"grid shape must be positive, got {spec.shape}")
+            self.spec = spec
+        self.logodds = np.zeros(self.spec.shape, dtype=np.float32)
+        self.frames = 0
+        self.hit_cells_last = 0
+        self.free_cells_last = 0
+        self.wall_cells_last = 0
+        self.points_last = 0
+
+    def update(self, depth_m: np.ndarray, K: np.ndarray, T_world_cam: np.ndarray) -> int:
+        """Integrate one depth image (shapes and units as :func:`depth_points`, ``T_world_cam``
+        into this grid's frame). Returns the number of cells marked as obstacle hits."""
+        p, spec = self.params, self.spec
+        # Every valid pixel: wall-band points beyond max_range_m still mark their cells as a
+        # wall's, or the noisy points of a wall just past the range, the nearer ones, would be hits.
+        pts, depth = self._projector.points(_check_depth(depth_m), _check_K(K),
+                                            _check_transform(T_world_cam), p.pixel_stride, np.inf,
+                                            with_depth=True)
+        z = pts[:, 2]
+        in_range = depth <= p.max_range_m
+        hit = (z >= p.z_min_m) & (z <= p.z_max_m) & in_range
+        floor = (z < p.z_min_m) & in_range
+        wall = (z > p.z_max_m) & (z <= p.z_max_m + p.wall_band_m)
+        use = hit | floor | wall
+        res = spec.resolution_m
+        col = np.floor((pts[use, 0] - spec.origin_xy_m[0]) / res).astype(np.int64)
+        row = np.floor((pts[use, 1] - spec.origin_xy_m[1]) / res).astype(np.int64)
+        inside = (row >= 0) & (row < spec.rows) & (col >= 0) & (col < spec.cols)
+        row, col = row[inside], col[inside]
+        flat = row * spec.cols + col
+        kind = np.where(hit[use], 1, np.where(wall[use], 2, 0))[inside]
+        hit_cells = np.unique(flat[kind == 1])
+        free_cells = np.setdiff1d(np.unique(flat[kind == 0]), hit_cells, assume_unique=True)
+        if np.any(kind == 2):
+            tall = self._with_neighbours(row[kind == 2], col[kind == 2])
+            hit_cells = np.setdiff1d(hit_cells, tall, assume_unique=True)
+            free_cells = np.setdiff1d(free_cells, tall, assume_unique=True)
+            self.wall_cells_last = int(tall.size)
+        else:
+            self.wall_cells_last = 0
+        lo = self.logodds.reshape(-1)
+        lo[free_cells] = np.maximum(lo[free_cells] + self._l_miss, p.clamp_min_logodds)
+        lo[hit_cells] = np.minimum(lo[hit_cells] + self._l_hit, p.clamp_max_logodds)
+        self.frames += 1
+        self.points_last = int(pts.shape[0])
+        self.hit_cells_last = int(hit_cells.size)
+        self.free_cells_last = int(free_cells.size)
+        return self.hit_cells_last
+
+    def _with_neighbours(self, row: np.ndarray, col: np.ndarray) -> np.ndarray:
+        """Sorted unique flat indices of cells ``(row, col)`` and their 8 neighbours in the grid."""
+        rows, cols = self.spec.shape
+        cells = np.unique(row * cols + col)
+        r, c = np.divmod(cells, cols)
+        dr, dc = np.divmod(np.arange(9), 3)
+        rr = r[:, None] + (dr - 1)[None, :]
+        cc = c[:, None] + (dc - 1)[None, :]
+        ok = (rr >= 0) & (rr < rows) & (cc >= 0) & (cc < cols)
+        return np.unique(rr[ok] * cols + cc[ok])
+
+    def occupied(self) -> np.ndarray:
+        """``(rows, cols)`` bool: cells this layer says are occupied."""
+        return self.logodds >= self._l_occ
+
+    def occupied_cells(self) -> int:
+        return int(np.count_nonzero(self.occupied()))
+
+
+def combine(lidar_ros: np.ndarray, camera_occupied: np.ndarray | None) -> np.ndarray:
+    """``map/occupancy`` from both layers: ``lidar_ros`` ``(rows, cols)`` int8 ROS values (-1
+    unknown, 0..100) with every cell of ``camera_occupied`` ``(rows, cols)`` bool set to 100.
+    ``None`` (the layer off) returns ``lidar_ros`` unchanged."""
+    if camera_occupied is None:
+        return lidar_ros
+    if camera_occupied.shape != lidar_ros.shape:
+        raise ValueError(f"layer shapes differ: {camera_occupied.shape} vs {lidar_ros.shape}")
+    out = lidar_ros.copy()
+    out[camera_occupied] = OCCUPIED
+    return out
