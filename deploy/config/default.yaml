@@ -228,14 +228,14 @@ navigator:
   controller_failure_tolerance_s: 0.3
   goal_timeout_s: 300.0
   default_dt_s: 0.1
+  obstacle_memory_s: 5.0
 scheduler:
   replan_period_s: 1.0
   switch_ratio: 1.3
-  commit_within_m: 2.5
   goal_match_radius_m: 1.0
-  finish_vanished_within_m: 1.5
+  finish_within_m: 2.5
   blacklist_radius_m: 0.5
-  stall_blacklist_radius_m: 1.0
+  stall_blacklist_radius_m: 2.0
   blacklist_expiry_s: 60.0
   retry_blacklisted_before_done: true
   done_confirm_s: 2.0

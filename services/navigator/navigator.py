@@ -26,7 +26,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from shared.grid import GridSpec
+from shared.grid import OCCUPIED, GridSpec
 from shared.params import param
 from shared.pose import wrap_angle
 from shared.robot import RobotParams
@@ -115,6 +115,14 @@ class NavigatorParams:
     default_dt_s: float = param(
         0.1, "control period assumed on the first tick of a goal", source="design.md"
     )
+    obstacle_memory_s: float = param(
+        5.0,
+        "a cell that read occupied stays an obstacle for the costmap this long (sim time) "
+        "after its last occupied reading: a wall face on a cell boundary flickers across the "
+        "threshold from scan to scan, and a narrow gap beside it opened and shut, so the robot "
+        "turned back and forth between two routes for minutes; 0: the map as it is",
+        source="doorway-explorer (issue 12: no stalls)",
+    )
 
     def __post_init__(self) -> None:
         for name in (
@@ -125,6 +133,8 @@ class NavigatorParams:
         ):
             if not getattr(self, name) > 0.0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
+        if not self.obstacle_memory_s >= 0.0:
+            raise ValueError(f"obstacle_memory_s must be >= 0, got {self.obstacle_memory_s}")
         if self.max_recoveries < 0:
             raise ValueError(f"max_recoveries must be >= 0, got {self.max_recoveries}")
 
@@ -211,11 +221,14 @@ class Navigator:
         self.layers: CostmapLayers | None = None
         self.spec: GridSpec | None = None
         self._occupancy: np.ndarray | None = None
+        self._occupied_at: np.ndarray | None = None  # sim time each cell last read occupied
         self.reset()
 
     # ----------------------------------------------------------------- goal lifecycle
     def reset(self) -> None:
-        """Forget the goal, the path and the map's derived costmap (the map itself stays)."""
+        """Forget the goal, the path and the map's derived costmap (the map itself stays) and
+        the obstacle memory (a new episode's map starts afresh)."""
+        self._occupied_at = None
         self.goal_id: str | None = None
         self.goal_xy: np.ndarray | None = None
         self.state = "idle"
@@ -271,12 +284,25 @@ class Navigator:
         log.info("goal %s %s (%s)", self.goal_id, state, reason)
 
     # ----------------------------------------------------------------- map
-    def set_map(self, occupancy: np.ndarray, spec: GridSpec) -> None:
-        """New ROS occupancy ``(rows, cols)`` int8 on ``spec``; the costmap is rebuilt only when
-        the map changed."""
+    def set_map(self, occupancy: np.ndarray, spec: GridSpec, t_s: float | None = None) -> None:
+        """New ROS occupancy ``(rows, cols)`` int8 on ``spec`` at sim time ``t_s``; the
+        costmap is rebuilt only when the map changed. Cells that read occupied within the last
+        ``obstacle_memory_s`` stay obstacles (``t_s`` None: no memory, the map as it is)."""
         occ = np.asarray(occupancy)
         if occ.shape != tuple(spec.shape):
             raise ValueError(f"occupancy shape {occ.shape} does not match the grid {spec.shape}")
+        if self.spec != spec:
+            self._occupied_at = None
+        memory = self.params.obstacle_memory_s
+        if t_s is not None and memory > 0.0:
+            occupied = occ >= self.params.costmap.occupied_threshold
+            if self._occupied_at is None:
+                self._occupied_at = np.full(occ.shape, -np.inf)
+            self._occupied_at[occupied] = t_s
+            remembered = ~occupied & (t_s - self._occupied_at < memory)
+            if remembered.any():
+                occ = occ.copy()
+                occ[remembered] = OCCUPIED
         if (
             self._occupancy is not None
             and self.spec == spec
@@ -339,7 +365,7 @@ class Navigator:
         if occupancy is not None:
             if spec is None:
                 raise ValueError("occupancy given without its GridSpec")
-            self.set_map(occupancy, spec)
+            self.set_map(occupancy, spec, float(t_s))
         p = self.params
         dt = p.default_dt_s if self._t_last is None else max(t_s - self._t_last, 1e-6)
         self._t_last = self._t_now = float(t_s)

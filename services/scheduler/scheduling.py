@@ -9,7 +9,7 @@ Rules:
 * **New goal** when there is none, or when the current goal succeeded, aborted or was canceled
   (a navigation status for the current goal id), or vanished: no candidate's goal point lies
   within ``goal_match_radius_m`` of it at a re-evaluation. A vanished goal is still driven to
-  the end when the robot is within ``finish_vanished_within_m`` of it or when it lies on the
+  the end when the robot is within ``finish_within_m`` of it or when it lies on the
   way to the new best goal (``on_the_way_ratio``): the lidar clears a frontier from metres
   away, and such goals would otherwise end canceled just before they are reached.
 * **Re-evaluation** every ``replan_period_s`` of sim time. The current goal is matched to the
@@ -18,7 +18,7 @@ Rules:
   ``nearest``, minus explore_lite's cost for ``explore_lite``) beats the current one's by
   ``switch_ratio`` under :func:`~services.scheduler.utility.exceeds_by_ratio`, so a goal does not
   flip before arrival for a marginally better one. An issued goal keeps its point and id while
-  it holds; a goal the robot is within ``commit_within_m`` of is not switched at all. With
+  it holds; a goal the robot is within ``finish_within_m`` of is not switched at all. With
   ``hold_anchor_bonus`` (``doorway`` only) the current goal is scored with the largest anchor
   term it has had since it was issued: the doorway that earned the bonus has not moved when
   its anchor decays out of view. Between re-evaluations a tick only applies navigation results
@@ -111,29 +111,24 @@ class SchedulerParams:
         "ratio (exceeds_by_ratio)",
         source="doorway-explorer: explore_lite goals flip before arrival",
     )
-    commit_within_m: float = param(
-        2.5,
-        "a goal the robot is this close to (straight line) is not switched for a better one: "
-        "finishing it costs seconds, leaving it leaves its frontier behind",
-        source="doorway-explorer (issue 12: goals kept until reached)",
-    )
     goal_match_radius_m: float = param(
         1.0,
         "the current goal has vanished when no candidate goal point lies this close to it",
         source="doorway-explorer",
     )
-    finish_vanished_within_m: float = param(
-        1.5,
-        "a vanished goal the robot is already this close to is driven to the end rather than "
-        "preempted (the lidar clears a frontier from metres away, so goals would otherwise "
-        "almost never complete)",
-        source="doorway-explorer",
+    finish_within_m: float = param(
+        2.5,
+        "a goal the robot is this close to (straight line) is finished: not switched for a "
+        "better one, and driven to the end when its frontier vanishes (the lidar clears a "
+        "frontier from metres away, so goals would otherwise seldom complete; finishing costs "
+        "seconds, leaving leaves the frontier's corner behind)",
+        source="doorway-explorer (issue 12: goals kept until reached)",
     )
     blacklist_radius_m: float = param(
         0.5, "no goal point within this distance of an aborted goal", source="issue 5"
     )
     stall_blacklist_radius_m: float = param(
-        1.0,
+        2.0,
         "a goal given up for no progress blacklists this disc (not blacklist_radius_m): a "
         "pocket the robot cannot get into draws it back from every cell of its frontier",
         source="doorway-explorer (issue 12: no stalls)",
@@ -205,7 +200,7 @@ class SchedulerParams:
         if not self.switch_ratio >= 1.0:
             raise ValueError(f"switch_ratio must be >= 1, got {self.switch_ratio}")
         for name in ("goal_match_radius_m", "blacklist_radius_m", "blacklist_clear_radius_m",
-                     "commit_within_m", "stall_blacklist_radius_m",
+                     "finish_within_m", "stall_blacklist_radius_m",
                      "done_confirm_s", "progress_min_gain_m2", "progress_min_approach_m"):
             if not getattr(self, name) >= 0.0:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
@@ -229,7 +224,7 @@ class Decision:
     ``robot_cell_blocked`` (no traversable cell at the robot; the current goal, if any, is held),
     ``waiting_for_map`` (no known free cell yet, so no frontier and not done either),
     ``done_pending`` (no frontier, not yet for ``done_confirm_s``), ``vanished_on_the_way``,
-    ``committed_keep`` (a better candidate, but the robot is within ``commit_within_m``),
+    ``committed_keep`` (a better candidate, but the robot is within ``finish_within_m``),
     ``new_goal:no_progress``.
     ``choice`` says how the goal's frontier won among the candidates (``geometric``,
     ``anchor_bonus_retained``, ``anchor_bonus_below_retain_ratio``, ``nearest``,
@@ -643,7 +638,7 @@ class Scheduler:
         d = np.linalg.norm(fr.goal_xy_m - goal.xy[None, :], axis=1)
         match = int(np.argmin(d))
         if d[match] > p.goal_match_radius_m:
-            if float(np.hypot(*(robot_xy - goal.xy))) <= p.finish_vanished_within_m:
+            if float(np.hypot(*(robot_xy - goal.xy))) <= p.finish_within_m:
                 return self._decision(base, "vanished_finishing")
             via = self._goal_cost(cost, spec, goal.xy) + float(
                 np.hypot(*(fr.goal_xy_m[idx] - goal.xy))
@@ -660,7 +655,7 @@ class Scheduler:
         )
         if idx == match:
             return self._decision(base, "keep", idx, idx, choice)
-        if float(np.hypot(*(robot_xy - goal.xy))) <= p.commit_within_m:
+        if float(np.hypot(*(robot_xy - goal.xy))) <= p.finish_within_m:
             return self._decision(base, "committed_keep", match, idx, choice)
         current = float(terms.score[match])
         if p.hold_anchor_bonus and p.utility.strategy == "doorway":

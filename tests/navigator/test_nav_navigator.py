@@ -231,3 +231,33 @@ def test_waits_for_a_map_and_rejects_bad_input():
         nav.tick(0.1, np.zeros(3), occ)
     with pytest.raises(ValueError, match="shape"):
         nav.set_map(occ[:-1], spec)
+
+
+def test_a_cell_that_read_occupied_stays_an_obstacle_for_obstacle_memory_s():
+    occ, spec = room(3.0, 3.0)
+    flicker = occ.copy()
+    flicker[30, 30] = 100  # a wall-face cell that reads occupied at one scan, free at the next
+    nav = Navigator()
+    memory = P.obstacle_memory_s
+    nav.set_map(flicker, spec, 0.0)
+    assert nav.layers.nav2[30, 30] == 254
+    nav.set_map(occ, spec, 1.0)
+    assert nav.layers.nav2[30, 30] == 254  # remembered
+    nav.set_map(occ, spec, memory - 0.1)
+    assert nav.layers.nav2[30, 30] == 254
+    nav.set_map(occ, spec, memory)
+    assert nav.layers.nav2[30, 30] < 253  # forgotten after obstacle_memory_s
+    # Without a time (or with the memory off) the costmap is the map as it is.
+    plain = Navigator()
+    plain.set_map(flicker, spec)
+    plain.set_map(occ, spec)
+    assert plain.layers.nav2[30, 30] < 253
+    off = Navigator(NavigatorParams(obstacle_memory_s=0.0))
+    off.set_map(flicker, spec, 0.0)
+    off.set_map(occ, spec, 1.0)
+    assert off.layers.nav2[30, 30] < 253
+    # A reset (a new episode) forgets it.
+    nav.set_map(flicker, spec, 10.0)
+    nav.reset()
+    nav.set_map(occ, spec, 11.0)
+    assert nav.layers.nav2[30, 30] < 253

@@ -149,7 +149,8 @@ def test_a_vanished_goal_off_the_way_is_a_counted_switch():
     occ = corridor()
     s = Scheduler()
     d = s.tick(0.0, occ, spec_for(occ), pose(15, 40), NO_ANCHORS, None)
-    v = s.tick(SP.replan_period_s, corridor(left_open=False), spec_for(occ), pose(15, 60),
+    far = 10 + round(1.2 * SP.finish_within_m / RES)  # beyond finish_within_m of the goal
+    v = s.tick(SP.replan_period_s, corridor(left_open=False), spec_for(occ), pose(15, far),
                NO_ANCHORS, None)
     assert (v.goal_id, v.reason) == (d.goal_id + 1, "new_goal:vanished")
     assert s.switches == {"better_goal": 0, "frontier_gone": 1, "no_progress": 0}

@@ -148,7 +148,7 @@ def test_canceled_goal_is_not_blacklisted_and_stale_status_is_ignored():
 def test_hysteresis_keeps_the_goal_for_a_slightly_better_one_and_switches_for_a_clearly_better():
     occ = corridor()
     spec = spec_for(occ)
-    s = Scheduler(dataclasses.replace(SP, commit_within_m=0.0))
+    s = Scheduler(dataclasses.replace(SP, finish_within_m=0.0))
     d = s.tick(0.0, occ, spec, pose(15, 40), NO_ANCHORS, None)
     assert d.frontier_id == 0
     period = SP.replan_period_s
@@ -171,8 +171,8 @@ def test_a_goal_the_robot_is_close_to_is_not_switched_for_a_better_one():
     spec = spec_for(occ)
     s = Scheduler()
     d = s.tick(0.0, occ, spec, pose(15, 40), NO_ANCHORS, None)
-    # Closer to the right end, but still within commit_within_m (2.5 m) of the left-end goal.
-    col = 10 + int(SP.commit_within_m / RES) - 1
+    # Closer to the right end, but still within finish_within_m (2.5 m) of the left-end goal.
+    col = 10 + int(SP.finish_within_m / RES) - 1
     held = s.tick(SP.replan_period_s, occ, spec, pose(15, col), NO_ANCHORS, None)
     score = held.terms.score
     assert exceeds_by_ratio(score[1], score[0], SP.switch_ratio, SP.utility.ratio_floor)
@@ -187,14 +187,15 @@ def test_vanished_goal_is_replaced_unless_the_robot_is_close():
     s = Scheduler()
     d = s.tick(0.0, occ, spec, pose(15, 40), NO_ANCHORS, None)
     np.testing.assert_allclose(d.goal_xy_m, cell_xy(15, 10))  # the left end, 1.5 m away
-    # 2.5 m from the vanished goal: replaced by the other end.
-    v = s.tick(SP.replan_period_s, closed, spec, pose(15, 60), NO_ANCHORS, None)
+    # Beyond finish_within_m of the vanished goal: replaced by the other end.
+    far = 10 + round(1.2 * SP.finish_within_m / 0.05)
+    v = s.tick(SP.replan_period_s, closed, spec, pose(15, far), NO_ANCHORS, None)
     assert (v.goal_id, v.reason) == (d.goal_id + 1, "new_goal:vanished")
     np.testing.assert_allclose(v.goal_xy_m, cell_xy(15, 90))
-    # Within finish_vanished_within_m of it: driven to the end, same goal.
+    # Within finish_within_m of it: driven to the end, same goal.
     s = Scheduler()
     d = s.tick(0.0, occ, spec, pose(15, 40), NO_ANCHORS, None)
-    near = 10 + round(0.9 * SP.finish_vanished_within_m / 0.05)
+    near = 10 + round(0.9 * SP.finish_within_m / 0.05)
     k = s.tick(SP.replan_period_s, closed, spec, pose(15, near), NO_ANCHORS, None)
     assert (k.goal_id, k.reason) == (d.goal_id, "vanished_finishing")
 
