@@ -238,7 +238,7 @@ scheduler:
   stall_blacklist_radius_m: 2.0
   blacklist_expiry_s: 60.0
   retry_blacklisted_before_done: true
-  done_confirm_s: 2.0
+  done_confirm_s: 6.0
   on_the_way_ratio: 1.15
   progress_window_s: 30.0
   progress_min_gain_m2: 0.5

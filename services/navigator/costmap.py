@@ -246,3 +246,41 @@ def _byte_table(nav2_lut: np.ndarray) -> np.ndarray:
     distance in the low seven bits (``< 128``) and the unknown flag in the high bit."""
     pad = _HALF_BYTE - nav2_lut.shape[1]
     return np.concatenate([np.r_[row, np.repeat(row[-1:], pad)] for row in nav2_lut])
+
+
+class ObstacleMemory:
+    """Cells that read occupied (at or above ``occupied_threshold``) within the last
+    ``memory_s`` of sim time stay occupied: a wall face on a cell boundary flickers across the
+    threshold from scan to scan, and a narrow gap beside it opens and shuts, so a planner that
+    takes the map as it is turns back and forth between two routes. The navigator and the
+    scheduler each keep one, fed the same map every tick, so that they agree on the obstacles.
+    """
+
+    def __init__(self, memory_s: float, occupied_threshold: int) -> None:
+        if not (math.isfinite(memory_s) and memory_s >= 0.0):
+            raise ValueError(f"obstacle memory must be a finite number of seconds >= 0, got {memory_s}")
+        self.memory_s = float(memory_s)
+        self.occupied_threshold = int(occupied_threshold)
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget every reading (a new episode's map starts afresh)."""
+        self._occupied_at: np.ndarray | None = None
+
+    def apply(self, occupancy: np.ndarray, t_s: float) -> np.ndarray:
+        """``occupancy`` ``(rows, cols)`` int8 ROS values read at sim time ``t_s``, with every
+        cell that read occupied in the last ``memory_s`` set to 100; the same array when none
+        is remembered (or the memory is off)."""
+        occ = np.asarray(occupancy)
+        if self.memory_s <= 0.0:
+            return occ
+        if self._occupied_at is None or self._occupied_at.shape != occ.shape:
+            self._occupied_at = np.full(occ.shape, -np.inf)
+        occupied = occ >= self.occupied_threshold
+        self._occupied_at[occupied] = t_s
+        remembered = ~occupied & (t_s - self._occupied_at < self.memory_s)
+        if not remembered.any():
+            return occ
+        out = occ.copy()
+        out[remembered] = 100
+        return out

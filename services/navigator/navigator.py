@@ -26,12 +26,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from shared.grid import OCCUPIED, GridSpec
+from shared.grid import GridSpec
 from shared.params import param
 from shared.pose import wrap_angle
 from shared.robot import RobotParams
 
-from .costmap import CostmapLayers, CostmapParams, build_layers
+from .costmap import CostmapLayers, CostmapParams, ObstacleMemory, build_layers
 from .planner import PlannerParams, PlanResult, path_blocked, plan
 from .pure_pursuit import RegulatedPurePursuit, RppParams
 
@@ -117,8 +117,9 @@ class NavigatorParams:
     )
     obstacle_memory_s: float = param(
         5.0,
-        "a cell that read occupied stays an obstacle for the costmap this long (sim time) "
-        "after its last occupied reading: a wall face on a cell boundary flickers across the "
+        "a cell that read occupied stays an obstacle for the costmap (and the scheduler's path "
+        "costs) this long (sim time) after its last occupied reading: a wall face on a cell "
+        "boundary flickers across the "
         "threshold from scan to scan, and a narrow gap beside it opened and shut, so the robot "
         "turned back and forth between two routes for minutes; 0: the map as it is",
         source="doorway-explorer (issue 12: no stalls)",
@@ -221,14 +222,16 @@ class Navigator:
         self.layers: CostmapLayers | None = None
         self.spec: GridSpec | None = None
         self._occupancy: np.ndarray | None = None
-        self._occupied_at: np.ndarray | None = None  # sim time each cell last read occupied
+        self.memory = ObstacleMemory(
+            self.params.obstacle_memory_s, self.params.costmap.occupied_threshold
+        )
         self.reset()
 
     # ----------------------------------------------------------------- goal lifecycle
     def reset(self) -> None:
         """Forget the goal, the path and the map's derived costmap (the map itself stays) and
         the obstacle memory (a new episode's map starts afresh)."""
-        self._occupied_at = None
+        self.memory.reset()
         self.goal_id: str | None = None
         self.goal_xy: np.ndarray | None = None
         self.state = "idle"
@@ -292,17 +295,9 @@ class Navigator:
         if occ.shape != tuple(spec.shape):
             raise ValueError(f"occupancy shape {occ.shape} does not match the grid {spec.shape}")
         if self.spec != spec:
-            self._occupied_at = None
-        memory = self.params.obstacle_memory_s
-        if t_s is not None and memory > 0.0:
-            occupied = occ >= self.params.costmap.occupied_threshold
-            if self._occupied_at is None:
-                self._occupied_at = np.full(occ.shape, -np.inf)
-            self._occupied_at[occupied] = t_s
-            remembered = ~occupied & (t_s - self._occupied_at < memory)
-            if remembered.any():
-                occ = occ.copy()
-                occ[remembered] = OCCUPIED
+            self.memory.reset()
+        if t_s is not None:
+            occ = self.memory.apply(occ, t_s)
         if (
             self._occupancy is not None
             and self.spec == spec

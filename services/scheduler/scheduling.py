@@ -60,7 +60,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from services.navigator.costmap import CostmapParams
+from services.navigator.costmap import CostmapParams, ObstacleMemory
+from services.navigator.navigator import NavigatorParams
 from services.scheduler import block_graph
 from services.scheduler.costs import PathCostCache, PathCostParams, path_costs
 from services.scheduler.frontiers import FrontierParams, Frontiers, extract_frontiers
@@ -147,10 +148,10 @@ class SchedulerParams:
         source="doorway-explorer (issue 12: no early done)",
     )
     done_confirm_s: float = param(
-        2.0,
+        6.0,
         "exploration is done only after no reachable frontier was found at every re-evaluation "
-        "for this long (sim time) with no goal held: a map update can break or cut off a "
-        "frontier for a moment",
+        "for this long (sim time): a map update can break or cut off a frontier for a moment, "
+        "and a remembered obstacle (navigator.obstacle_memory_s, 5 s) can shut the way to one",
         source="doorway-explorer (issue 12: no early done)",
     )
     on_the_way_ratio: float = param(
@@ -307,18 +308,25 @@ class Scheduler:
         params: SchedulerParams | None = None,
         costmap: CostmapParams | None = None,
         robot: RobotParams | None = None,
+        obstacle_memory_s: float | None = None,
     ) -> None:
-        """``costmap``: the navigator's traversal-cost rules and ``robot`` the robot's body (the
-        service passes the configured ones), so that C follows the planner that will drive the
-        path, with the same inscribed radius (footprint plus clearance)."""
+        """``costmap``: the navigator's traversal-cost rules, ``robot`` the robot's body and
+        ``obstacle_memory_s`` the navigator's obstacle memory (the service passes the
+        configured ones; defaults: the defaults), so that C follows the planner that will drive
+        the path: the same inscribed radius (footprint plus clearance) and the same remembered
+        obstacles."""
         self.params = params if params is not None else SchedulerParams()
         self.costmap = costmap if costmap is not None else CostmapParams()
         self.robot = robot if robot is not None else RobotParams()
+        memory = NavigatorParams().obstacle_memory_s if obstacle_memory_s is None else obstacle_memory_s
+        self._memory = ObstacleMemory(memory, self.costmap.occupied_threshold)
         block_graph.prepare(self.params.path_cost.downsample_cells)
         self.reset()
 
     def reset(self) -> None:
-        """Forget the goal, the blacklist, the start pose and the goal-id counter."""
+        """Forget the goal, the blacklist, the start pose, the goal-id counter and the
+        remembered obstacles."""
+        self._memory.reset()
         self._goal: _Goal | None = None
         self._next_id = 1
         # Blacklist rows [x_m, y_m, sim time listed (s), radius (m)].
@@ -403,6 +411,8 @@ class Scheduler:
                 f"occupancy shape {occupancy.shape} differs from the grid spec {tuple(spec.shape)}"
             )
         anchors = validate_anchors(anchors)
+        # Fed every tick, as the navigator's is, so both remember the same obstacles.
+        planned = self._memory.apply(occupancy, t_s)
         self.counters["ticks"] += 1
         if self._start_xy is None:
             self._start_xy = pose[:2].copy()
@@ -421,7 +431,7 @@ class Scheduler:
             self._last = dataclasses.replace(self._last, t_s=t_s, reason="hold", evaluated=False)
             return self._last
         self._last_eval_t = t_s
-        self._last = self._evaluate(t_s, occupancy, spec, pose[:2], anchors, event)
+        self._last = self._evaluate(t_s, occupancy, planned, spec, pose[:2], anchors, event)
         return self._last
 
     # -- internals -------------------------------------------------------------------------
@@ -562,6 +572,7 @@ class Scheduler:
         self,
         t_s: float,
         occupancy: np.ndarray,
+        planned: np.ndarray,
         spec: GridSpec,
         robot_xy: np.ndarray,
         anchors: np.ndarray,
@@ -570,8 +581,9 @@ class Scheduler:
         p = self.params
         self.counters["evaluations"] += 1
         self._expire_blacklist(t_s)
+        # Paths on the map with the remembered obstacles, frontiers on the map as it reads.
         costs = path_costs(
-            occupancy, spec, robot_xy, self.costmap, p.path_cost, cache=self._path_cache,
+            planned, spec, robot_xy, self.costmap, p.path_cost, cache=self._path_cache,
             inscribed_radius_m=self.robot.passage_radius_m,
         )
         nan = float("nan")

@@ -44,7 +44,8 @@ class SchedulerService(Service):
     def _core(self) -> Scheduler:
         nav = self.extra_params.get("navigator")
         return Scheduler(self.params, nav.costmap if nav is not None else CostmapParams(),
-                         self.extra_params.get("robot"))
+                         self.extra_params.get("robot"),
+                         nav.obstacle_memory_s if nav is not None else None)
 
     def on_reconfigure(self, changed: list[str]) -> None:
         self.core = self._core()  # another strategy or robot: a new core, as at start

@@ -179,3 +179,23 @@ def test_a_path_cost_that_flips_between_two_routes_is_not_progress():
     dist = np.hypot(xs - cell_xy(15, 10)[0], ys - cell_xy(15, 10)[1])
     assert np.isinf(masked[dist <= SP.stall_blacklist_radius_m - 1e-9]).all()
     assert np.isfinite(masked[dist > SP.stall_blacklist_radius_m + 1e-9]).all()
+
+
+def test_the_scheduler_remembers_obstacles_as_the_navigator_does():
+    from services.navigator.navigator import NavigatorParams
+
+    memory = NavigatorParams().obstacle_memory_s
+    open_ = corridor(left_open=False)  # the right end is the only frontier
+    shut = open_.copy()
+    shut[4:27, 60] = OCCUPIED  # a wall face between the robot and it, read at one scan only
+    spec = spec_for(open_)
+    s = Scheduler()
+    assert s.tick(0.0, shut, spec, pose(15, 40), NO_ANCHORS, None).reason == "done_pending"
+    # Read free again a second later: still an obstacle for the paths, so still no goal ...
+    assert s.tick(1.0, open_, spec, pose(15, 40), NO_ANCHORS, None).state == "idle"
+    # ... until it has read free for obstacle_memory_s.
+    d = s.tick(memory, open_, spec, pose(15, 40), NO_ANCHORS, None)
+    assert d.state == "goal" and d.goal_xy_m[0] > 4.0
+    plain = Scheduler(obstacle_memory_s=0.0)
+    plain.tick(0.0, shut, spec, pose(15, 40), NO_ANCHORS, None)
+    assert plain.tick(1.0, open_, spec, pose(15, 40), NO_ANCHORS, None).state == "goal"
