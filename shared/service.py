@@ -340,21 +340,22 @@ class Service:
         return self.on_reset(request)
 
     def _episode_config(self, tree: Any) -> None:
-        """Take this service's sections of an episode's configuration ``tree``: a no-op when
-        they equal the running ones, else :meth:`on_reconfigure` with the new values (the old
-        ones are kept when it raises)."""
+        """Take this service's sections of an episode's configuration ``tree`` (sections it
+        leaves out stay): a no-op when they equal the running ones, else :meth:`on_reconfigure`
+        with the new values (the old ones are kept when it raises)."""
         from shared import config as cfg
 
         if not isinstance(tree, dict):
             raise ValueError("reset config must be a mapping of config sections")
         own = self.SECTION or self.NAME
         names = [own, *self.EXTRA_SECTIONS]
+        current = {own: self.params, **{n: self.extra_params.get(n) for n in self.EXTRA_SECTIONS}}
         try:
-            new = {n: cfg.section_from_tree(n, tree.get(n) or {}) for n in names}
+            # A section the tree leaves out stays as it is.
+            new = {n: cfg.section_from_tree(n, tree[n]) if n in tree else current[n] for n in names}
         except cfg.ConfigError as exc:
             raise ValueError(f"reset config: {exc}") from exc
         old_params, old_extra, old_tree = self.params, dict(self.extra_params), self.config_tree
-        current = {own: self.params, **{n: self.extra_params.get(n) for n in self.EXTRA_SECTIONS}}
         changed = [n for n in names if new[n] != current[n]]
         if not changed:
             return

@@ -123,3 +123,11 @@ def test_a_reset_naming_another_variant_reconfigures_the_running_service(loopbac
                                        timeout=5.0))
     assert replies[0].ok is None and "switch_ratio" in replies[0].err.payload.to_bytes().decode()
     assert sched.core.params.utility.strategy == "doorway"
+    # A tree that names only the scheduler's section leaves the others as they are.
+    big = cfg.load(None, "proposed", ["robot.footprint_radius_m=0.3"]).to_tree()
+    loopback.query("doorway/tb3/scheduler/reset", {"episode": EP, "config": big})
+    assert sched.core.robot.footprint_radius_m == 0.3
+    only = {"scheduler": cfg.load(None, "nearest").to_tree()["scheduler"]}
+    loopback.query("doorway/tb3/scheduler/reset", {"episode": EP, "config": only})
+    assert sched.core.params.utility.strategy == "nearest"
+    assert sched.core.robot.footprint_radius_m == 0.3
