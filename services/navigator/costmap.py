@@ -22,6 +22,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from shared.grid import GridSpec
 from shared.params import param
 from shared.robot import RobotParams
 
@@ -284,3 +285,41 @@ class ObstacleMemory:
         out = occ.copy()
         out[remembered] = 100
         return out
+
+
+def obstacle_distance_at(
+    layers: CostmapLayers, spec: GridSpec, xy_m: np.ndarray, exact_within_m: float
+) -> np.ndarray:
+    """Distance (m) from world points ``(N, 2)`` to the nearest obstacle cell centre: exact for
+    the points themselves where an obstacle lies within ``exact_within_m``, else the distance
+    layer's value at the point's cell (which is then at least about that far). ``-inf`` for
+    points off the grid.
+
+    The distance layer holds one value per cell, so along a motion it steps by up to a cell: a
+    robot backing off a corner it stands 0.224 m from read 0.212 m one cell on and looked as
+    if it closed in, and a collision check comparing the two kept it there for good. The
+    exact distance rises as the robot moves away.
+    """
+    pts = np.asarray(xy_m, dtype=np.float64).reshape(-1, 2)
+    out = np.full(len(pts), -np.inf)
+    rc = spec.world_to_cell(pts)
+    inside = spec.inside(rc)
+    if not inside.any():
+        return out
+    out[inside] = layers.distance_m[rc[inside, 0], rc[inside, 1]]
+    near = inside & (out <= exact_within_m + spec.resolution_m)
+    if not near.any():
+        return out
+    k = int(math.ceil(exact_within_m / spec.resolution_m)) + 2
+    r0, c0 = np.maximum(rc[near].min(axis=0) - k, 0)
+    r1 = min(int(rc[near, 0].max()) + k + 1, spec.rows)
+    c1 = min(int(rc[near, 1].max()) + k + 1, spec.cols)
+    occ_r, occ_c = np.nonzero(layers.distance_m[r0:r1, c0:c1] <= 0.0)
+    if occ_r.size == 0:
+        return out
+    centres = spec.cell_to_world(np.stack([occ_r + r0, occ_c + c0], axis=1))
+    # The window reaches two cells past exact_within_m around every near point, so it holds
+    # each one's nearest obstacle cell.
+    diff = pts[near][:, None, :] - centres[None, :, :]
+    out[near] = np.sqrt((diff**2).sum(axis=2)).min(axis=1)
+    return out

@@ -31,7 +31,13 @@ from shared.params import param
 from shared.pose import wrap_angle
 from shared.robot import RobotParams
 
-from .costmap import CostmapLayers, CostmapParams, ObstacleMemory, build_layers
+from .costmap import (
+    CostmapLayers,
+    CostmapParams,
+    ObstacleMemory,
+    build_layers,
+    obstacle_distance_at,
+)
 from .planner import PlannerParams, PlanResult, path_blocked, plan
 from .pure_pursuit import RegulatedPurePursuit, RppParams
 
@@ -195,10 +201,8 @@ class _Recovery:
             return 0.0, 0.0, True
         t = np.linspace(0.0, p.backup_check_ahead_s, 9)[1:]
         behind = pose[:2] - np.outer(p.backup_speed_m_s * t, [np.cos(pose[2]), np.sin(pose[2])])
-        rc = spec.world_to_cell(np.vstack([pose[None, :2], behind]))
-        inside = spec.inside(rc)
-        d = np.full(len(rc), -np.inf)
-        d[inside] = layers.distance_m[rc[inside, 0], rc[inside, 1]]
+        d = obstacle_distance_at(layers, spec, np.vstack([pose[None, :2], behind]),
+                                 radius_m + spec.resolution_m)
         if np.any((d[1:] <= radius_m) & (d[1:] < d[0])):
             log.info("backup recovery stopped: obstacle behind")
             return 0.0, 0.0, True

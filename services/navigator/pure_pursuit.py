@@ -31,7 +31,7 @@ from shared.params import param
 from shared.pose import wrap_angle
 from shared.robot import RobotParams
 
-from .costmap import CostmapLayers, CostmapParams
+from .costmap import CostmapLayers, CostmapParams, obstacle_distance_at
 
 RPP_STATUSES = ("tracking", "rotating_to_heading", "collision_imminent", "no_path")
 
@@ -218,16 +218,16 @@ class RegulatedPurePursuit:
         return xy + a + np.clip(s, 0.0, 1.0) * ab
 
     def _distance_at(self, xy: np.ndarray, layers: CostmapLayers, spec: GridSpec) -> np.ndarray:
-        """Obstacle distance at world points ``(N, 2)``; ``-inf`` outside the grid or on unknown
-        cells when unknown is not traversable (both count as collisions)."""
-        rc = spec.world_to_cell(xy)
-        inside = spec.inside(rc)
-        out = np.full(len(xy), -np.inf)
-        r, c = rc[inside, 0], rc[inside, 1]
-        d = layers.distance_m[r, c]
+        """Obstacle distance at world points ``(N, 2)`` (exact within the footprint radius and
+        a margin, :func:`~services.navigator.costmap.obstacle_distance_at`); ``-inf`` outside the
+        grid or on unknown cells when unknown is not traversable (both count as collisions)."""
+        out = obstacle_distance_at(layers, spec, xy, self.footprint_radius_m + spec.resolution_m)
         if not self.costmap_params.unknown_traversable:
-            d = np.where(layers.unknown[r, c], -np.inf, d)
-        out[inside] = d
+            rc = spec.world_to_cell(xy)
+            inside = spec.inside(rc)
+            unknown = np.zeros(len(out), dtype=bool)
+            unknown[inside] = layers.unknown[rc[inside, 0], rc[inside, 1]]
+            out[unknown] = -np.inf
         return out
 
     def _collision_ahead(

@@ -124,3 +124,24 @@ def test_table_lookups_equal_the_formula_per_cell(res):
     want[unknown & (want < INSCRIBED)] = NO_INFORMATION
     np.testing.assert_array_equal(layers.nav2, want)
     np.testing.assert_array_equal(layers.cost, costs_from_nav2(want, p))
+
+
+def test_obstacle_distance_is_exact_near_obstacles_and_the_layer_beyond():
+    from services.navigator.costmap import obstacle_distance_at
+    from shared.grid import GridSpec
+
+    rng = np.random.default_rng(5)
+    occ = np.where(rng.random((60, 70)) < 0.01, 100, 0).astype(np.int8)
+    spec = GridSpec((0.0, 0.0), RES, occ.shape)
+    layers = build_layers(occ, RES, CostmapParams())
+    pts = rng.uniform([0.2, 0.2], [3.3, 2.8], size=(300, 2))
+    centres = spec.cell_to_world(np.argwhere(occ >= 65))
+    brute = np.hypot(*(pts[:, None, :] - centres[None, :, :]).transpose(2, 0, 1)).min(axis=1)
+    d = obstacle_distance_at(layers, spec, pts, 0.3)
+    cells = spec.world_to_cell(pts)
+    layer = layers.distance_m[cells[:, 0], cells[:, 1]]
+    exact = layer <= 0.3 + RES  # the cell's distance says an obstacle may lie within 0.3 m
+    assert exact[brute <= 0.3].all()
+    np.testing.assert_allclose(d[exact], brute[exact], atol=1e-9)
+    np.testing.assert_allclose(d[~exact], layer[~exact])
+    assert np.isneginf(obstacle_distance_at(layers, spec, np.array([[-1.0, 1.0]]), 0.3)).all()

@@ -261,3 +261,21 @@ def test_a_cell_that_read_occupied_stays_an_obstacle_for_obstacle_memory_s():
     nav.reset()
     nav.set_map(occ, spec, 11.0)
     assert nav.layers.nav2[30, 30] < 253
+
+
+def test_a_robot_that_cut_a_corner_to_within_its_footprint_drives_away_from_it():
+    # A wall corner whose last cell centre is (2.025, 2.025); the robot 0.2215 m from it, as
+    # pure pursuit left one at a corner in a house episode. One cell on along its heading the
+    # distance layer reads less than at its own cell, though the robot moves away.
+    occ, spec = room(6.0, 6.0)
+    box(occ, spec, 0.0, 1.95, 2.0, 2.0)
+    box(occ, spec, 1.95, 0.0, 2.0, 2.0)
+    box(occ, spec, 2.55, 0.0, 2.6, 3.0)  # a wall 0.35 m to its right: the way is up
+    start = np.array([2.025 + 0.195, 2.025 + 0.105, 2.06])
+    assert abs(clearance_m(occ, spec, start[:2]) - 0.2215) < 1e-3
+    nav = Navigator()
+    nav.set_goal("g", (2.5, 5.0))
+    outs, poses = drive(nav, start, lambda t: occ, spec, 60.0)
+    final = outs[-1].status
+    assert final["state"] == "succeeded" and final["recoveries"] == 0, final
+    assert min(clearance_m(occ, spec, p[:2]) for p in poses) >= ROBOT.footprint_radius_m
