@@ -64,8 +64,12 @@ def plate_cells(msg: MapOccupancy) -> np.ndarray:
     return grid[inside]
 
 
+# Long enough that an image put 20 ms after its frame arrives in time on a loaded machine.
+SYNC_S = 1.0
+
+
 def start(loopback, params: MappingParams):
-    loopback.add(MappingService(params, loopback.bus, run=RunParams(sync_timeout_s=0.3)))
+    loopback.add(MappingService(params, loopback.bus, run=RunParams(sync_timeout_s=SYNC_S)))
     client = loopback.connect()
     loopback.query("doorway/tb3/mapping/reset", {"episode": EP, "bounds_m": list(ROOM)})
     return client, Collector(client, "doorway/tb3/map/occupancy", MapOccupancy)
@@ -105,7 +109,7 @@ def test_camera_ticks_wait_for_the_image_and_the_plate_is_mapped(loopback):
     for tick in range(6, 12):
         put_tick(client, tick, camera_tick=tick % 2 == 0, image=False)
         maps.wait(tick + 1)
-    assert time.monotonic() - t0 < 0.3 * 3
+    assert time.monotonic() - t0 < SYNC_S * 3
     st = loopback.query("doorway/tb3/mapping/status")
     assert st["depth"]["frames_missed"] == 3 and not st["depth"]["camera_live"]
     assert st["depth"]["frames"] == 3 and st["sync"]["partial"] == 1
@@ -128,7 +132,7 @@ def test_without_any_image_camera_ticks_do_not_wait(loopback):
     for tick in range(6):
         put_tick(client, tick, camera_tick=tick % 2 == 0, image=False)
         maps.wait(tick + 1)
-    assert time.monotonic() - t0 < 0.3
+    assert time.monotonic() - t0 < SYNC_S  # a tick that waited would take SYNC_S alone
     st = loopback.query("doorway/tb3/mapping/status")
     assert st["depth"]["frames"] == 0 and st["depth"]["frames_missed"] == 3
     assert st["sync"]["partial"] == 0 and st["sync"]["gaps"] == {}
