@@ -896,6 +896,7 @@ def summarise_benchmark(root: str | Path, *, variants: list[str] | None = None,
     root = Path(root)
     plan = read_plan(root)
     records, pending = collect(root, plan, params)
+    asked = reference
     if plan is not None:
         variants = variants or list(plan["variants"])
         window = float(window_s if window_s is not None else plan["window_s"])
@@ -915,7 +916,10 @@ def summarise_benchmark(root: str | Path, *, variants: list[str] | None = None,
         reference = reference or variants[-1]
         title = "Exploration benchmark"
     if reference != ALL and reference not in variants:
-        raise ValueError(f"reference {reference!r} is not one of {variants}")
+        if asked is not None:
+            raise ValueError(f"reference {reference!r} is not one of {variants}")
+        # The plan's reference is another run's (a folder two runs filled): take the last.
+        reference = variants[-1]
     records = [r for r in records if r.variant in variants]
     s = summarise_records(records, variants=list(variants), families=families, window_s=window,
                           reference=reference, pending=pending, params=params, n_boot=n_boot,

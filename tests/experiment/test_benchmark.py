@@ -294,6 +294,15 @@ def test_summary_tables_and_comparisons(tmp_path):
     assert md.index("## Paired comparisons") < md.index("## Episodes")
 
 
+def test_a_plan_reference_outside_the_chosen_variants_falls_back_to_the_last(tmp_path):
+    make_benchmark(tmp_path)  # its plan names nearest and proposed, reference proposed
+    s = json.loads(bm.summarise_benchmark(tmp_path, variants=["nearest"], n_boot=100)[
+        "benchmark.json"].read_text())
+    assert s["reference"] == "nearest" and list(s["tables"]) == ["nearest"]
+    with pytest.raises(ValueError, match="reference 'proposed' is not one of"):
+        bm.summarise_benchmark(tmp_path, variants=["nearest"], reference="proposed")
+
+
 def test_table4_when_baseline_and_proposed_ran(tmp_path):
     make_benchmark(tmp_path, variants=("baseline", "proposed"), fail={"compact:2"})
     written = bm.summarise_benchmark(tmp_path, n_boot=300)
