@@ -188,6 +188,11 @@ def cmd_up(args: argparse.Namespace) -> int:
     conf = cfg.load(args.config or cfg.DEFAULT_FILE, args.variant, sets)
     robot = conf["bus"].robot
     run = Path(args.run_dir).resolve() if args.run_dir else RUNS_DIR / f"{datetime.now():%Y%m%d-%H%M%S}-{robot}"
+    try:  # before anything is written: a live stack's folder and a taken port stay as they are
+        supervisor.check_can_start(run, conf["bus"].router_listen)
+    except supervisor.StackBusy as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
     run.mkdir(parents=True, exist_ok=True)
     (run / "config.yaml").write_text(conf.to_yaml())
     progs = supervisor.select(supervisor.programs(), args.only.split(",") if args.only else None)
@@ -327,6 +332,9 @@ def main(argv: list[str] | None = None) -> int:
     except cfg.ConfigError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt as exc:  # Ctrl-C (or SIGTERM in `run`): one line, no traceback
+        print(str(exc) or "interrupted", file=sys.stderr)
+        return 130
 
 
 if __name__ == "__main__":

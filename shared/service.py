@@ -446,6 +446,29 @@ def from_config(cls: type[Service], conf: Any, section: str | None = None) -> Se
                extra_params={n: conf[n] for n in cls.EXTRA_SECTIONS})
 
 
+PR_SET_PDEATHSIG = 1  # linux/prctl.h
+
+
+def die_with_parent(sig: int = signal.SIGTERM) -> bool:
+    """Have the kernel send ``sig`` to this process when its parent (supervisord) dies, so a
+    killed supervisord leaves no service behind; True where the kernel supports it (Linux).
+    A parent that died between the two calls here already reparented us: then the signal is
+    sent at once."""
+    import ctypes
+    import os
+
+    parent = os.getppid()
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        if libc.prctl(PR_SET_PDEATHSIG, int(sig), 0, 0, 0) != 0:
+            return False
+    except (OSError, AttributeError):
+        return False
+    if os.getppid() != parent:
+        os.kill(os.getpid(), sig)
+    return True
+
+
 def main(cls: type[Service], section: str | None = None, argv: list[str] | None = None) -> int:
     """Entry point of a service process: parse arguments, load config, serve until signalled."""
     from shared import config as cfg
@@ -460,6 +483,7 @@ def main(cls: type[Service], section: str | None = None, argv: list[str] | None 
     conf = cfg.load(args.config or cfg.DEFAULT_FILE, args.variant, args.set,
                     sections=cfg.section_classes(names))
     service = from_config(cls, conf, section)
+    die_with_parent()
 
     def on_signal(signum, _frame):
         log.info("%s: signal %d, stopping", cls.NAME, signum)

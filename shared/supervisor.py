@@ -4,13 +4,21 @@ A run folder holds everything of one stack: ``config.yaml`` (the fully resolved
 configuration every process reads), ``supervisord.conf``, the control socket (mode 0700) and
 ``logs/``. Programs come from ``deploy/stack.yaml``; one whose module has no ``__main__`` yet
 runs :mod:`shared.placeholder` instead.
+
+Every process of a stack names its run folder on its command line (``-c <run>/supervisord.conf``,
+``--config <run>/config.yaml``), so :func:`stack_processes` finds them in ``/proc`` even when
+supervisord is gone (killed, or its socket removed) and :func:`stop` ends them all.
 """
 
 from __future__ import annotations
 
+import errno
 import importlib.util
 import logging
 import os
+import re
+import signal
+import socket
 import subprocess
 import sys
 import time
@@ -130,19 +138,127 @@ def processes(run_dir: Path) -> list[dict]:
     return rpc(run_dir).supervisor.getAllProcessInfo()
 
 
-def stop(run_dir: Path, timeout_s: float = 20.0) -> bool:
-    """Stop every program and supervisord itself; True when it was up."""
+def stack_processes(run_dir: Path) -> list[int]:
+    """The pids of processes whose command line names this run folder's ``supervisord.conf``
+    or ``config.yaml``: supervisord and every program it started, whoever their parent is now.
+    The caller's own process is left out."""
     run_dir = Path(run_dir).resolve()
-    if not is_up(run_dir):
-        return False
-    pidfile = run_dir / "supervisord.pid"
-    pid = int(pidfile.read_text()) if pidfile.exists() else None
-    rpc(run_dir).supervisor.shutdown()
-    deadline = time.monotonic() + timeout_s
-    while pid is not None and time.monotonic() < deadline:
+    wanted = {str(run_dir / "supervisord.conf").encode(), str(run_dir / "config.yaml").encode()}
+    pids = []
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit() or int(entry.name) == os.getpid():
+            continue
         try:
-            os.kill(pid, 0)
-        except ProcessLookupError:
+            argv = (entry / "cmdline").read_bytes().split(b"\0")
+        except OSError:  # gone meanwhile, or not ours to read
+            continue
+        if wanted.intersection(argv):
+            pids.append(int(entry.name))
+    return sorted(pids)
+
+
+def _kill_all(pids: list[int], timeout_s: float) -> list[int]:
+    """SIGTERM ``pids``, SIGKILL what is left after ``timeout_s``; returns the pids signalled."""
+    signalled = []
+    for sig, wait_s in ((signal.SIGTERM, timeout_s), (signal.SIGKILL, 2.0)):
+        for pid in pids:
+            try:
+                os.kill(pid, sig)
+                signalled.append(pid)
+            except ProcessLookupError:
+                pass
+        deadline = time.monotonic() + wait_s
+        while pids and time.monotonic() < deadline:
+            pids = [p for p in pids if _alive(p)]
+            time.sleep(0.05)
+        if not pids:
             break
-        time.sleep(0.1)
-    return True
+    return sorted(set(signalled))
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    try:  # a zombie child of the caller counts as gone
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
+    except (OSError, IndexError):
+        return False
+
+
+_ENDPOINT = re.compile(r"^(tcp|tls|udp|quic)/\[?([^\]]+?)\]?:(\d+)$")
+
+
+def busy_endpoints(endpoints: list[str]) -> list[str]:
+    """The listen endpoints (``tcp/HOST:PORT`` and the like) some process already holds.
+
+    An endpoint on an address this host does not have (another host's, a namespace's) is not
+    checked here: the router reports it when it starts."""
+    busy = []
+    for ep in endpoints:
+        m = _ENDPOINT.match(str(ep).split("#", 1)[0])
+        if m is None:
+            continue
+        proto, host, port = m.group(1), m.group(2), int(m.group(3))
+        kind = socket.SOCK_DGRAM if proto in ("udp", "quic") else socket.SOCK_STREAM
+        try:
+            infos = socket.getaddrinfo(host, port, type=kind)
+        except socket.gaierror:
+            continue
+        family, _, _, _, addr = infos[0]
+        with socket.socket(family, kind) as s:
+            s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)  # TIME_WAIT is not "in use"
+            try:
+                s.bind(addr)
+            except OSError as exc:
+                if exc.errno == errno.EADDRINUSE:
+                    busy.append(str(ep))
+    return busy
+
+
+class StackBusy(RuntimeError):
+    """A stack cannot start: its run folder has live processes or its router port is taken."""
+
+
+def check_can_start(run_dir: Path, router_listen: list[str]) -> None:
+    """Raise :class:`StackBusy` (one line) when a stack for ``run_dir`` must not start:
+    processes of a stack still run in that folder, or the router's endpoint is in use.
+    Called before anything is written or started."""
+    run_dir = Path(run_dir).resolve()
+    pids = stack_processes(run_dir)
+    if pids:
+        raise StackBusy(f"a stack is already running in {run_dir} (pids {', '.join(map(str, pids))}); "
+                        f"`doorway down --run {run_dir}` ends it")
+    busy = busy_endpoints(list(router_listen))
+    if busy:
+        raise StackBusy(f"router endpoint {', '.join(busy)} is in use by another process; choose "
+                        "another port (--router-port, or --set bus.router_listen=[...] bus.connect=[...])")
+
+
+def stop(run_dir: Path, timeout_s: float = 20.0) -> bool:
+    """Stop every program and supervisord itself; True when anything of the stack was running.
+
+    Through supervisord when it answers; then every process still naming the run folder
+    (supervisord killed, programs orphaned) is sent SIGTERM, and SIGKILL if it stays."""
+    run_dir = Path(run_dir).resolve()
+    was_up = is_up(run_dir)
+    if was_up:
+        pidfile = run_dir / "supervisord.pid"
+        try:
+            pid = int(pidfile.read_text()) if pidfile.exists() else None
+        except ValueError:
+            pid = None
+        try:
+            rpc(run_dir).supervisor.shutdown()
+        except (OSError, xmlrpc.client.Error) as exc:
+            log.warning("supervisord in %s did not take the shutdown: %s", run_dir, exc)
+        deadline = time.monotonic() + timeout_s
+        while pid is not None and time.monotonic() < deadline and _alive(pid):
+            time.sleep(0.1)
+    leftovers = stack_processes(run_dir)
+    if leftovers:
+        log.warning("ending %d process(es) of the stack in %s that supervisord did not: %s",
+                    len(leftovers), run_dir, leftovers)
+        _kill_all(leftovers, timeout_s=5.0)
+    return was_up or bool(leftovers)

@@ -22,7 +22,7 @@ from typing import Any
 
 from services.experiment import figures, stats
 from services.recorder import episode_files as ef
-from services.recorder.metrics import METRICS_SCHEMA
+from services.recorder.metrics import INTERRUPTED_END_REASON, METRICS_SCHEMA
 
 log = logging.getLogger(__name__)
 
@@ -97,8 +97,10 @@ def read_metrics(folder: str | Path) -> dict | None:
 
 
 def is_finished(folder: str | Path) -> bool:
-    """An episode folder with a valid ``metrics.json``."""
-    return read_metrics(folder) is not None
+    """An episode folder with a valid ``metrics.json`` of an episode that was not interrupted
+    (a resumed experiment runs an interrupted one again)."""
+    m = read_metrics(folder)
+    return m is not None and m.get("end_reason") != INTERRUPTED_END_REASON
 
 
 @dataclass

@@ -83,6 +83,7 @@ from shared.grid import GridSpec
 from shared.params import param
 
 NORMAL_END_REASONS = ("window", "done")
+INTERRUPTED_END_REASON = "interrupted"  # the runner was stopped by a signal: run it again
 METRICS_SCHEMA = "metrics@1"
 
 

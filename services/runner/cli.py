@@ -50,8 +50,14 @@ def _run_sets(args: argparse.Namespace) -> list[str]:
 
 
 def cmd_run(args: argparse.Namespace) -> int:
-    from services.runner.episode import EpisodeError, default_out_dir, run_episode
+    from services.runner.episode import (
+        EpisodeError,
+        default_out_dir,
+        interrupt_on_signals,
+        run_episode,
+    )
 
+    interrupt_on_signals()  # shared.cli.main reports the interruption in one line
     conf = _conf(args, args.variant, _run_sets(args))
     out = Path(args.out) if args.out else default_out_dir(conf)
     attach = Path(args.attach).resolve() if args.attach else None
@@ -76,10 +82,11 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 def cmd_experiment(args: argparse.Namespace) -> int:
     from services.experiment import experiment as ex
-    from services.runner.episode import EpisodeError, run_episode, start_stack
+    from services.runner.episode import EpisodeError, interrupt_on_signals, run_episode, start_stack
     from shared import supervisor
     from shared.config import REPO_ROOT
 
+    interrupt_on_signals()
     variants = args.variants.split(",")
     if args.layout:
         layouts = [str(Path(args.layout).resolve())]
@@ -275,6 +282,9 @@ def cmd_benchmark(args: argparse.Namespace) -> int:
         return 2
     for w in req.warnings:
         print(w, file=sys.stderr)
+    from services.runner.episode import interrupt_on_signals
+
+    interrupt_on_signals()
     name = req.suite or "custom"
     root = Path(args.out) if args.out else REPO_ROOT / "runs" / f"benchmark-{name}"
     defaults = [] if args.keep_rgbd else ["recorder.mcap.exclude_topics=[sim/rgbd]"]

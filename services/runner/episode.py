@@ -7,15 +7,19 @@ mapping service exports, :mod:`services.runner.report` draws from what was recor
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
 import shutil
+import signal
+import threading
 import time
 from dataclasses import dataclass
 from datetime import datetime
 from pathlib import Path
 from typing import Any
 
+from services.recorder.metrics import INTERRUPTED_END_REASON
 from shared import config as cfg
 from shared import keys, supervisor
 from shared.bus import BusParams, open_session
@@ -30,6 +34,12 @@ RESET_ORDER = ("recorder", "perception", "anchors", "mapping", "navigator", "sch
 
 class EpisodeError(RuntimeError):
     """The stack could not run the episode; the message says what to look at."""
+
+
+class EpisodeInterrupted(KeyboardInterrupt):
+    """The episode was interrupted (SIGINT, SIGTERM, SIGHUP); what ran was measured where the
+    recorder could still answer, and the stack was stopped as after any episode. A
+    KeyboardInterrupt, so that loops over episodes that go on after a failed one stop here."""
 
 
 @dataclass
@@ -78,6 +88,7 @@ def start_stack(conf: cfg.Config, run_dir: Path, timeout_s: float = 60.0) -> lis
     missing_code = [p.name for p in progs if not p.built()]
     if missing_code:
         raise EpisodeError(f"services not built yet: {', '.join(missing_code)}")
+    check_can_start(conf, run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
     (run_dir / "config.yaml").write_text(conf.to_yaml())
     supervisor.render(run_dir, progs, conf["bus"].robot)
@@ -88,6 +99,15 @@ def start_stack(conf: cfg.Config, run_dir: Path, timeout_s: float = 60.0) -> lis
         supervisor.stop(run_dir)
         raise EpisodeError(f"{', '.join(missing)} never came alive; see {run_dir / 'logs'}")
     return names
+
+
+def check_can_start(conf: cfg.Config, run_dir: Path) -> None:
+    """:class:`EpisodeError` (one line) when a stack for ``run_dir`` must not start: one runs
+    there already, or the router's endpoint is taken (:func:`shared.supervisor.check_can_start`)."""
+    try:
+        supervisor.check_can_start(run_dir, conf["bus"].router_listen)
+    except supervisor.StackBusy as exc:
+        raise EpisodeError(str(exc)) from exc
 
 
 LAYOUT_DIR = "layout"
@@ -137,23 +157,71 @@ def run_episode(conf: cfg.Config, out_dir: Path, *, attach: Path | None = None, 
                 progress: bool = True, wall_timeout_s: float = 3600.0) -> Episode:
     """Run the episode ``conf['run']`` describes and write ``out_dir``; see the module doc."""
     out_dir = Path(out_dir).resolve()
+    run_dir = attach if attach is not None else out_dir
+    if attach is None:  # before anything is written; and a stack that is not ours stays up
+        check_can_start(conf, run_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     conf = stage_layout(conf, out_dir)
-    run_dir = attach if attach is not None else out_dir
-    if attach is None:
-        start_stack(conf, run_dir)
-    bus = Bus(conf["bus"])
     t0 = time.monotonic()
     log_start = _log_sizes(run_dir)
+    bus = None
     try:
+        if attach is None:
+            start_stack(conf, run_dir)
+        bus = Bus(conf["bus"])
         ep = _drive(bus, conf, out_dir, progress, wall_timeout_s)
+    except KeyboardInterrupt:  # a second one skips the metrics; the stack still stops below
+        metrics = _finish_interrupted(bus) if bus is not None else None
+        raise EpisodeInterrupted(
+            "interrupted; " + (f"metrics of the {metrics['sim_time_s']:.0f} s of sim time that "
+                               f"ran in {out_dir / 'metrics.json'}" if metrics else
+                               "nothing was measured")) from None
     finally:
-        bus.close()
-        if attach is None and not keep_up:
-            supervisor.stop(run_dir)
-        _collect_logs(run_dir, out_dir, log_start)
+        with _signals_held():
+            if bus is not None:
+                bus.close()
+            if attach is None and not keep_up:
+                supervisor.stop(run_dir)
+            _collect_logs(run_dir, out_dir, log_start)
     ep.wall_s = time.monotonic() - t0
     return ep
+
+
+INTERRUPT_SIGNALS = ("SIGINT", "SIGTERM", "SIGHUP")
+
+
+@contextlib.contextmanager
+def _signals_held():
+    """Ignore further interrupts while an interrupted episode stops its stack (every step is
+    bounded by a timeout): a second Ctrl-C must not leave processes behind."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    sigs = [getattr(signal, n) for n in INTERRUPT_SIGNALS]
+    old = {s: signal.signal(s, signal.SIG_IGN) for s in sigs}
+    try:
+        yield
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
+
+
+def interrupt_on_signals() -> None:
+    """SIGTERM and SIGHUP end an episode as Ctrl-C does (KeyboardInterrupt in the main thread)."""
+    for name in INTERRUPT_SIGNALS[1:]:
+        signal.signal(getattr(signal, name), signal.default_int_handler)
+
+
+def _finish_interrupted(bus: Bus) -> dict | None:
+    """Stop the sim and have the recorder write the metrics of what ran (end reason
+    ``interrupted``, so ``normal_termination`` is false); None when either does not answer."""
+    try:
+        sim = bus.ask("sim", "stop", {}, timeout_s=3.0)
+        done = bus.ask("recorder", "finish", {"end_reason": INTERRUPTED_END_REASON, "final_tick": sim["tick"],
+                                              "wait_s": 1.0}, timeout_s=5.0)
+    except (EpisodeError, KeyError, TypeError):
+        return None
+    return done.get("metrics") if isinstance(done, dict) else None
 
 
 def _drive(bus: Bus, conf: cfg.Config, out_dir: Path, progress: bool, wall_timeout_s: float) -> Episode:
