@@ -142,19 +142,6 @@ def cmd_experiment(args: argparse.Namespace) -> int:
     return 1 if failed else 0
 
 
-def _port_free(port: int) -> bool:
-    """Nothing listens on 127.0.0.1:port (TIME_WAIT leftovers of a stopped stack do not count)."""
-    import socket
-
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-        try:
-            s.bind(("127.0.0.1", port))
-        except OSError:
-            return False
-    return True
-
-
 def _router_sets(port: int) -> list[str]:
     ep = f"tcp/127.0.0.1:{port}"
     return [f"bus.router_listen=[{ep}]", f"bus.connect=[{ep}]"]
@@ -184,6 +171,7 @@ class _Stacks:
     started afresh for the next."""
 
     MAX_START_FAILURES = 2
+    DIR = "stacks"  # under the benchmark folder
 
     def __init__(self, root: Path, confs: dict):
         self.root, self.confs = root, confs
@@ -192,7 +180,7 @@ class _Stacks:
         self.start_failures: dict[str, int] = {}
 
     def folder(self, variant: str) -> Path:
-        return self.root / "stacks" / self.group[variant]
+        return self.root / self.DIR / self.group[variant]
 
     def ensure(self, variant: str) -> Path:
         from services.runner.episode import EpisodeError, start_stack
@@ -205,7 +193,7 @@ class _Stacks:
         if self.start_failures.get(g, 0) >= self.MAX_START_FAILURES:
             raise EpisodeError(f"the {g} stack did not start ({self.MAX_START_FAILURES} "
                                f"tries); see {d / 'logs'}")
-        if supervisor.is_up(d):  # left over from an interrupted benchmark in this folder
+        if supervisor.stack_processes(d):  # left running in this folder by a failed start
             supervisor.stop(d)
         try:
             start_stack(self.confs[g], d)
@@ -254,6 +242,7 @@ def cmd_benchmark(args: argparse.Namespace) -> int:
     from services.experiment import benchmark as bm
     from services.experiment import experiment as ex
     from shared import config as cfg
+    from shared import supervisor
     from shared.config import REPO_ROOT
 
     if args.summarise_only:
@@ -307,8 +296,12 @@ def cmd_benchmark(args: argparse.Namespace) -> int:
         return 2
     plan = bm.plan_benchmark(req.layouts, req.variants, req.episode_seed)
     todo = [e for e in plan if not ex.is_finished(ex.episode_dir(root, e.variant, e.layout, e.seed))]
+    for left in sorted((root / _Stacks.DIR).glob("*")):  # of a benchmark here that was killed
+        if supervisor.stop(left):
+            print(f"stopped the stack left running in {left}", file=sys.stderr)
     busy = sorted({port + index[v] for v in req.variants
-                   if any(e.variant == v for e in todo) and not _port_free(port + index[v])})
+                   if any(e.variant == v for e in todo)
+                   and supervisor.busy_endpoints([f"tcp/127.0.0.1:{port + index[v]}"])})
     if busy:
         print(f"error: port {busy[0]} on 127.0.0.1 is in use (another stack?); pick another "
               f"--port (stack i of the benchmark routes on --port + i)", file=sys.stderr)
