@@ -23,3 +23,7 @@ class RunParams:
     sync_timeout_s: float = param(
         0.5, "wall time a service waits for a tick's inputs before a gap; below the lockstep "
         "timeout, so that a stage that missed one tick's feedback goes on before the sim steps")
+    tick_horizon_ticks: int = param(
+        64, "ticks a message may run ahead of the newest sim/frame before it is refused "
+        "(future_tick): a forged tick must not become the tick the stack waits for",
+        source="issue 13")

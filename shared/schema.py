@@ -30,9 +30,19 @@ REASONS = (
     "bad_dtype",
     "bad_shape",
     "non_finite",
+    "too_long",     # a string or list above its cap
+    "bad_tick",     # a header tick below 0 or above MAX_TICK
+    "wrong_robot",  # a header naming another robot than the service's (shared.service)
+    "future_tick",  # a tick beyond what the sim has reached (shared.tick_horizon)
 )
 
+SERVICE_REASONS = ("wrong_robot", "future_tick")  # found by the receiving service, not decode
+
 DEFAULT_MAX_BYTES = 16 * 1024 * 1024
+MAX_TICK = 2**31 - 1  # ticks: 6.8 years of sim time at 10 Hz; anything above is not a tick
+MAX_HEADER_CHARS = 256  # each header string: schema, robot, frame id, episode id
+MAX_STRING_CHARS = 4096  # any other string field
+MAX_LIST_ITEMS = 100_000  # any list field
 
 
 class Rejected(ValueError):
@@ -68,6 +78,11 @@ class ArraySpec:
         if self.finite and value.dtype.kind == "f" and value.size and not np.isfinite(value).all():
             raise Rejected("non_finite", f"{name} holds NaN or infinity")
         return value
+
+
+def array_spec(cls: type, name: str) -> ArraySpec:
+    """The limits the message type ``cls`` declares for its array field ``name``."""
+    return next(f.metadata["array"] for f in dataclasses.fields(cls) if f.name == name)
 
 
 def array(dtype: str | tuple[str, ...], shape: tuple[int | None, ...], *, finite: bool = True,
@@ -170,7 +185,18 @@ def decode(payload: bytes | bytearray | memoryview, expected: type[M] | None = N
         raise Rejected("wrong_schema", f"got {name}, expected {expected.SCHEMA}")
     if len(payload) > cls.MAX_BYTES:
         raise Rejected("oversize", f"{len(payload)} bytes exceeds {cls.MAX_BYTES} for {name}")
-    return _build(cls, tree, "")
+    msg = _build(cls, tree, "")
+    _check_header(msg.header)
+    return msg
+
+
+def _check_header(h: Header) -> None:
+    if not 0 <= h.tick <= MAX_TICK:
+        raise Rejected("bad_tick", f"header.tick {h.tick} is outside 0..{MAX_TICK}")
+    for name in ("schema", "robot", "frame_id", "episode"):
+        if len(getattr(h, name)) > MAX_HEADER_CHARS:
+            raise Rejected("too_long", f"header.{name} has {len(getattr(h, name))} characters, "
+                                       f"limit {MAX_HEADER_CHARS}")
 
 
 def _build(cls: type, tree: dict, path: str):
@@ -218,6 +244,8 @@ def _check(where: str, hint: Any, value: Any):
     if origin is list:
         if not isinstance(value, list):
             raise Rejected("wrong_type", f"{where} must be a list, got {type(value).__name__}")
+        if len(value) > MAX_LIST_ITEMS:
+            raise Rejected("too_long", f"{where} has {len(value)} items, limit {MAX_LIST_ITEMS}")
         return [_check(f"{where}[{i}]", args[0], v) for i, v in enumerate(value)] if args else value
     if origin is tuple:
         if not isinstance(value, list) or (args and len(value) != len(args)):
@@ -244,6 +272,8 @@ def _check(where: str, hint: Any, value: Any):
     if hint is str:
         if not isinstance(value, str):
             raise Rejected("wrong_type", f"{where} must be a string")
+        if len(value) > MAX_STRING_CHARS:
+            raise Rejected("too_long", f"{where} has {len(value)} characters, limit {MAX_STRING_CHARS}")
         return value
     if hint is bytes:
         if not isinstance(value, bytes):

@@ -10,6 +10,7 @@ raises is logged and counted; neither stops the service.
 from __future__ import annotations
 
 import argparse
+import copy
 import json
 import logging
 import queue
@@ -29,6 +30,7 @@ from shared.config import to_tree
 from shared.run_params import RunParams
 from shared.schema import Header, Message, Rejected, decode, encode, for_topic
 from shared.sync import Gap, TickSync
+from shared.tick_horizon import FRAME_TOPIC, TickHorizon
 
 log = logging.getLogger(__name__)
 
@@ -108,6 +110,7 @@ class Service:
         self._sync: TickSync | None = None
         self._optional: tuple[str, ...] = ()
         self._join_handler: Callable[[int, dict[str, Message]], None] | None = None
+        self.horizon = TickHorizon(self.run_params.tick_horizon_ticks)
 
     # ----------------------------------------------------------------- wiring
     def key(self, topic: str) -> str:
@@ -125,6 +128,10 @@ class Service:
                 return
             except Exception as exc:  # never let anything escape into Zenoh's thread
                 self._reject(topic, Rejected("malformed", repr(exc)))
+                return
+            if msg.header.robot != self.bus.robot:
+                self._reject(topic, Rejected("wrong_robot", f"header.robot {msg.header.robot[:40]!r}, "
+                                                            f"this is {self.bus.robot!r}"))
                 return
             self._queue.put(_Item("msg", topic, msg, handler))
 
@@ -188,6 +195,8 @@ class Service:
             pub = self._publishers[topic] = self.session.declare_publisher(self.key(topic))
         pub.put(encode(msg))
         self.published[topic] += 1
+        if topic == FRAME_TOPIC:  # the sim's own frames are its horizon
+            self.horizon.admit(topic, msg.header.tick)
 
     def _reject(self, topic: str, exc: Rejected) -> None:
         with self._lock:
@@ -249,6 +258,8 @@ class Service:
                       "partial": self._sync.partial}
                      if self._sync is not None else None),
             "loop": self.timer.to_dict(),
+            "tick_horizon": {"newest_frame": self.horizon.newest_frame, "limit": self.horizon.limit,
+                             "refused": self.horizon.refused, "jumps": self.horizon.jumps},
             **self._robot_status(),
             **self.status_extra(),
         }
@@ -269,6 +280,14 @@ class Service:
     def _dispatch(self, item: _Item) -> None:
         t0 = time.perf_counter()
         if item.kind == "msg":
+            h = item.payload.header
+            # Only this episode's ticks are bounded: another episode's messages are the
+            # handlers' to drop and count (other_episode).
+            if h.episode == self.episode and not self.horizon.admit(item.topic, h.tick):
+                self._reject(item.topic, Rejected(
+                    "future_tick", f"tick {h.tick} is past {self.horizon.limit} (newest sim/frame "
+                                   f"{self.horizon.newest_frame} + {self.horizon.window})"))
+                return
             self.received[item.topic] += 1
             try:
                 item.handler(item.payload)
@@ -333,11 +352,17 @@ class Service:
         several variants (:meth:`_episode_config`)."""
         if request.get("config") is not None:
             self._episode_config(request["config"])
+        before = (self.episode, self.last_tick, copy.deepcopy(self.horizon))
         self.episode = str(request.get("episode", ""))
         self.last_tick = -1
+        self.horizon.reset()
         if self._sync is not None:
             self._sync.reset()
-        return self.on_reset(request)
+        try:
+            return self.on_reset(request)
+        except Exception:  # a refused reset leaves the running episode's id and horizon
+            self.episode, self.last_tick, self.horizon = before
+            raise
 
     def _episode_config(self, tree: Any) -> None:
         """Take this service's sections of an episode's configuration ``tree`` (sections it

@@ -22,6 +22,7 @@ import numpy as np
 
 from shared import codec
 from shared.messages import CmdVel, SchedulerGoal, SimEpisode, SimFrame, SimRgbd
+from shared.schema import MAX_TICK
 from shared.service import Service, main
 from sim_bridge.simulator import Frame, SimParams, Simulator
 
@@ -69,19 +70,22 @@ class SimBridgeService(Service):
 
         rp = self.run_params
         family = request.get("family", rp.family)
-        layout_seed = int(request.get("layout_seed", rp.layout_seed))
-        seed = int(request.get("seed", rp.seed))
+        layout_seed = _integer(request, "layout_seed", rp.layout_seed)
+        seed = _integer(request, "seed", rp.seed)
         layout_file = request.get("layout_file", rp.layout_file)
-        start_index = int(request.get("start_index", rp.start_index))
+        start_index = _integer(request, "start_index", rp.start_index)
+        # Checked before the scene changes: a refused reset leaves the last episode as it was.
+        window_s = _positive(request, "window_s", rp.window_s, most=MAX_TICK * self.params.tick_s)
+        timeout_s = _positive(request, "lockstep_timeout_s", rp.lockstep_timeout_s, most=3600.0)
         if layout_file:
             self.layout = load_layout_arg(path=layout_file)
         else:
             self.layout = load_layout_arg(family=family, seed=layout_seed)
         if start_index < 0:
             start_index = seed % len(self.layout.start_poses)
-        self.window_s = float(request.get("window_s", rp.window_s))
+        self.window_s = window_s
         self.lockstep = bool(request.get("lockstep", rp.lockstep))
-        self.timeout_s = float(request.get("lockstep_timeout_s", rp.lockstep_timeout_s))
+        self.timeout_s = timeout_s
         self.sim.reset(self.layout, start_index=start_index, seed=seed)
         self.sim_seed = seed
         self.episodes += 1
@@ -220,6 +224,22 @@ class SimBridgeService(Service):
             "step_ms": round(self.step_ms, 3),
             "real_time_factor": round(sim_t / wall, 3) if wall > 0 else None,
         }
+
+
+
+def _integer(request: dict, key: str, default: int) -> int:
+    value = request.get(key, default)
+    if isinstance(value, bool) or not isinstance(value, int):
+        raise ValueError(f"reset: {key} must be an integer, got {str(value)[:40]!r}")
+    return value
+
+
+def _positive(request: dict, key: str, default: float, most: float) -> float:
+    """A finite number in (0, most] from ``request`` (seconds, in the sim's reset)."""
+    value = request.get(key, default)
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0 < value <= most:
+        raise ValueError(f"reset: {key} must be a number in (0, {most:g}] s, got {str(value)[:40]!r}")
+    return float(value)
 
 
 if __name__ == "__main__":

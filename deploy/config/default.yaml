@@ -23,6 +23,7 @@ run:
   lockstep_timeout_s: 1.0
   realtime_factor: 1.0
   sync_timeout_s: 0.5
+  tick_horizon_ticks: 64
 robot:
   max_linear_mps: 0.26
   max_angular_rps: 1.82

@@ -22,6 +22,7 @@ a dead one, must not hold up the map (which the navigator waits for) on every ca
 from __future__ import annotations
 
 import logging
+import math
 import time
 from dataclasses import dataclass
 
@@ -39,7 +40,7 @@ from services.mapping.semantic import SemanticLayer, SemanticParams
 from shared.grid import GridSpec
 from shared.messages import MapOccupancy, MapSemantic, Observations, SimFrame, SimRgbd
 from shared.params import param
-from shared.schema import encode
+from shared.schema import array_spec, encode
 from shared.service import LoopTimer, Service, main
 
 log = logging.getLogger(__name__)
@@ -97,9 +98,17 @@ class MappingService(Service):
 
     def on_reset(self, request: dict) -> dict:
         bounds = request.get("bounds_m")
-        if not (isinstance(bounds, list) and len(bounds) == 4):
-            raise ValueError("mapping reset needs bounds_m [xmin, ymin, xmax, ymax]")
+        if not (isinstance(bounds, list) and len(bounds) == 4
+                and all(isinstance(b, (int, float)) and not isinstance(b, bool) and math.isfinite(b)
+                        for b in bounds) and bounds[0] < bounds[2] and bounds[1] < bounds[3]):
+            raise ValueError(f"mapping reset needs bounds_m [xmin, ymin, xmax, ymax] of finite "
+                             f"numbers, min below max; got {str(bounds)[:80]}")
         spec = self.params.occupancy.grid_for(tuple(float(b) for b in bounds))
+        # A grid the bus cannot carry would be refused by every reader of map/occupancy.
+        cap = array_spec(MapOccupancy, "grid").max_elements
+        if spec.rows * spec.cols > cap:
+            raise ValueError(f"mapping reset: bounds_m {bounds} need a {spec.rows} x {spec.cols} "
+                             f"grid, above the {cap} cells map/occupancy may carry")
         self.grid = OccupancyGrid(spec, self.params.occupancy)
         self.semantic = SemanticLayer(spec, self.params.semantic)
         self.depth = DepthObstacleLayer(spec, self.params.depth) if self.params.depth.enabled else None

@@ -316,8 +316,10 @@ class RecorderService(Service):
         try:
             msg = decode(payload, cls)
         except Rejected as exc:
-            self.rejected[exc.reason] += 1
-            self.rejected_by_topic[topic] += 1
+            self._count_reject(topic, exc.reason)
+            return
+        if msg.header.robot != self.bus.robot:
+            self._count_reject(topic, "wrong_robot")
             return
         if msg.header.episode != self.episode or self.state != "recording":
             # The sim announces an episode at its own reset, just before ours: whether that
@@ -330,6 +332,9 @@ class RecorderService(Service):
                 self.after_finish += 1
             else:
                 self.other_episode += 1
+            return
+        if not self.horizon.admit(topic, msg.header.tick):  # shared.tick_horizon
+            self._count_reject(topic, "future_tick")
             return
         t0 = time.perf_counter()
         self.processed += 1
@@ -355,6 +360,10 @@ class RecorderService(Service):
         if topic == "sim/frame":
             self.last_tick = max(self.last_tick, tick)
         self.message_timer.add((time.perf_counter() - t0) * 1e3)
+
+    def _count_reject(self, topic: str, reason: str) -> None:
+        self.rejected[reason] += 1
+        self.rejected_by_topic[topic] += 1
 
     def status_extra(self) -> dict:
         return {

@@ -113,3 +113,20 @@ def test_drive_across_a_room_in_lockstep(loopback, tmp_path):
     back, spec = read_map_yaml(out / "map.yaml")
     np.testing.assert_allclose(spec.origin_xy_m, (ox, oy))
     assert (back == 100).sum() == (occ >= 100 * MapYamlParams().occupied_thresh).sum()
+
+
+def test_mapping_refuses_bounds_it_cannot_map_and_keeps_its_grid(loopback):
+    import json
+
+    loopback.add(MappingService(MappingParams(), loopback.bus))
+    client = loopback.connect()
+    grid = loopback.query("doorway/tb3/mapping/reset", {"episode": EP, "bounds_m": list(ROOM)})["grid"]
+    for bad, why in (([0, 0, 300, 300], "above the 8000000 cells"),  # a 6040 x 6040 grid
+                     ([0, 0, float("nan"), 1], "finite numbers"), ([1, 0, 0, 1], "min below max"),
+                     ("room", "bounds_m")):
+        replies = list(client.get("doorway/tb3/mapping/reset", timeout=10.0,
+                                  payload=json.dumps({"episode": "bad", "bounds_m": bad}).encode()))
+        assert replies[0].ok is None and why in json.loads(replies[0].err.payload.to_bytes())["error"]
+    st = loopback.query("doorway/tb3/mapping/status")
+    assert st["episode"] == EP and st["handler_errors"] == 4
+    assert loopback.query("doorway/tb3/mapping/reset", {"episode": EP, "bounds_m": list(ROOM)})["grid"] == grid

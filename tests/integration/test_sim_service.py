@@ -78,12 +78,34 @@ def test_lockstep_degraded_ticks_queryables_and_reset(loopback):
     assert again.header.tick == 0 and not again.degraded
     np.testing.assert_array_equal(again.scan_m, first.scan_m)
     np.testing.assert_array_equal(again.pose_xyyaw, first.pose_xyyaw)
+    # A command stamped far past the sim's own tick is refused and counted (issue 13).
+    client.put("doorway/tb3/nav/cmd_vel", encode(CmdVel(
+        header=Header(tick=10**9, episode=EP + "b"), v_mps=0.2, w_rps=0.0, goal_id=1)))
+    deadline = time.monotonic() + 5
+    while "future_tick" not in loopback.query("doorway/tb3/sim/status")["rejected"] and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert loopback.query("doorway/tb3/sim/status")["rejected"] == {"future_tick": 1}
+    # Bad reset arguments get a one-line error and leave the episode as it was.
+    for bad in ({"window_s": float("nan")}, {"window_s": -5}, {"window_s": 1e12},
+                {"lockstep_timeout_s": 0}, {"seed": "3"}):
+        err = client_err(client, "doorway/tb3/sim/reset", {"episode": "bad", "family": "compact",
+                                                           "layout_seed": 2, **bad})
+        assert err.startswith(f"reset: {next(iter(bad))} must be"), err
+    assert loopback.query("doorway/tb3/sim/status")["episode"] == EP + "b"
     for c in (frames, rgbd, episodes):
         c.close()
-    assert sim.handler_errors == 0
+    assert sim.handler_errors == 5  # the refused resets
 
 
 def client_get(client, key):
     replies = list(client.get(key, timeout=10.0))
     assert replies and replies[0].ok is not None
     return replies[0].ok.payload.to_bytes()
+
+
+def client_err(client, key, payload):
+    import json
+
+    replies = list(client.get(key, payload=json.dumps(payload).encode(), timeout=10.0))
+    assert replies and replies[0].ok is None, "expected an error reply"
+    return json.loads(replies[0].err.payload.to_bytes())["error"]

@@ -4,8 +4,18 @@ import numpy as np
 import pytest
 
 from shared import codec
-from shared.messages import AnchorsState, CmdVel, Header, MapOccupancy, SimFrame
-from shared.schema import REASONS, Rejected, decode, encode
+from shared.messages import AnchorsState, CmdVel, Detections, Header, MapOccupancy, SimFrame
+from shared.schema import (
+    MAX_HEADER_CHARS,
+    MAX_LIST_ITEMS,
+    MAX_STRING_CHARS,
+    MAX_TICK,
+    REASONS,
+    SERVICE_REASONS,
+    Rejected,
+    decode,
+    encode,
+)
 
 
 def frame(**over):
@@ -66,7 +76,29 @@ def test_every_reason_is_reachable():
     seen.add(reason(encode(frame(pose_xyyaw=np.zeros(3, np.float32)))))  # bad_dtype
     seen.add(reason(encode(frame(pose_xyyaw=np.zeros(4)))))  # bad_shape
     seen.add(reason(encode(frame(pose_xyyaw=np.array([0.0, np.nan, 0.0])))))  # non_finite
-    assert seen == set(REASONS)
+    seen.add(reason(encode(frame(header=Header(tick=-1)))))  # bad_tick
+    seen.add(reason(encode(frame(header=Header(robot="r" * (MAX_HEADER_CHARS + 1))))))  # too_long
+    assert seen == set(REASONS) - set(SERVICE_REASONS)  # those: tests/shared/test_service_guards.py
+
+
+def test_ticks_and_lengths_at_their_caps_pass_and_one_past_is_refused():
+    assert decode(encode(frame(header=Header(tick=MAX_TICK))), SimFrame).header.tick == MAX_TICK
+    assert reason(encode(frame(header=Header(tick=MAX_TICK + 1)))) == "bad_tick"
+    assert reason(encode(frame(header=Header(tick=2**64 - 1)))) == "bad_tick"
+    ep = "e" * MAX_HEADER_CHARS
+    assert decode(encode(frame(header=Header(episode=ep))), SimFrame).header.episode == ep
+    assert reason(encode(frame(header=Header(episode=ep + "e")))) == "too_long"
+
+    def dets(labels):
+        n = len(labels)
+        return Detections(header=Header(), boxes_xyxy=np.zeros((n, 4), np.float32),
+                          scores=np.zeros(n, np.float32), heuristic=labels)
+
+    assert len(decode(encode(dets(["x"] * MAX_LIST_ITEMS)), Detections).heuristic) == MAX_LIST_ITEMS
+    assert reason(encode(dets(["x"] * (MAX_LIST_ITEMS + 1)))) == "too_long"
+    assert decode(encode(dets(["s" * MAX_STRING_CHARS])), Detections).heuristic[0] == "s" * MAX_STRING_CHARS
+    assert reason(encode(dets(["s" * (MAX_STRING_CHARS + 1)]))) == "too_long"
+    assert reason(encode(dets(["s" * 15_000_000]))) == "too_long"  # the 15 MB string of issue 13
 
 
 def test_non_finite_scalar_and_bool_as_int_are_refused():

@@ -15,9 +15,10 @@ import pytest
 
 from shared.bus import BusParams, open_session
 from shared.echo import EchoParams, EchoService
-from shared.messages import CmdVel, Header, Ping, Pong
+from shared.messages import CmdVel, Header, Ping, Pong, SimFrame
 from shared.router import RouterService
 from shared.schema import decode, encode
+from shared.service import Service
 
 
 @pytest.fixture
@@ -107,3 +108,60 @@ def test_sigterm_stops_within_two_seconds(free_port):
             proc.kill()
         router.stop()
         t.join(3)
+
+
+class _Probe(Service):
+    """Takes sim/frame and demo/ping and keeps the ticks its handlers saw."""
+
+    NAME = "probe"
+
+    def setup(self) -> None:
+        self.frames: list[int] = []
+        self.pings: list[int] = []
+        self.subscribe("sim/frame", SimFrame, lambda m: self.frames.append(m.header.tick))
+        self.subscribe("demo/ping", Ping, lambda m: self.pings.append(m.header.tick))
+
+
+def _frame(tick: int, robot: str = "tb3") -> bytes:
+    return encode(SimFrame(header=Header(tick=tick, robot=robot), pose_xyyaw=np.zeros(3),
+                           odom_xyyaw=np.zeros(3), velocity_vw=np.zeros(2),
+                           scan_m=np.full(360, np.inf, np.float32)))
+
+
+def test_forged_ticks_and_other_robots_are_refused_and_only_frames_move_the_horizon(loopback):
+    probe = loopback.add(_Probe(EchoParams(), loopback.bus))
+    client = loopback.connect()
+    status = lambda: loopback.query("doorway/tb3/probe/status")  # noqa: E731
+
+    def settle(cond):
+        deadline = time.monotonic() + 5
+        while not cond(status()) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        return status()
+
+    def handled(st):
+        return sum(st["received"].values()) + sum(st["rejected"].values())
+
+    def send(frames=(), pings=(), robot="tb3"):
+        before = handled(status())
+        for t in frames:
+            client.put("doorway/tb3/sim/frame", _frame(t, robot))
+        for t in pings:
+            client.put("doorway/tb3/demo/ping", encode(Ping(header=Header(tick=t), seq=t,
+                                                                  data=np.zeros(0, np.uint8))))
+        return settle(lambda st: handled(st) >= before + len(frames) + len(pings))
+
+    send(frames=range(5))
+    st = send(frames=[10**9])  # one forged frame, far ahead: refused
+    assert st["rejected"] == {"future_tick": 1} and st["tick_horizon"]["newest_frame"] == 4
+    st = send(pings=[4 + 64, 4 + 65])  # the window of run.tick_horizon_ticks (64) past frame 4
+    assert st["rejected"] == {"future_tick": 2}
+    send(frames=range(5, 10))  # honest frames go on as if nothing had happened
+    st = send(frames=[10], robot="other")
+    assert st["rejected"] == {"future_tick": 2, "wrong_robot": 1}
+    # a real jump of the sim (frames lost while stopped): taken at the third frame in a row
+    st = send(frames=[500, 501, 502])
+    assert st["rejected"] == {"future_tick": 4, "wrong_robot": 1}
+    assert st["tick_horizon"] == {"newest_frame": 502, "limit": 566, "refused": 4, "jumps": 1}
+    assert probe.frames == [*range(10), 502] and probe.pings == [68]
+    assert st["received"] == {"sim/frame": 11, "demo/ping": 1}
