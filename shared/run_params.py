@@ -27,3 +27,7 @@ class RunParams:
         64, "ticks a message may run ahead of the newest sim/frame before it is refused "
         "(future_tick): a forged tick must not become the tick the stack waits for",
         source="issue 13")
+    max_degraded_ticks: int = param(
+        50, "an episode with more degraded ticks (the sim stepped with a zero command) is not a "
+        "clean run: metrics.json lists it under problems and run and experiment exit 1",
+        source="issue 13")

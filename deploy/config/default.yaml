@@ -24,6 +24,7 @@ run:
   realtime_factor: 1.0
   sync_timeout_s: 0.5
   tick_horizon_ticks: 64
+  max_degraded_ticks: 50
 robot:
   max_linear_mps: 0.26
   max_angular_rps: 1.82

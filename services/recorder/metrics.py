@@ -62,8 +62,12 @@ Bookkeeping keys: ``schema`` (``metrics@1``), ``end_reason``, ``final_tick`` and
 (of the last frame), ``ticks`` (frames), ``camera_ticks``, ``reachable_cells``,
 ``reachable_area_m2``, ``covered_area_m2``, ``doorways``, ``anchors_active_final``,
 ``anchors_matched_final``, ``max_active_cells``, ``semantic_grid_cells``. The recorder service
-adds ``complete`` (every per-tick topic reached the final tick), ``window_s``, ``meta`` (what
-the runner passed at reset) and ``messages`` (valid messages of the episode per topic).
+adds ``complete`` (every per-tick topic reached the final tick, and the log holds a frame of
+every tick the sim stepped and as many degraded ones as the sim counted: :func:`log_gaps`),
+``problems`` (why the episode is not a clean run, one line each, empty when it is:
+:func:`episode_problems`; ``doorway run`` and ``experiment`` exit 1 when it is not empty),
+``window_s``, ``meta`` (what the runner passed at reset) and ``messages`` (valid messages of
+the episode per topic).
 """
 
 from __future__ import annotations
@@ -483,3 +487,38 @@ class EpisodeMetrics:
 
 def _mean(values: list[float]) -> float | None:
     return math.fsum(values) / len(values) if values else None
+
+
+def log_gaps(metrics: dict, sim: dict | None) -> list[str]:
+    """Where the recorded frames disagree with the sim's own count (``sim``: its status'
+    ``tick`` and ``degraded_ticks`` at the end): frames missing from the log, or degraded
+    ticks it did not see."""
+    if sim is None:
+        return []
+    gaps = []
+    tick = sim.get("tick")
+    if isinstance(tick, int) and tick >= 0 and (metrics["final_tick"] != tick
+                                                or metrics["ticks"] != tick + 1):
+        gaps.append(f"the log holds {metrics['ticks']} frames up to tick {metrics['final_tick']}; "
+                    f"the sim stepped ticks 0..{tick}")
+    degraded = sim.get("degraded_ticks")
+    if isinstance(degraded, int) and degraded != metrics["degraded_ticks"]:
+        gaps.append(f"the sim counted {degraded} degraded ticks, the log {metrics['degraded_ticks']}")
+    return gaps
+
+
+def episode_problems(metrics: dict, missing: dict, sim: dict | None, max_degraded: int) -> list[str]:
+    """Why an episode is not a clean run, one line each (empty when it is): it did not end by
+    its window or "done", a stage never reached the final tick, the log disagrees with the
+    sim's counts, or more than ``max_degraded`` ticks were degraded."""
+    problems = []
+    if not metrics["normal_termination"]:
+        problems.append(f"ended by {metrics['end_reason'] or 'nothing'}, not by its window or done")
+    if missing:
+        problems.append("never reached the final tick: " + ", ".join(
+            f"{t} (last {k})" for t, k in sorted(missing.items())))
+    problems += log_gaps(metrics, sim)
+    if metrics["degraded_ticks"] > max_degraded:
+        problems.append(f"{metrics['degraded_ticks']} degraded ticks, above run.max_degraded_ticks "
+                        f"{max_degraded}")
+    return problems

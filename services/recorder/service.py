@@ -32,7 +32,13 @@ import zenoh
 from services.recorder import episode_files as ef
 from services.recorder.foxglove import FoxgloveParams, FoxgloveViews
 from services.recorder.mcap_log import McapLog, McapParams, sim_time_ns
-from services.recorder.metrics import EpisodeMetrics, GroundTruth, MetricsParams
+from services.recorder.metrics import (
+    EpisodeMetrics,
+    GroundTruth,
+    MetricsParams,
+    episode_problems,
+    log_gaps,
+)
 from shared import codec, keys
 from shared.params import param
 from shared.schema import Rejected, decode, for_topic
@@ -185,7 +191,10 @@ class RecorderService(Service):
         wait_s = float(request.get("wait_s", self.params.finish_wait_s))
         missing = self._wait_for(final_tick, topics, wait_s)
         metrics = self.metrics.final(end_reason, final_tick)
-        metrics.update({"complete": not missing, "window_s": self.window_s, "meta": self.meta,
+        sim = request.get("sim") if isinstance(request.get("sim"), dict) else None
+        problems = episode_problems(metrics, missing, sim, self.run_params.max_degraded_ticks)
+        metrics.update({"complete": not missing and not log_gaps(metrics, sim),
+                        "problems": problems, "window_s": self.window_s, "meta": self.meta,
                         "messages": dict(sorted(self.episode_messages.items()))})
         runtime = self._runtime(missing)
         files: dict[str, str] = {}
@@ -379,6 +388,7 @@ class RecorderService(Service):
                       "bytes_logged": sum(self.log.bytes.values()), "flushes": self.log.flushes,
                       "closed": self.log.closed} if self.log is not None else None),
         }
+
 
 
 if __name__ == "__main__":

@@ -68,16 +68,19 @@ def cmd_run(args: argparse.Namespace) -> int:
         print(f"error: {exc}", file=sys.stderr)
         return 1
     m = ep.metrics
+    rc = 0 if m.get("normal_termination") and not m.get("problems") else 1
     if args.json:
         print(json.dumps({"out_dir": str(ep.out_dir), "wall_s": round(ep.wall_s, 1), "metrics": m}))
-        return 0 if m.get("normal_termination") else 1
+        return rc
     print(f"{ep.end_reason}: {m['sim_time_s']:.0f} s sim in {ep.wall_s:.0f} s wall; "
           f"coverage {100 * m['coverage_final']:.1f}% of the reachable area, "
           f"{m['goals_succeeded']} goals succeeded, {m['goals_aborted']} aborted, "
           f"{m['collisions']} collisions; anchors {m['anchors_active_final']} active "
           f"(precision {m['anchor_precision_final']}, recall {m['anchor_recall_final']})")
     print(f"wrote {ep.out_dir}: metrics.json, report.png, coverage.png, map.pgm/yaml, episode.mcap, logs/")
-    return 0 if m.get("normal_termination") else 1
+    if m.get("problems"):
+        print(f"not a clean episode: {'; '.join(m['problems'])}", file=sys.stderr)
+    return rc
 
 
 def cmd_experiment(args: argparse.Namespace) -> int:
@@ -139,7 +142,13 @@ def cmd_experiment(args: argparse.Namespace) -> int:
     table = next((p for k, p in written.items() if k.endswith(".md")), None)
     if table is not None and not args.quiet:
         print(Path(table).read_text())
-    return 1 if failed else 0
+    unclean = [(e, m["problems"]) for e in plan
+               if (m := ex.read_metrics(ex.episode_dir(root, e.variant, e.layout, e.seed)))
+               and m.get("problems")]
+    for e, problems in unclean:
+        print(f"not a clean episode: {e.variant} {e.layout} seed {e.seed}: {'; '.join(problems)}",
+              file=sys.stderr)
+    return 1 if failed or unclean else 0
 
 
 def _router_sets(port: int) -> list[str]:

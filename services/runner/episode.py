@@ -260,8 +260,10 @@ def _drive(bus: Bus, conf: cfg.Config, out_dir: Path, progress: bool, wall_timeo
         if bar is not None:
             bar.close()
     end_reason = sim["end_reason"]
-    done = bus.ask("recorder", "finish", {"end_reason": end_reason, "final_tick": sim["tick"]},
-                   timeout_s=60.0)
+    # The sim's own counts, for the recorder to check its log against (metrics "problems").
+    counts = {"tick": sim["tick"], "degraded_ticks": sim.get("degraded_ticks")}
+    done = bus.ask("recorder", "finish", {"end_reason": end_reason, "final_tick": sim["tick"],
+                                          "sim": counts}, timeout_s=60.0)
     if done.get("missing"):
         log.warning("recorder finished without the last ticks of %s", done["missing"])
     _export_map(bus, out_dir)

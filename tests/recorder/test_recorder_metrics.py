@@ -191,3 +191,20 @@ def test_ground_truth_from_the_sims_payload_and_bad_input():
     em = EpisodeMetrics(gt)
     with pytest.raises(ValueError, match="its spec says"):
         em.on_occupancy(0, 0.0, np.zeros((3, 3), np.int8), MAP_SPEC)
+
+
+def test_episode_problems_name_each_way_an_episode_is_not_clean():
+    from services.recorder.metrics import episode_problems, log_gaps
+
+    clean = {"normal_termination": True, "end_reason": "window", "final_tick": 99, "ticks": 100,
+             "degraded_ticks": 3}
+    sim = {"tick": 99, "degraded_ticks": 3}
+    assert episode_problems(clean, {}, sim, max_degraded=3) == [] and log_gaps(clean, None) == []
+    assert episode_problems(clean, {}, sim, max_degraded=2) == [
+        "3 degraded ticks, above run.max_degraded_ticks 2"]
+    holed = {**clean, "ticks": 97, "normal_termination": False, "end_reason": "interrupted"}
+    assert episode_problems(holed, {"map/occupancy": 95}, {"tick": 99, "degraded_ticks": 7}, 50) == [
+        "ended by interrupted, not by its window or done",
+        "never reached the final tick: map/occupancy (last 95)",
+        "the log holds 97 frames up to tick 99; the sim stepped ticks 0..99",
+        "the sim counted 7 degraded ticks, the log 3"]

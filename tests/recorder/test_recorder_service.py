@@ -119,12 +119,19 @@ def test_finish_writes_metrics_that_agree_with_the_mcap(loopback, tmp_path):
         for topic, msg in tick_messages(k):
             client.put(f"doorway/tb3/{topic}", encode(msg))
             sent[topic] += 1
+        if k == 3:  # probes of issue 13: a forged far-future frame, another robot's frame
+            forged, other = tick_messages(k)[0][1], tick_messages(k)[0][1]
+            forged.header.tick = 10**9
+            other.header.robot = "intruder"
+            client.put("doorway/tb3/sim/frame", encode(forged))
+            client.put("doorway/tb3/sim/frame", encode(other))
     client.put("doorway/tb3/sim/episode", encode(announcement()))
     sent["sim/episode"] += 1
     out = loopback.query("doorway/tb3/recorder/finish",
-                         {"end_reason": "window", "final_tick": TICKS - 1}, timeout=20)
+                         {"end_reason": "window", "final_tick": TICKS - 1,
+                          "sim": {"tick": TICKS - 1, "degraded_ticks": 1}}, timeout=20)
     m = out["metrics"]
-    assert out["missing"] == {} and m["complete"]
+    assert out["missing"] == {} and m["complete"] and m["problems"] == []
     assert m["messages"] == dict(sent)
     assert m["meta"] == {"seed": 3} and m["window_s"] == 1.0
     # Hand-computed from the synthetic messages.
@@ -154,7 +161,8 @@ def test_finish_writes_metrics_that_agree_with_the_mcap(loopback, tmp_path):
     assert runtime["real_time_factor"] == 2.5 and "sim" in runtime["services"]
     status = loopback.query("doorway/tb3/recorder/status")
     assert status["state"] == "finished"
-    assert status["rejected"] == {"malformed": 1} and status["other_episode_dropped"] == 1
+    assert status["rejected"] == {"malformed": 1, "future_tick": 1, "wrong_robot": 1}
+    assert status["other_episode_dropped"] == 1 and status["last_tick"] == TICKS - 1
     assert status["live"]["coverage_final"] == 0.5
 
 
