@@ -31,3 +31,6 @@ class RunParams:
         50, "an episode with more degraded ticks (the sim stepped with a zero command) is not a "
         "clean run: metrics.json lists it under problems and run and experiment exit 1",
         source="issue 13")
+    queue_max_per_topic: int = param(
+        64, "messages of one topic a service holds unprocessed; beyond, the oldest is dropped "
+        "and counted (status queue.dropped): a flood costs bounded memory", source="issue 13")

@@ -13,7 +13,6 @@ import argparse
 import copy
 import json
 import logging
-import queue
 import signal
 import threading
 import time
@@ -27,6 +26,7 @@ import zenoh
 from shared import keys
 from shared.bus import BusParams, open_session
 from shared.config import to_tree
+from shared.inbox import Inbox
 from shared.run_params import RunParams
 from shared.schema import Header, Message, Rejected, decode, encode, for_topic
 from shared.sync import Gap, TickSync
@@ -77,6 +77,9 @@ class Service:
     NAME: ClassVar[str] = ""
     SECTION: ClassVar[str] = ""  # its own config section; empty: NAME
     SESSION_AS_ROUTER: ClassVar[bool] = False
+    # Whether the tick horizon follows sim/frame (subscribed for it when the service's own
+    # inputs leave it out); the sim's horizon is its own frames.
+    HORIZON_FROM_FRAMES: ClassVar[bool] = True
     EXTRA_SECTIONS: ClassVar[tuple[str, ...]] = ()  # other config sections this service reads
     idle_period_s: float = 0.05
 
@@ -90,7 +93,8 @@ class Service:
         self.extra_params = dict(extra_params or {})
         self.sync_timeout_s = self.run_params.sync_timeout_s
         self.config_tree = config_tree if config_tree is not None else {self.NAME: to_tree(params)}
-        self._queue: queue.Queue[_Item] = queue.Queue()
+        self._inbox = Inbox(self.run_params.queue_max_per_topic)
+        self._trimmed_at = time.monotonic()
         self._stop = threading.Event()
         self._lock = threading.Lock()
         self.received: Counter[str] = Counter()
@@ -111,6 +115,7 @@ class Service:
         self._optional: tuple[str, ...] = ()
         self._join_handler: Callable[[int, dict[str, Message]], None] | None = None
         self.horizon = TickHorizon(self.run_params.tick_horizon_ticks)
+        self._topics: set[str] = set()
 
     # ----------------------------------------------------------------- wiring
     def key(self, topic: str) -> str:
@@ -133,9 +138,10 @@ class Service:
                 self._reject(topic, Rejected("wrong_robot", f"header.robot {msg.header.robot[:40]!r}, "
                                                             f"this is {self.bus.robot!r}"))
                 return
-            self._queue.put(_Item("msg", topic, msg, handler))
+            self._inbox.put(topic, _Item("msg", topic, msg, handler))
 
         self._declared.append(self.session.declare_subscriber(self.key(topic), on_sample))
+        self._topics.add(topic)
 
     def join(self, topics: dict[str, int], handler: Callable[[int, dict[str, Message]], None],
              requires: Callable[[int, dict[str, Any]], Any] | None = None,
@@ -178,13 +184,15 @@ class Service:
         return Header(robot=self.bus.robot, tick=tick, sim_time_s=sim_time_s, frame_id=frame_id,
                       episode=self.episode)
 
-    def queryable(self, leaf: str, handler: Callable[[dict], Any]) -> None:
-        """Answer ``<prefix>/<robot>/<NAME>/<leaf>``; ``handler(request) -> dict | bytes``."""
+    def queryable(self, leaf: str, handler: Callable[[dict], Any], urgent: bool = False) -> None:
+        """Answer ``<prefix>/<robot>/<NAME>/<leaf>``; ``handler(request) -> dict | bytes``.
+        An ``urgent`` query (read-only: it changes nothing a message's handling depends on) is
+        answered before any queued message (:class:`shared.inbox.Inbox`)."""
         assert self.session is not None
         key = keys.service_key(self.NAME, leaf, self.bus.robot, self.bus.prefix)
 
         def on_query(query: zenoh.Query) -> None:
-            self._queue.put(_Item("query", key, query, handler))
+            self._inbox.put(key, _Item("query", key, query, handler), urgent=urgent)
 
         self._declared.append(self.session.declare_queryable(key, on_query))
 
@@ -258,6 +266,7 @@ class Service:
                       "partial": self._sync.partial}
                      if self._sync is not None else None),
             "loop": self.timer.to_dict(),
+            "queue": self._inbox.stats(),
             "tick_horizon": {"newest_frame": self.horizon.newest_frame, "limit": self.horizon.limit,
                              "refused": self.horizon.refused, "jumps": self.horizon.jumps},
             **self._robot_status(),
@@ -323,23 +332,26 @@ class Service:
         self.session = open_session(self.bus, as_router=self.SESSION_AS_ROUTER)
         token = None
         try:
-            self.queryable("status", lambda req: self.status())
-            self.queryable("config", lambda req: self.config_tree)
+            self.queryable("status", lambda req: self.status(), urgent=True)
+            self.queryable("config", lambda req: self.config_tree, urgent=True)
             self.queryable("reset", self._reset)
             self.queryable("configure", self.on_configure)
             self.setup()
+            if self._topics and FRAME_TOPIC not in self._topics and self.HORIZON_FROM_FRAMES:
+                # A service fed only by other stages (anchors) still needs the sim's tick to
+                # bound theirs (shared.tick_horizon); _dispatch moves the horizon.
+                self.subscribe(FRAME_TOPIC, for_topic(FRAME_TOPIC), lambda msg: None)
             token = self.session.liveliness().declare_token(
                 keys.alive_key(self.NAME, self.bus.robot, self.bus.prefix)
             )
             log.info("%s alive as %s", self.NAME, keys.alive_key(self.NAME, self.bus.robot, self.bus.prefix))
             while not self._stop.is_set():
-                try:
-                    item = self._queue.get(timeout=self.idle_period_s)
-                except queue.Empty:
+                item = self._inbox.get(self.idle_period_s)
+                if item is None:
                     self._idle()
                     continue
                 self._dispatch(item)
-                if self._queue.empty():
+                if self._inbox.empty():
                     self._idle()
         finally:
             self._close(token)
@@ -395,6 +407,10 @@ class Service:
         log.info("%s: reconfigured %s for episode", self.NAME, ", ".join(changed))
 
     def _idle(self) -> None:
+        now = time.monotonic()
+        if now - self._trimmed_at > TRIM_PERIOD_S:
+            self._trimmed_at = now
+            trim_heap()
         if self._sync is not None:
             fired, gaps = self._sync.expire(time.monotonic(), self._optional)
             self._count_gaps(gaps)
@@ -472,6 +488,40 @@ def from_config(cls: type[Service], conf: Any, section: str | None = None) -> Se
 
 
 PR_SET_PDEATHSIG = 1  # linux/prctl.h
+M_MMAP_THRESHOLD = -3  # glibc malloc.h
+MMAP_THRESHOLD_BYTES = 64 * 1024
+
+
+TRIM_PERIOD_S = 2.0
+_LIBC = None
+
+
+def trim_heap() -> None:
+    """Give the heap's free pages back to the system (glibc ``malloc_trim``): what a burst of
+    messages left free in the allocator's arenas would otherwise stay resident."""
+    global _LIBC
+    import ctypes
+
+    try:
+        if _LIBC is None:
+            _LIBC = ctypes.CDLL(None)
+        _LIBC.malloc_trim(0)
+    except (OSError, AttributeError):
+        pass
+
+
+def return_large_buffers() -> bool:
+    """Have glibc serve every allocation of 64 kB or more (scans, images, grids) by its own
+    mapping, unmapped again when freed. By default glibc raises that threshold after the
+    first such free, and later large buffers come from heap arenas that a flood leaves
+    grown for good; a fixed threshold gives a flood's memory back when it ends. False where
+    the C library has no ``mallopt`` (not glibc)."""
+    import ctypes
+
+    try:
+        return ctypes.CDLL(None).mallopt(M_MMAP_THRESHOLD, MMAP_THRESHOLD_BYTES) == 1
+    except (OSError, AttributeError):
+        return False
 
 
 def die_with_parent(sig: int = signal.SIGTERM) -> bool:
@@ -509,6 +559,7 @@ def main(cls: type[Service], section: str | None = None, argv: list[str] | None 
                     sections=cfg.section_classes(names))
     service = from_config(cls, conf, section)
     die_with_parent()
+    return_large_buffers()
 
     def on_signal(signum, _frame):
         log.info("%s: signal %d, stopping", cls.NAME, signum)

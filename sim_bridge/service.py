@@ -33,6 +33,7 @@ class SimBridgeService(Service):
     NAME = "sim"
     SECTION = "sim"
     EXTRA_SECTIONS = ("robot",)
+    HORIZON_FROM_FRAMES = False  # its horizon is the frames it publishes (Service.publish)
     params: SimParams
     idle_period_s = 0.001
 

@@ -25,6 +25,7 @@ run:
   sync_timeout_s: 0.5
   tick_horizon_ticks: 64
   max_degraded_ticks: 50
+  queue_max_per_topic: 64
 robot:
   max_linear_mps: 0.26
   max_angular_rps: 1.82
@@ -292,6 +293,7 @@ recorder:
   ground_truth_timeout_s: 10.0
   finish_wait_s: 10.0
   status_timeout_s: 2.0
+  max_pending_per_topic: 4096
   status_services:
   - router
   - sim

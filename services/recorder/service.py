@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import json
 import logging
-import queue
 import time
 from collections import Counter
 from dataclasses import dataclass
@@ -40,6 +39,7 @@ from services.recorder.metrics import (
     log_gaps,
 )
 from shared import codec, keys
+from shared.inbox import Inbox
 from shared.params import param
 from shared.schema import Rejected, decode, for_topic
 from shared.service import LoopTimer, Service, main
@@ -64,6 +64,10 @@ class RecorderParams:
     status_timeout_s: float = param(
         2.0, "wall time finish waits for each service's status (runtime.json)",
         source="doorway-explorer")
+    max_pending_per_topic: int = param(
+        4096, "messages of one key the recorder holds unlogged; beyond, the oldest is dropped and "
+        "counted (status raw_queue.dropped, and the episode then misses ticks)",
+        source="issue 13")
     status_services: tuple[str, ...] = param(
         ("router", "sim", "perception", "anchors", "mapping", "scheduler", "navigator"),
         "services whose status finish asks for (besides those found alive)",
@@ -80,7 +84,9 @@ class RecorderService(Service):
 
     def setup(self) -> None:
         assert self.session is not None
-        self._raw: queue.SimpleQueue[tuple[str, bytes]] = queue.SimpleQueue()
+        # Bounded by key like every service's inbox, but far deeper: the sim does not wait for
+        # the recorder, and in a normal episode it must lag without losing a message.
+        self._raw = Inbox(self.params.max_pending_per_topic)
         self.state = "idle"
         self.metrics: EpisodeMetrics | None = None
         self.views: FoxgloveViews | None = None
@@ -100,7 +106,8 @@ class RecorderService(Service):
         selector = f"{self.bus.prefix}/{self.bus.robot}/**"
 
         def on_sample(sample: zenoh.Sample) -> None:
-            self._raw.put((str(sample.key_expr), sample.payload.to_bytes()))
+            key = str(sample.key_expr)
+            self._raw.put(key, (key, sample.payload.to_bytes()))
 
         self._raw_sub = self.session.declare_subscriber(selector, on_sample)
         self.queryable("finish", self.on_finish)
@@ -231,11 +238,9 @@ class RecorderService(Service):
                 if missing:
                     log.warning("finish: gave up waiting for tick %d of %s", target, missing)
                 return missing
-            try:
-                item = self._raw.get(timeout=0.02)
-            except queue.Empty:
-                continue
-            self._process(*item)
+            item = self._raw.get(0.02)
+            if item is not None:
+                self._process(*item)
 
     def _runtime(self, missing: dict) -> dict:
         statuses = self._service_statuses()
@@ -296,21 +301,17 @@ class RecorderService(Service):
 
     def _process_pending(self, budget_s: float | None) -> None:
         end = time.perf_counter() + budget_s if budget_s is not None else None
-        self.max_pending = max(self.max_pending, self._raw.qsize())
+        self.max_pending = max(self.max_pending, len(self._raw))
         while end is None or time.perf_counter() < end:
-            try:
-                item = self._raw.get_nowait()
-            except queue.Empty:
+            item = self._raw.get(0.0)
+            if item is None:
                 return
             self._process(*item)
 
     def _drain_stale(self) -> None:
         """Messages queued before a reset belong to the previous episode or none."""
-        while True:
-            try:
-                self._process(*self._raw.get_nowait())
-            except queue.Empty:
-                return
+        while (item := self._raw.get(0.0)) is not None:
+            self._process(*item)
 
     def _process(self, key: str, payload: bytes) -> None:
         parts = key.split("/")
@@ -377,7 +378,8 @@ class RecorderService(Service):
     def status_extra(self) -> dict:
         return {
             "state": self.state,
-            "pending": self._raw.qsize(),
+            "pending": len(self._raw),
+            "raw_queue": self._raw.stats(),
             "processed": self.processed,
             "message_ms": self.message_timer.to_dict(),
             "after_finish_dropped": self.after_finish,

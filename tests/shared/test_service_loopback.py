@@ -165,3 +165,28 @@ def test_forged_ticks_and_other_robots_are_refused_and_only_frames_move_the_hori
     assert st["tick_horizon"] == {"newest_frame": 502, "limit": 566, "refused": 4, "jumps": 1}
     assert probe.frames == [*range(10), 502] and probe.pings == [68]
     assert st["received"] == {"sim/frame": 11, "demo/ping": 1}
+
+
+def test_a_service_without_frame_inputs_follows_the_frames_for_its_horizon(stack):
+    # The echo takes only demo/ping (as the anchors take only perception's output): the base
+    # class subscribes sim/frame for the horizon, so ticks past the first window still pass.
+    _, client, echo = stack
+    pongs = []
+    sub = client.declare_subscriber("doorway/tb3/demo/pong", lambda s: pongs.append(decode(s.payload.to_bytes(), Pong)))
+    time.sleep(0.2)
+    empty = np.zeros(0, np.uint8)
+    client.put("doorway/tb3/demo/ping", encode(Ping(header=Header(tick=100), seq=1, data=empty)))
+    for t in range(0, 61):
+        client.put("doorway/tb3/sim/frame", _frame(t))
+    deadline = time.monotonic() + 5
+    while get_json(client, "doorway/tb3/echo/status")[0]["tick_horizon"]["newest_frame"] < 60 \
+            and time.monotonic() < deadline:
+        time.sleep(0.05)
+    client.put("doorway/tb3/demo/ping", encode(Ping(header=Header(tick=100), seq=2, data=empty)))
+    deadline = time.monotonic() + 5
+    while not pongs and time.monotonic() < deadline:
+        time.sleep(0.02)
+    sub.undeclare()
+    assert [p.seq for p in pongs] == [2]  # tick 100 refused before frame 36, taken after
+    st = get_json(client, "doorway/tb3/echo/status")[0]
+    assert st["rejected"] == {"future_tick": 1} and st["received"]["sim/frame"] == 61
