@@ -488,17 +488,14 @@ def from_config(cls: type[Service], conf: Any, section: str | None = None) -> Se
 
 
 PR_SET_PDEATHSIG = 1  # linux/prctl.h
-M_MMAP_THRESHOLD = -3  # glibc malloc.h
-MMAP_THRESHOLD_BYTES = 64 * 1024
-
-
 TRIM_PERIOD_S = 2.0
 _LIBC = None
 
 
 def trim_heap() -> None:
     """Give the heap's free pages back to the system (glibc ``malloc_trim``): what a burst of
-    messages left free in the allocator's arenas would otherwise stay resident."""
+    messages left free in the allocator's arenas would otherwise stay resident (measured:
+    tests/shared/test_flood.py). Nothing where the C library has no ``malloc_trim``."""
     global _LIBC
     import ctypes
 
@@ -508,20 +505,6 @@ def trim_heap() -> None:
         _LIBC.malloc_trim(0)
     except (OSError, AttributeError):
         pass
-
-
-def return_large_buffers() -> bool:
-    """Have glibc serve every allocation of 64 kB or more (scans, images, grids) by its own
-    mapping, unmapped again when freed. By default glibc raises that threshold after the
-    first such free, and later large buffers come from heap arenas that a flood leaves
-    grown for good; a fixed threshold gives a flood's memory back when it ends. False where
-    the C library has no ``mallopt`` (not glibc)."""
-    import ctypes
-
-    try:
-        return ctypes.CDLL(None).mallopt(M_MMAP_THRESHOLD, MMAP_THRESHOLD_BYTES) == 1
-    except (OSError, AttributeError):
-        return False
 
 
 def die_with_parent(sig: int = signal.SIGTERM) -> bool:
@@ -559,7 +542,6 @@ def main(cls: type[Service], section: str | None = None, argv: list[str] | None 
                     sections=cfg.section_classes(names))
     service = from_config(cls, conf, section)
     die_with_parent()
-    return_large_buffers()
 
     def on_signal(signum, _frame):
         log.info("%s: signal %d, stopping", cls.NAME, signum)
