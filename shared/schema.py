@@ -154,6 +154,8 @@ def for_topic(topic: str) -> type[Message]:
 
 
 def registered() -> dict[str, type[Message]]:
+    """Every message type of the project, by schema name."""
+    _load_schemas()
     return dict(_REGISTRY)
 
 

@@ -41,10 +41,12 @@ from services.recorder.metrics import (
 from shared import codec, keys
 from shared.inbox import Inbox
 from shared.params import param
-from shared.schema import Rejected, decode, for_topic
+from shared.schema import Rejected, decode, for_topic, registered
 from shared.service import LoopTimer, Service, main
 
 log = logging.getLogger(__name__)
+
+OTHER_KEYS = "<other keys>"  # the queue lane of keys no message schema names
 
 # Topics not published on every tick: finish does not wait for them.
 SPARSE_TOPICS = ("sim/rgbd", "sim/episode")
@@ -105,9 +107,14 @@ class RecorderService(Service):
         self._held_ready: tuple[str, bytes] | None = None
         selector = f"{self.bus.prefix}/{self.bus.robot}/**"
 
+        # One lane per topic a message schema names, one for every other key: made-up keys
+        # must not add lanes without bound.
+        known = {f"{self.bus.prefix}/{self.bus.robot}/{name.rsplit('@', 1)[0]}"
+                 for name in registered()}
+
         def on_sample(sample: zenoh.Sample) -> None:
             key = str(sample.key_expr)
-            self._raw.put(key, (key, sample.payload.to_bytes()))
+            self._raw.put(key if key in known else OTHER_KEYS, (key, sample.payload.to_bytes()))
 
         self._raw_sub = self.session.declare_subscriber(selector, on_sample)
         self.queryable("finish", self.on_finish)
