@@ -34,6 +34,7 @@ EXTENSIONS = (
     "sim_bridge.layouts.cli",
     "services.mapping.cli",
     "services.perception.detector.cli",
+    "services.recorder.cli",
     "services.runner.cli",
 )
 

@@ -23,7 +23,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, NamedTuple
 
-from mcap.records import Channel, Footer, Message, Schema
+from mcap.records import Channel, Footer, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
@@ -240,3 +240,50 @@ def read_mcap(path: str | Path, *, strict: bool = False) -> Iterator[LoggedMessa
 def topic_counts(path: str | Path) -> dict[str, int]:
     """Messages per channel topic of an MCAP file."""
     return dict(Counter(m.topic for m in read_mcap(path)))
+
+
+class Recovered(NamedTuple):
+    messages: int
+    channels: int
+    had_summary: bool  # the source was complete already
+    last_log_time_ns: int | None
+
+
+def recover_mcap(src: str | Path, dest: str | Path, params: McapParams | None = None) -> Recovered:
+    """Rewrite an MCAP file whose writer was killed (no summary, perhaps a cut-off last chunk)
+    as a complete one at ``dest`` that the standard reader (``mcap.reader.make_reader``) opens:
+    every schema, channel, message and metadata record up to the last complete chunk, in file
+    order. A complete file is copied the same way."""
+    p = params if params is not None else McapParams()
+    src, dest = Path(src), Path(dest)
+    if src.resolve() == dest.resolve():
+        raise ValueError(f"recover writes a new file; {dest} is the file being read")
+    dest.parent.mkdir(parents=True, exist_ok=True)
+    n, last, complete = 0, None, False
+    schema_ids: dict[int, int] = {}
+    channel_ids: dict[int, int] = {}
+    with open(src, "rb") as f, open(dest, "wb") as out:
+        writer = Writer(out, chunk_size=p.chunk_size_bytes, compression=_COMPRESSION[p.compression])
+        writer.start(profile="", library=LIBRARY)
+        try:
+            for rec in StreamReader(f).records:
+                if isinstance(rec, Schema):
+                    schema_ids[rec.id] = writer.register_schema(rec.name, rec.encoding, rec.data)
+                elif isinstance(rec, Channel):
+                    channel_ids[rec.id] = writer.register_channel(
+                        rec.topic, rec.message_encoding, schema_ids.get(rec.schema_id, 0),
+                        dict(rec.metadata))
+                elif isinstance(rec, Message):
+                    writer.add_message(channel_ids[rec.channel_id], rec.log_time, bytes(rec.data),
+                                       rec.publish_time, rec.sequence)
+                    n, last = n + 1, rec.log_time
+                elif isinstance(rec, Metadata):
+                    writer.add_metadata(rec.name, dict(rec.metadata))
+                elif isinstance(rec, Footer):
+                    complete = True
+        except Exception as exc:  # a cut-off record or chunk: keep what came before it
+            if complete:
+                raise
+            log.warning("%s ends early (%r) after %d messages", src, exc, n)
+        writer.finish()
+    return Recovered(n, len(channel_ids), complete, last)

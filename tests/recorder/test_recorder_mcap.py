@@ -13,6 +13,7 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+import pytest
 from mcap.reader import make_reader
 
 from services.recorder import foxglove as fx
@@ -118,3 +119,25 @@ def test_a_killed_writer_leaves_every_flushed_message_readable(tmp_path):
     # Messages of sim time up to the last flush (at 3.0 s, message 30 included) survive.
     assert [m.data[0] for m in got] == list(range(31))
     assert all(m.data == bytes([m.data[0]]) * 100 for m in got)
+    # `doorway recover` rewrites it whole: the standard reader opens it, same messages.
+    with open(path, "rb") as f, pytest.raises(Exception):  # noqa: B017 - the reader's own errors
+        list(make_reader(f).iter_messages())
+    out = tmp_path / "crash.recovered.mcap"
+    res = subprocess.run([sys.executable, "-m", "shared.cli", "recover", str(path)], cwd=REPO,
+                         capture_output=True, text=True, timeout=60)
+    assert res.returncode == 0, res.stderr
+    assert res.stdout.strip() == (f"{path} had no summary: wrote {out} with 31 messages on 1 "
+                                  "channels, up to log time 3.0 s")
+    with open(out, "rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        assert summary is not None and summary.statistics.message_count == 31
+        data = [m.data for _, _, m in reader.iter_messages()]
+    assert data == [m.data for m in got]
+    again = subprocess.run([sys.executable, "-m", "shared.cli", "recover", str(out),
+                            "--out", str(tmp_path / "x.mcap")], cwd=REPO, capture_output=True,
+                           text=True, timeout=60)
+    assert again.returncode == 0 and f"{out} was complete" in again.stdout
+    bad = subprocess.run([sys.executable, "-m", "shared.cli", "recover", str(tmp_path / "none")],
+                         cwd=REPO, capture_output=True, text=True, timeout=60)
+    assert bad.returncode == 1 and bad.stderr.strip() == f"error: no file {tmp_path / 'none'}"
