@@ -368,6 +368,9 @@ class Service:
         self.episode = str(request.get("episode", ""))
         self.last_tick = -1
         self.horizon.reset()
+        rejoin = request.get("rejoin_tick")
+        if isinstance(rejoin, int) and not isinstance(rejoin, bool) and rejoin > 0:
+            self.horizon.start_at(rejoin)  # a restarted service joins an episode under way
         if self._sync is not None:
             self._sync.reset()
         try:

@@ -33,6 +33,11 @@ class TickHorizon:
         self.refused = 0
         self.jumps = 0
 
+    def start_at(self, tick: int) -> None:
+        """Join an episode under way: the newest frame is ``tick``."""
+        self.newest_frame = int(tick)
+        self._ahead.clear()
+
     @property
     def limit(self) -> int:
         """The highest tick admitted now."""

@@ -173,6 +173,7 @@ mapping:
     clamp_min_logodds: -2.0
     clamp_max_logodds: 3.5
     occupied_threshold: 0.65
+  rejoin_timeout_s: 3.0
 navigator:
   costmap:
     inflation_radius_m: 0.55
@@ -239,6 +240,7 @@ scheduler:
   finish_within_m: 2.5
   blacklist_radius_m: 0.5
   stall_blacklist_radius_m: 2.0
+  rejoin_timeout_s: 3.0
   blacklist_expiry_s: 60.0
   retry_blacklisted_before_done: true
   done_confirm_s: 6.0

@@ -199,6 +199,23 @@ class OccupancyGrid:
         out[~self.observed] = UNKNOWN
         return out
 
+    def seed_from_ros(self, values: np.ndarray) -> int:
+        """Start from a published map instead of nothing (a restarted mapping rejoining its
+        episode): ``values`` ``(rows, cols)`` int8 as :meth:`to_ros` gives on this grid, -1
+        unknown, else 0..100 percent; each known cell gets the log-odds of its probability
+        (within the clamps). Returns the number of known cells."""
+        values = np.asarray(values)
+        if values.shape != self.spec.shape:
+            raise ValueError(f"seed map has shape {values.shape}, this grid {self.spec.shape}")
+        self.reset()
+        known = values >= 0
+        p = np.clip(values.astype(np.float32) / 100.0, 0.01, 0.99)
+        seeded = np.log(p / (1.0 - p))
+        lo, hi = self.params.clamp_min_logodds, self.params.clamp_max_logodds
+        self.logodds[known] = np.clip(seeded[known], lo, hi)
+        self.observed[:] = known
+        return int(np.count_nonzero(known))
+
     def known_cells(self) -> int:
         """Number of cells observed at least once."""
         return int(np.count_nonzero(self.observed))

@@ -37,10 +37,11 @@ from services.mapping.depth_obstacles import (
 from services.mapping.occupancy import OccupancyGrid, OccupancyParams
 from services.mapping.quantise import SEMANTIC_LEVELS, quantise_semantic
 from services.mapping.semantic import SemanticLayer, SemanticParams
+from shared import keys
 from shared.grid import GridSpec
 from shared.messages import MapOccupancy, MapSemantic, Observations, SimFrame, SimRgbd
 from shared.params import param
-from shared.schema import array_spec, encode
+from shared.schema import array_spec, decode, encode
 from shared.service import LoopTimer, Service, main
 
 log = logging.getLogger(__name__)
@@ -56,6 +57,9 @@ class MappingParams:
     depth: DepthObstacleParams = param(
         DepthObstacleParams(), "depth-camera obstacle layer merged into map/occupancy "
         "(switch: depth.enabled)")
+    rejoin_timeout_s: float = param(
+        3.0, "wall time a restarted mapping waits for the recorder's last map when it rejoins "
+        "an episode", source="issue 13")
 
 
 class MappingService(Service):
@@ -115,7 +119,29 @@ class MappingService(Service):
         self.last_occupancy = None
         self.cycles = self.updates_last = 0
         self._reset_depth_counters()
-        return {"grid": spec.to_dict()}
+        reply = {"grid": spec.to_dict()}
+        if isinstance(request.get("rejoin_tick"), int):
+            reply["seeded"] = self._seed_from_recorder()
+        return reply
+
+    def _seed_from_recorder(self) -> dict:
+        """A restarted mapping joining its episode starts from the map it last published, as
+        the recorder holds it (``recorder/latest``), not from nothing: the coverage and the
+        frontiers the others work from stay. Without it (no recorder, another grid), empty."""
+        assert self.session is not None and self.grid is not None
+        key = keys.service_key("recorder", "latest", self.bus.robot, self.bus.prefix)
+        try:
+            replies = list(self.session.get(key, payload=b'{"topic": "map/occupancy"}',
+                                            timeout=self.params.rejoin_timeout_s))
+            occ = decode(replies[0].ok.payload.to_bytes(), MapOccupancy)
+            if occ.header.episode != self.episode:
+                raise ValueError(f"the recorder's map is of episode {occ.header.episode!r}")
+            cells = self.grid.seed_from_ros(occ.grid)
+        except (IndexError, AttributeError, ValueError) as exc:  # no reply, an error reply, a bad map
+            log.warning("mapping: rejoining without a map (%s)", exc)
+            return {"from_tick": None, "known_cells": 0}
+        log.info("mapping: rejoined with the map of tick %d (%d known cells)", occ.header.tick, cells)
+        return {"from_tick": occ.header.tick, "known_cells": cells}
 
     @property
     def spec(self) -> GridSpec:

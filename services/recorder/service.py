@@ -47,6 +47,8 @@ from shared.service import LoopTimer, Service, main
 log = logging.getLogger(__name__)
 
 OTHER_KEYS = "<other keys>"  # the queue lane of keys no message schema names
+# Kept for ``latest``: what a restarted mapping and scheduler start from.
+LATEST_TOPICS = ("map/occupancy", "scheduler/goal")
 
 # Topics not published on every tick: finish does not wait for them.
 SPARSE_TOPICS = ("sim/rgbd", "sim/episode")
@@ -118,6 +120,8 @@ class RecorderService(Service):
 
         self._raw_sub = self.session.declare_subscriber(selector, on_sample)
         self.queryable("finish", self.on_finish)
+        self.queryable("latest", self.on_latest)
+        self.latest: dict[str, bytes] = {}
 
     def teardown(self) -> None:
         self._raw_sub.undeclare()
@@ -133,6 +137,7 @@ class RecorderService(Service):
             self.log.close()
         self.state = "resetting"
         self._drain_stale()
+        self.latest = {}
         gt_tree = self._fetch_ground_truth()
         gt = GroundTruth.from_payload(gt_tree)
         sim_episode = str(gt_tree.get("episode", ""))
@@ -190,6 +195,16 @@ class RecorderService(Service):
             raise ValueError(f"{key} answered an error: {errors[0]}")
         raise ValueError(f"no answer from {key} within {self.params.ground_truth_timeout_s} s: "
                          "is the sim bridge up and reset?")
+
+    def on_latest(self, request: dict) -> bytes:
+        """The last message of this episode on ``request["topic"]`` (one of
+        :data:`LATEST_TOPICS`), as received: what a restarted service re-seeds itself from."""
+        topic = request.get("topic")
+        if topic not in LATEST_TOPICS:
+            raise ValueError(f"latest keeps {list(LATEST_TOPICS)}, not {str(topic)[:60]!r}")
+        if topic not in self.latest:
+            raise ValueError(f"no {topic} recorded in episode {self.episode!r} yet")
+        return self.latest[topic]
 
     def on_finish(self, request: dict) -> dict:
         if self.state != "recording" or self.metrics is None:
@@ -359,6 +374,8 @@ class RecorderService(Service):
         self.episode_messages[topic] += 1
         tick = msg.header.tick
         self.last_ticks[topic] = max(self.last_ticks.get(topic, -1), tick)
+        if topic in LATEST_TOPICS:
+            self.latest[topic] = payload
         if topic == "sim/episode" and msg.state == "ended":
             self.sim_ended = True
         t_ns = sim_time_ns(msg.header.sim_time_s)

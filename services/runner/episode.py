@@ -30,6 +30,9 @@ log = logging.getLogger(__name__)
 # Reset order: the recorder first (it fetches ground truth and must see tick 0), then the
 # consumers, the sim last so that nothing of the new episode is published before all listen.
 RESET_ORDER = ("recorder", "perception", "anchors", "mapping", "navigator", "scheduler")
+# Services that a reset puts back into a running episode after a restart (their state then
+# starts empty, docs/architecture.md "Restarts"); the sim and the recorder cannot rejoin yet.
+REJOINABLE = ("perception", "anchors", "mapping", "navigator", "scheduler")
 
 
 class EpisodeError(RuntimeError):
@@ -242,12 +245,15 @@ def _drive(bus: Bus, conf: cfg.Config, out_dir: Path, progress: bool, wall_timeo
     common = {**info, "episode": eid, "out_dir": str(out_dir), "meta": meta, "config": tree}
     for name in RESET_ORDER:
         bus.ask(name, "reset", common)
+    watch = _Liveliness(bus)
     bus.ask("sim", "start", {})
     t_wall = time.monotonic()
     bar = _progress(run.window_s) if progress else None
     try:
         while True:
             sim = bus.ask("sim", "status")
+            for name in watch.returned():
+                _rejoin(bus, name, common, sim)
             if bar is not None:
                 _advance(bar, sim, bus)
             if sim["state"] == "ended":
@@ -257,6 +263,7 @@ def _drive(bus: Bus, conf: cfg.Config, out_dir: Path, progress: bool, wall_timeo
                 raise EpisodeError(f"episode did not end within {wall_timeout_s:g} s of wall time")
             time.sleep(0.5)
     finally:
+        watch.close()
         if bar is not None:
             bar.close()
     end_reason = sim["end_reason"]
@@ -271,6 +278,51 @@ def _drive(bus: Bus, conf: cfg.Config, out_dir: Path, progress: bool, wall_timeo
 
     write_report(out_dir, bus.ask("sim", "ground_truth"), title=eid)
     return Episode(out_dir, done["metrics"], end_reason, 0.0)
+
+
+class _Liveliness:
+    """Services whose liveliness token came back after it was gone: restarted processes.
+    The Zenoh callback only records; :meth:`returned` is called from the runner's loop."""
+
+    def __init__(self, bus: Bus):
+        self._lock = threading.Lock()
+        self._gone: set[str] = set()
+        self._back: list[str] = []
+
+        def on_token(sample) -> None:
+            name = keys.split(str(sample.key_expr))[2]
+            with self._lock:
+                if str(sample.kind).endswith("DELETE"):
+                    self._gone.add(name)
+                elif name in self._gone:
+                    self._gone.discard(name)
+                    self._back.append(name)
+
+        self._sub = bus.session.liveliness().declare_subscriber(
+            keys.all_alive(bus.params.robot, bus.params.prefix), on_token)
+
+    def returned(self) -> list[str]:
+        with self._lock:
+            back, self._back = self._back, []
+        return back
+
+    def close(self) -> None:
+        self._sub.undeclare()
+
+
+def _rejoin(bus: Bus, name: str, common: dict, sim: dict) -> None:
+    """Reset a restarted service into the running episode, its tick horizon at the sim's
+    tick (``rejoin_tick``, :meth:`shared.service.Service._reset`)."""
+    if name not in REJOINABLE:
+        log.warning("%s restarted at tick %s: it cannot rejoin the episode (what it held is lost)",
+                    name, sim.get("tick"))
+        return
+    try:
+        bus.ask(name, "reset", {**common, "rejoin_tick": sim["tick"]}, timeout_s=10.0)
+    except EpisodeError as exc:
+        log.warning("%s restarted at tick %s and did not take the reset: %s", name, sim["tick"], exc)
+        return
+    log.warning("%s restarted; reset into the episode at tick %s", name, sim["tick"])
 
 
 def _progress(window_s: float):

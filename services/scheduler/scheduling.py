@@ -134,6 +134,9 @@ class SchedulerParams:
         "pocket the robot cannot get into draws it back from every cell of its frontier",
         source="doorway-explorer (issue 12: no stalls)",
     )
+    rejoin_timeout_s: float = param(
+        3.0, "wall time a restarted scheduler waits for the recorder's last goal when it rejoins "
+        "an episode (the service's, not the core's)", source="issue 13")
     blacklist_expiry_s: float = param(
         60.0,
         "sim time after which a blacklisted point may be a goal again: an abort is a verdict "
@@ -529,6 +532,16 @@ class Scheduler:
                     self.counters["fallback_evaluations"] += i
                     return fr
         return fr
+
+    def resume(self, goal_id: int, xy, start_xy) -> None:
+        """Take up an episode under way after a restart (from :meth:`reset`): keep driving
+        goal ``goal_id`` at ``xy`` (world metres), the goal this scheduler last issued, and
+        number new goals after it; ``start_xy`` is the episode's start (the return goal).
+        What else it had learnt (the blacklist, the obstacle memory) starts empty."""
+        if goal_id >= 0:
+            self._goal = _Goal(int(goal_id), np.asarray(xy, dtype=np.float64).copy())
+            self._next_id = int(goal_id) + 1
+        self._start_xy = np.asarray(start_xy, dtype=np.float64)[:2].copy()
 
     def _issue(self, xy: np.ndarray, returning: bool = False, anchor: float = 0.0) -> _Goal:
         goal = _Goal(self._next_id, np.asarray(xy, dtype=np.float64).copy(), returning, anchor)

@@ -8,12 +8,14 @@ Path costs follow the navigator's own costmap section, so C is priced as the pla
 
 from __future__ import annotations
 
+import logging
 import math
 
 import numpy as np
 
 from services.navigator.costmap import CostmapParams
 from services.scheduler.scheduling import Scheduler, SchedulerParams
+from shared import keys
 from shared.grid import GridSpec
 from shared.messages import (
     AnchorsState,
@@ -23,7 +25,10 @@ from shared.messages import (
     SchedulerGoal,
     SimFrame,
 )
+from shared.schema import decode
 from shared.service import Service, main
+
+log = logging.getLogger(__name__)
 
 
 def _finite(x: float | None) -> float:
@@ -52,7 +57,33 @@ class SchedulerService(Service):
 
     def on_reset(self, request: dict) -> dict:
         self.core.reset()
-        return {"strategy": self.params.utility.strategy}
+        reply = {"strategy": self.params.utility.strategy}
+        if isinstance(request.get("rejoin_tick"), int):
+            reply["resumed_goal"] = self._resume(request.get("start_pose"))
+        return reply
+
+    def _resume(self, start_pose) -> int | None:
+        """A restarted scheduler joining its episode keeps driving the goal it last issued,
+        as the recorder holds it (``recorder/latest``): the navigator is on its way there, and
+        a fresh choice would send it elsewhere. Returns that goal's id (None: none found)."""
+        assert self.session is not None
+        key = keys.service_key("recorder", "latest", self.bus.robot, self.bus.prefix)
+        try:
+            replies = list(self.session.get(key, payload=b'{"topic": "scheduler/goal"}',
+                                            timeout=self.params.rejoin_timeout_s))
+            last = decode(replies[0].ok.payload.to_bytes(), SchedulerGoal)
+            if last.header.episode != self.episode:
+                raise ValueError(f"the recorder's goal is of episode {last.header.episode!r}")
+            start = np.asarray(start_pose, dtype=np.float64)
+            if start.shape != (3,) or not np.isfinite(start).all():
+                raise ValueError(f"start_pose must be [x, y, yaw], got {start_pose!r}")
+        except (IndexError, AttributeError, ValueError, TypeError) as exc:
+            log.warning("scheduler: rejoining without its last goal (%s)", exc)
+            return None
+        goal = last.goal_id if last.state == "goal" else -1
+        self.core.resume(goal, last.point_xy, start)
+        log.info("scheduler: rejoined, driving goal %d of tick %d", goal, last.header.tick)
+        return goal
 
     def on_tick(self, tick: int, msgs: dict) -> None:
         occ: MapOccupancy = msgs["map/occupancy"]

@@ -350,3 +350,18 @@ def test_a_goal_keeps_its_anchor_bonus_when_the_anchor_decays_out_of_view(hold):
     else:
         assert (later.goal_id, later.reason) == (first.goal_id + 1, "hysteresis_switch")
         assert later.frontier_id == other
+
+
+def test_a_resumed_scheduler_keeps_driving_its_last_goal_and_numbers_on_from_it():
+    occ = corridor()
+    spec = spec_for(occ)
+    s = Scheduler()
+    far_end = cell_xy(15, 70)  # the farther end of the corridor: a fresh start picks the other
+    s.resume(7, far_end, np.array([1.0, 2.0, 0.0]))
+    d = s.tick(0.0, occ, spec, pose(15, 40), NO_ANCHORS, {"goal_id": 7, "state": "active"})
+    assert d.goal_id == 7 and not d.done
+    np.testing.assert_allclose(d.goal_xy_m, far_end)
+    assert s.status()["next_goal_id"] == 8
+    # its goal reached, the next one it issues is goal 8
+    nxt = s.tick(SP.replan_period_s, occ, spec, pose(15, 69), NO_ANCHORS, {"goal_id": 7, "state": "succeeded"})
+    assert nxt.goal_id == 8
