@@ -220,9 +220,18 @@ def _finish_interrupted(bus: Bus) -> dict | None:
     ``interrupted``, so ``normal_termination`` is false); None when either does not answer."""
     try:
         sim = bus.ask("sim", "stop", {}, timeout_s=3.0)
-        done = bus.ask("recorder", "finish", {"end_reason": INTERRUPTED_END_REASON, "final_tick": sim["tick"],
+    except EpisodeError:
+        return None
+    return _finish_as(bus, INTERRUPTED_END_REASON, sim.get("tick") if isinstance(sim, dict) else None)
+
+
+def _finish_as(bus: Bus, end_reason: str, final_tick: int | None) -> dict | None:
+    """The recorder's metrics of what ran up to ``final_tick``, ended by ``end_reason`` (not a
+    normal end); None when it does not answer."""
+    try:
+        done = bus.ask("recorder", "finish", {"end_reason": end_reason, "final_tick": final_tick,
                                               "wait_s": 1.0}, timeout_s=5.0)
-    except (EpisodeError, KeyError, TypeError):
+    except EpisodeError:
         return None
     return done.get("metrics") if isinstance(done, dict) else None
 
@@ -250,8 +259,25 @@ def _drive(bus: Bus, conf: cfg.Config, out_dir: Path, progress: bool, wall_timeo
     t_wall = time.monotonic()
     bar = _progress(run.window_s) if progress else None
     try:
+        last_tick = 0
         while True:
-            sim = bus.ask("sim", "status")
+            try:
+                sim = bus.ask("sim", "status")
+            except EpisodeError as exc:
+                if watch.is_gone("sim"):
+                    done = _finish_as(bus, "sim_died", last_tick)
+                    raise EpisodeError(
+                        f"the sim died at tick {last_tick} and did not answer within 30 s; see its "
+                        "log" + (f"; metrics of what ran in {out_dir / 'metrics.json'}"
+                                 if done else "")) from exc
+                raise
+            if sim["state"] not in ("running", "ended"):  # a restarted sim holds no episode
+                done = _finish_as(bus, "sim_restarted", last_tick)
+                raise EpisodeError(
+                    f"the sim restarted at tick {last_tick} and cannot resume an episode yet: "
+                    "the episode ends there" + (f"; metrics of what ran in {out_dir / 'metrics.json'}"
+                                                if done else ""))
+            last_tick = sim["tick"]
             for name in watch.returned():
                 _rejoin(bus, name, common, sim)
             if bar is not None:
@@ -301,6 +327,10 @@ class _Liveliness:
         self._sub = bus.session.liveliness().declare_subscriber(
             keys.all_alive(bus.params.robot, bus.params.prefix), on_token)
 
+    def is_gone(self, name: str) -> bool:
+        with self._lock:
+            return name in self._gone
+
     def returned(self) -> list[str]:
         with self._lock:
             back, self._back = self._back, []
@@ -313,6 +343,9 @@ class _Liveliness:
 def _rejoin(bus: Bus, name: str, common: dict, sim: dict) -> None:
     """Reset a restarted service into the running episode, its tick horizon at the sim's
     tick (``rejoin_tick``, :meth:`shared.service.Service._reset`)."""
+    if name == "router":  # it holds no state; the peers kept their direct links
+        log.info("router restarted at tick %s", sim.get("tick"))
+        return
     if name not in REJOINABLE:
         log.warning("%s restarted at tick %s: it cannot rejoin the episode (what it held is lost)",
                     name, sim.get("tick"))
