@@ -279,6 +279,12 @@ def _drive(bus: Bus, conf: cfg.Config, out_dir: Path, progress: bool, wall_timeo
                                                 if done else ""))
             last_tick = sim["tick"]
             for name in watch.returned():
+                if name == "recorder":
+                    bus.ask("sim", "stop", {})
+                    raise EpisodeError(
+                        f"the recorder restarted at tick {last_tick} and cannot rejoin the episode "
+                        f"yet: its metrics are lost, its log up to then is {out_dir / 'episode.mcap'} "
+                        "(`doorway recover` makes it whole)")
                 _rejoin(bus, name, common, sim)
             if bar is not None:
                 _advance(bar, sim, bus)
