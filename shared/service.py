@@ -19,7 +19,7 @@ import time
 from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any, ClassVar
+from typing import Any, ClassVar, TypeVar
 
 import zenoh
 
@@ -33,6 +33,8 @@ from shared.sync import Gap, TickSync
 from shared.tick_horizon import FRAME_TOPIC, TickHorizon
 
 log = logging.getLogger(__name__)
+
+M = TypeVar("M", bound=Message)
 
 CONTROL_LEAVES = ("status", "config", "reset", "configure")
 
@@ -205,6 +207,23 @@ class Service:
         self.published[topic] += 1
         if topic == FRAME_TOPIC:  # the sim's own frames are its horizon
             self.horizon.admit(topic, msg.header.tick)
+
+    def fetch_recorded(self, topic: str, msg_type: type[M], timeout_s: float) -> M:
+        """The recorder's last message of this episode on ``topic`` (``recorder/latest``): what
+        a restarted service rejoining its episode starts from. ``ValueError`` (one line) when
+        there is none: no recorder answered, it answered an error, or not of this episode."""
+        assert self.session is not None
+        key = keys.service_key("recorder", "latest", self.bus.robot, self.bus.prefix)
+        replies = list(self.session.get(key, payload=json.dumps({"topic": topic}).encode(),
+                                        timeout=timeout_s))
+        if not replies:
+            raise ValueError(f"no recorder answered {key} within {timeout_s:g} s")
+        if replies[0].ok is None:
+            raise ValueError(replies[0].err.payload.to_bytes().decode(errors="replace"))
+        msg = decode(replies[0].ok.payload.to_bytes(), msg_type)
+        if msg.header.episode != self.episode:
+            raise ValueError(f"the recorder's {topic} is of episode {msg.header.episode!r}")
+        return msg
 
     def _reject(self, topic: str, exc: Rejected) -> None:
         with self._lock:
@@ -415,7 +434,7 @@ class Service:
             self._trimmed_at = now
             trim_heap()
         if self._sync is not None:
-            fired, gaps = self._sync.expire(time.monotonic(), self._optional)
+            fired, gaps = self._sync.expire(now, self._optional)
             self._count_gaps(gaps)
             try:
                 self._handle_joined(fired)
@@ -423,7 +442,7 @@ class Service:
                 self.handler_errors += 1
                 log.exception("%s: handling a partial tick failed", self.NAME)
         try:
-            self.on_idle(time.monotonic())
+            self.on_idle(now)
         except Exception:
             self.handler_errors += 1
             log.exception("%s: idle work failed", self.NAME)
@@ -495,17 +514,22 @@ TRIM_PERIOD_S = 2.0
 _LIBC = None
 
 
+def _libc():
+    """The C library, loaded once; raises OSError where it cannot be."""
+    global _LIBC
+    import ctypes
+
+    if _LIBC is None:
+        _LIBC = ctypes.CDLL(None, use_errno=True)
+    return _LIBC
+
+
 def trim_heap() -> None:
     """Give the heap's free pages back to the system (glibc ``malloc_trim``): what a burst of
     messages left free in the allocator's arenas would otherwise stay resident (measured:
     tests/shared/test_flood.py). Nothing where the C library has no ``malloc_trim``."""
-    global _LIBC
-    import ctypes
-
     try:
-        if _LIBC is None:
-            _LIBC = ctypes.CDLL(None)
-        _LIBC.malloc_trim(0)
+        _libc().malloc_trim(0)
     except (OSError, AttributeError):
         pass
 
@@ -515,13 +539,11 @@ def die_with_parent(sig: int = signal.SIGTERM) -> bool:
     killed supervisord leaves no service behind; True where the kernel supports it (Linux).
     A parent that died between the two calls here already reparented us: then the signal is
     sent at once."""
-    import ctypes
     import os
 
     parent = os.getppid()
     try:
-        libc = ctypes.CDLL(None, use_errno=True)
-        if libc.prctl(PR_SET_PDEATHSIG, int(sig), 0, 0, 0) != 0:
+        if _libc().prctl(PR_SET_PDEATHSIG, int(sig), 0, 0, 0) != 0:
             return False
     except (OSError, AttributeError):
         return False

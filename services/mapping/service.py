@@ -37,11 +37,10 @@ from services.mapping.depth_obstacles import (
 from services.mapping.occupancy import OccupancyGrid, OccupancyParams
 from services.mapping.quantise import SEMANTIC_LEVELS, quantise_semantic
 from services.mapping.semantic import SemanticLayer, SemanticParams
-from shared import keys
 from shared.grid import GridSpec
 from shared.messages import MapOccupancy, MapSemantic, Observations, SimFrame, SimRgbd
 from shared.params import param
-from shared.schema import array_spec, decode, encode
+from shared.schema import array_spec, encode
 from shared.service import LoopTimer, Service, main
 
 log = logging.getLogger(__name__)
@@ -128,16 +127,11 @@ class MappingService(Service):
         """A restarted mapping joining its episode starts from the map it last published, as
         the recorder holds it (``recorder/latest``), not from nothing: the coverage and the
         frontiers the others work from stay. Without it (no recorder, another grid), empty."""
-        assert self.session is not None and self.grid is not None
-        key = keys.service_key("recorder", "latest", self.bus.robot, self.bus.prefix)
+        assert self.grid is not None
         try:
-            replies = list(self.session.get(key, payload=b'{"topic": "map/occupancy"}',
-                                            timeout=self.params.rejoin_timeout_s))
-            occ = decode(replies[0].ok.payload.to_bytes(), MapOccupancy)
-            if occ.header.episode != self.episode:
-                raise ValueError(f"the recorder's map is of episode {occ.header.episode!r}")
+            occ = self.fetch_recorded("map/occupancy", MapOccupancy, self.params.rejoin_timeout_s)
             cells = self.grid.seed_from_ros(occ.grid)
-        except (IndexError, AttributeError, ValueError) as exc:  # no reply, an error reply, a bad map
+        except ValueError as exc:  # no map recorded, or one of another grid
             log.warning("mapping: rejoining without a map (%s)", exc)
             return {"from_tick": None, "known_cells": 0}
         log.info("mapping: rejoined with the map of tick %d (%d known cells)", occ.header.tick, cells)

@@ -507,17 +507,18 @@ def log_gaps(metrics: dict, sim: dict | None) -> list[str]:
     return gaps
 
 
-def episode_problems(metrics: dict, missing: dict, sim: dict | None, max_degraded: int) -> list[str]:
+def episode_problems(metrics: dict, missing: dict, gaps: list[str], max_degraded: int) -> list[str]:
     """Why an episode is not a clean run, one line each (empty when it is): it did not end by
     its window or "done", a stage never reached the final tick, the log disagrees with the
-    sim's counts, or more than ``max_degraded`` ticks were degraded."""
+    sim's counts (``gaps``, :func:`log_gaps`), or more than ``max_degraded`` ticks were
+    degraded."""
     problems = []
     if not metrics["normal_termination"]:
         problems.append(f"ended by {metrics['end_reason'] or 'nothing'}, not by its window or done")
     if missing:
         problems.append("never reached the final tick: " + ", ".join(
             f"{t} (last {k})" for t, k in sorted(missing.items())))
-    problems += log_gaps(metrics, sim)
+    problems += gaps
     if metrics["degraded_ticks"] > max_degraded:
         problems.append(f"{metrics['degraded_ticks']} degraded ticks, above run.max_degraded_ticks "
                         f"{max_degraded}")

@@ -221,8 +221,9 @@ class RecorderService(Service):
         missing = self._wait_for(final_tick, topics, wait_s)
         metrics = self.metrics.final(end_reason, final_tick)
         sim = request.get("sim") if isinstance(request.get("sim"), dict) else None
-        problems = episode_problems(metrics, missing, sim, self.run_params.max_degraded_ticks)
-        metrics.update({"complete": not missing and not log_gaps(metrics, sim),
+        gaps = log_gaps(metrics, sim)
+        problems = episode_problems(metrics, missing, gaps, self.run_params.max_degraded_ticks)
+        metrics.update({"complete": not missing and not gaps,
                         "problems": problems, "window_s": self.window_s, "meta": self.meta,
                         "messages": dict(sorted(self.episode_messages.items()))})
         runtime = self._runtime(missing)

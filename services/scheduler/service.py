@@ -15,7 +15,6 @@ import numpy as np
 
 from services.navigator.costmap import CostmapParams
 from services.scheduler.scheduling import Scheduler, SchedulerParams
-from shared import keys
 from shared.grid import GridSpec
 from shared.messages import (
     AnchorsState,
@@ -25,7 +24,6 @@ from shared.messages import (
     SchedulerGoal,
     SimFrame,
 )
-from shared.schema import decode
 from shared.service import Service, main
 
 log = logging.getLogger(__name__)
@@ -66,18 +64,12 @@ class SchedulerService(Service):
         """A restarted scheduler joining its episode keeps driving the goal it last issued,
         as the recorder holds it (``recorder/latest``): the navigator is on its way there, and
         a fresh choice would send it elsewhere. Returns that goal's id (None: none found)."""
-        assert self.session is not None
-        key = keys.service_key("recorder", "latest", self.bus.robot, self.bus.prefix)
         try:
-            replies = list(self.session.get(key, payload=b'{"topic": "scheduler/goal"}',
-                                            timeout=self.params.rejoin_timeout_s))
-            last = decode(replies[0].ok.payload.to_bytes(), SchedulerGoal)
-            if last.header.episode != self.episode:
-                raise ValueError(f"the recorder's goal is of episode {last.header.episode!r}")
+            last = self.fetch_recorded("scheduler/goal", SchedulerGoal, self.params.rejoin_timeout_s)
             start = np.asarray(start_pose, dtype=np.float64)
             if start.shape != (3,) or not np.isfinite(start).all():
                 raise ValueError(f"start_pose must be [x, y, yaw], got {start_pose!r}")
-        except (IndexError, AttributeError, ValueError, TypeError) as exc:
+        except (ValueError, TypeError) as exc:
             log.warning("scheduler: rejoining without its last goal (%s)", exc)
             return None
         goal = last.goal_id if last.state == "goal" else -1

@@ -199,11 +199,13 @@ def test_episode_problems_name_each_way_an_episode_is_not_clean():
     clean = {"normal_termination": True, "end_reason": "window", "final_tick": 99, "ticks": 100,
              "degraded_ticks": 3}
     sim = {"tick": 99, "degraded_ticks": 3}
-    assert episode_problems(clean, {}, sim, max_degraded=3) == [] and log_gaps(clean, None) == []
-    assert episode_problems(clean, {}, sim, max_degraded=2) == [
+    assert episode_problems(clean, {}, log_gaps(clean, sim), max_degraded=3) == []
+    assert log_gaps(clean, sim) == [] and log_gaps(clean, None) == []
+    assert episode_problems(clean, {}, log_gaps(clean, sim), max_degraded=2) == [
         "3 degraded ticks, above run.max_degraded_ticks 2"]
     holed = {**clean, "ticks": 97, "normal_termination": False, "end_reason": "interrupted"}
-    assert episode_problems(holed, {"map/occupancy": 95}, {"tick": 99, "degraded_ticks": 7}, 50) == [
+    gaps = log_gaps(holed, {"tick": 99, "degraded_ticks": 7})
+    assert episode_problems(holed, {"map/occupancy": 95}, gaps, 50) == [
         "ended by interrupted, not by its window or done",
         "never reached the final tick: map/occupancy (last 95)",
         "the log holds 97 frames up to tick 99; the sim stepped ticks 0..99",

@@ -27,7 +27,7 @@ def sim_tick(client) -> int:
     return st["tick"] if st.get("state") == "running" else -1
 
 
-def test_killed_navigator_and_scheduler_rejoin_and_the_episode_completes(tmp_path, free_port):
+def test_killed_navigator_scheduler_and_mapping_rejoin_and_the_episode_completes(tmp_path, free_port):
     run = tmp_path / "run"
     ep = f"tcp/127.0.0.1:{free_port}"
     err = (tmp_path / "stderr").open("w")
@@ -42,7 +42,7 @@ def test_killed_navigator_and_scheduler_rejoin_and_the_episode_completes(tmp_pat
         while not (run / "supervisord.pid").exists() and time.monotonic() < deadline:
             time.sleep(0.2)
         client = open_session(BusParams().with_router_port(free_port), settle_s=0.5)
-        for name, at in (("navigator", 100), ("scheduler", 200)):
+        for name, at in (("navigator", 100), ("scheduler", 200), ("mapping", 300)):
             while sim_tick(client) < at and time.monotonic() < deadline:
                 time.sleep(0.1)
             pid = next(p["pid"] for p in supervisor.processes(run) if p["name"] == name)
@@ -58,10 +58,13 @@ def test_killed_navigator_and_scheduler_rejoin_and_the_episode_completes(tmp_pat
         supervisor.stop(run)
     text = (tmp_path / "stderr").read_text()
     assert runner.returncode == 0, text[-3000:]
-    assert [n for n, _ in killed] == ["navigator", "scheduler"]
+    assert [n for n, _ in killed] == ["navigator", "scheduler", "mapping"]
     for name, _ in killed:
         assert f"{name} restarted; reset into the episode at tick" in text
     m = json.loads(out.strip().splitlines()[-1])["metrics"]
     assert m["complete"] and m["problems"] == [] and m["normal_termination"]
     assert m["degraded_ticks"] <= 50 and m["collisions"] == 0
     assert m["coverage_final"] > 0.8  # undisturbed: 0.94 after 40 s (test_closed_loop)
+    # both re-seeded from the recorder (recorder/latest), not started empty
+    assert "scheduler: rejoined, driving goal" in (run / "logs" / "scheduler.log").read_text()
+    assert "mapping: rejoined with the map of tick" in (run / "logs" / "mapping.log").read_text()

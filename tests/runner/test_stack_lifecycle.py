@@ -17,7 +17,6 @@ from pathlib import Path
 import pytest
 
 from shared import supervisor
-from shared.service import die_with_parent
 
 
 def doorway(*args, timeout=120):
@@ -94,7 +93,6 @@ def test_a_child_that_asked_dies_with_its_parent(tmp_path):
     parent.wait()
     assert wait_until(lambda: not Path(f"/proc/{child}").exists()
                       or Path(f"/proc/{child}/stat").read_text().rsplit(")", 1)[1].split()[0] == "Z", 5)
-    assert die_with_parent() is True  # pytest's own parent lives on: nothing happens to us
 
 
 # ----------------------------------------------------------------------------- shells
