@@ -53,7 +53,7 @@ class SimRgbd(Message):
 class SimEpisode(Message):
     """Announces an episode (its id is the header's): layout, seed, extent for every grid."""
 
-    state: str  # "ready" (announced at reset) | "ended"
+    state: str  # "ready" (announced at reset) | "resumed" (a restarted sim goes on) | "ended"
     layout_name: str
     family: str
     seed: int

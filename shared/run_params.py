@@ -31,6 +31,15 @@ class RunParams:
         50, "an episode with more degraded ticks (the sim stepped with a zero command) is not a "
         "clean run: metrics.json lists it under problems and run and experiment exit 1",
         source="issue 13")
+    max_lost_ticks: int = param(
+        20, "ticks the log may lack (a killed recorder loses what it had not flushed, at most "
+        "recorder.mcap.flush_period_s, and what was in flight) before the episode is not a clean "
+        "run: metrics.json lists it under problems and run and experiment exit 1",
+        source="issue 13")
+    rejoin_wait_s: float = param(
+        60.0, "wall time the runner waits for a killed sim to come back, and the sim holds the "
+        "episode for a killed recorder, before the episode ends (sim) or goes on unrecorded "
+        "(recorder)", source="issue 13")
     queue_max_per_topic: int = param(
         64, "messages of one topic a service holds unprocessed; beyond, the oldest is dropped "
         "and counted (status queue.dropped): a flood costs bounded memory", source="issue 13")

@@ -198,15 +198,18 @@ class Service:
 
         self._declared.append(self.session.declare_queryable(key, on_query))
 
-    def publish(self, topic: str, msg: Message) -> None:
+    def publish(self, topic: str, msg: Message) -> bytes:
+        """Put ``msg`` on ``topic``; returns its encoded payload."""
         assert self.session is not None
         pub = self._publishers.get(topic)
         if pub is None:
             pub = self._publishers[topic] = self.session.declare_publisher(self.key(topic))
-        pub.put(encode(msg))
+        payload = encode(msg)
+        pub.put(payload)
         self.published[topic] += 1
         if topic == FRAME_TOPIC:  # the sim's own frames are its horizon
             self.horizon.admit(topic, msg.header.tick)
+        return payload
 
     def fetch_recorded(self, topic: str, msg_type: type[M], timeout_s: float) -> M:
         """The recorder's last message of this episode on ``topic`` (``recorder/latest``): what

@@ -10,17 +10,27 @@ tick the same in every run. Free-run: the sim steps at ``run.realtime_factor`` t
 wall-clock speed with the latest command.
 
 Queryables besides the common ones: ``start`` (begin ticking the episode prepared by
-``reset``), ``stop``, ``ground_truth`` (msgpack, for the recorder), ``render`` (PNG).
+``reset``; in a running episode, release a hold), ``stop``, ``ground_truth`` (msgpack, for the
+recorder), ``render`` (PNG), ``episode`` (the last ``sim/episode`` announcement, msgpack: the
+latched episode for a process that starts late).
+
+Restarts (docs/architecture.md "Restarts"): a reset carrying ``resume`` (tick, pose, odometry,
+collisions and degraded ticks of the last recorded frame) continues that episode at ``tick``
+instead of starting it; and while the recorder's liveliness token is gone mid-episode the
+lockstep sim holds (steps nothing) until ``start`` releases it or ``run.rejoin_wait_s`` passed,
+so that a killed recorder loses only what it had not written.
 """
 
 from __future__ import annotations
 
+import hashlib
+import json
 import logging
 import time
 
 import numpy as np
 
-from shared import codec
+from shared import codec, keys
 from shared.messages import CmdVel, SchedulerGoal, SimEpisode, SimFrame, SimRgbd
 from shared.schema import MAX_TICK
 from shared.service import Service, main
@@ -55,12 +65,20 @@ class SimBridgeService(Service):
         self.published_wall = 0.0
         self.step_ms = 0.0
         self.run_wall_start = 0.0
+        self.config_digest = ""
+        self.recorder_lost_at: float | None = None  # set on Zenoh's thread, read in the loop
+        self.holds = 0
+        self.resumed = False
+        self.last_announcement: bytes | None = None
+        self._declared.append(self.session.liveliness().declare_subscriber(
+            keys.alive_key("recorder", self.bus.robot, self.bus.prefix), self._on_recorder_token))
         self.subscribe("nav/cmd_vel", CmdVel, self.on_cmd)
         self.subscribe("scheduler/goal", SchedulerGoal, self.on_goal)
         self.queryable("start", self.on_start)
         self.queryable("stop", self.on_stop)
         self.queryable("ground_truth", self.on_ground_truth)
         self.queryable("render", lambda req: self.sim.render_topdown_png())
+        self.queryable("episode", self.on_episode, urgent=True)
 
     def teardown(self) -> None:
         self.sim.close()
@@ -78,6 +96,7 @@ class SimBridgeService(Service):
         # Checked before the scene changes: a refused reset leaves the last episode as it was.
         window_s = _positive(request, "window_s", rp.window_s, most=MAX_TICK * self.params.tick_s)
         timeout_s = _positive(request, "lockstep_timeout_s", rp.lockstep_timeout_s, most=3600.0)
+        resume = _resume_state(request.get("resume"))
         if layout_file:
             self.layout = load_layout_arg(path=layout_file)
         else:
@@ -87,7 +106,11 @@ class SimBridgeService(Service):
         self.window_s = window_s
         self.lockstep = bool(request.get("lockstep", rp.lockstep))
         self.timeout_s = timeout_s
-        self.sim.reset(self.layout, start_index=start_index, seed=seed)
+        if resume is None:
+            self.sim.reset(self.layout, start_index=start_index, seed=seed)
+        else:
+            self.sim.resume(self.layout, start_index, seed, resume["tick"], resume["pose_xyyaw"],
+                            resume["odom_xyyaw"], resume["collisions"])
         self.sim_seed = seed
         self.episodes += 1
         if not self.episode:
@@ -96,6 +119,13 @@ class SimBridgeService(Service):
         self.goal_state = None
         self.end_reason = ""
         self.degraded_ticks = self.stale_cmds = 0
+        self.recorder_lost_at = None
+        self.config_digest = (hashlib.sha256(json.dumps(request["config"], sort_keys=True).encode())
+                              .hexdigest()[:16] if request.get("config") is not None else "")
+        self.resumed = resume is not None
+        if resume is not None:  # the resumed tick itself is one the robot did not move in
+            self.degraded_ticks = resume["degraded_ticks"]
+            log.warning("resumed episode %s at tick %d", self.episode, self.sim.tick)
         self.state = "ready"
         info = {
             "episode": self.episode, "layout_name": self.layout.name, "family": self.layout.family,
@@ -104,7 +134,7 @@ class SimBridgeService(Service):
             "bounds_m": list(self.layout.bounds_m()),
             "start_pose": list(map(float, self.layout.start_poses[start_index])),
         }
-        self._announce("ready")
+        self._announce("resumed" if resume is not None else "ready")
         if request.get("start"):
             self.on_start({})
         return info
@@ -112,11 +142,35 @@ class SimBridgeService(Service):
     def on_start(self, request: dict) -> dict:
         if self.state not in ("ready", "running"):
             raise ValueError(f"cannot start in state {self.state!r}: reset an episode first")
+        held = self.recorder_lost_at is not None
         if self.state == "ready":
             self.state = "running"
-            self.run_wall_start = time.monotonic()
-            self._publish(self.sim.frame, degraded=False)
-        return {"state": self.state, "tick": self.sim.tick}
+            self.run_wall_start = time.monotonic() - self.sim.tick * self.params.tick_s / max(
+                self.run_params.realtime_factor, 1e-9)
+            if self.resumed:
+                self.degraded_ticks += 1
+            self._publish(self.sim.frame, degraded=self.resumed)
+        elif held:
+            self._release("released")
+        return {"state": self.state, "tick": self.sim.tick, "held": held}
+
+    def on_episode(self, request: dict) -> bytes:
+        if self.last_announcement is None:
+            raise ValueError("no episode announced yet: reset one first")
+        return self.last_announcement
+
+    def _on_recorder_token(self, sample) -> None:
+        # Zenoh's thread: one attribute store, read by the loop (on_idle).
+        if self.state == "running" and self.lockstep and str(sample.kind).endswith("DELETE"):
+            self.recorder_lost_at = time.monotonic()
+            self.holds += 1
+
+    def _release(self, why: str) -> None:
+        lost_at, self.recorder_lost_at = self.recorder_lost_at, None
+        if lost_at is not None:
+            log.warning("recorder hold %s after %.1f s at tick %d", why, time.monotonic() - lost_at,
+                        self.sim.tick)
+        self.published_wall = time.monotonic()
 
     def on_stop(self, request: dict) -> dict:
         if self.state == "running":
@@ -152,6 +206,12 @@ class SimBridgeService(Service):
     def on_idle(self, now: float) -> None:
         if self.state != "running":
             return
+        lost_at = self.recorder_lost_at
+        if lost_at is not None:
+            if now - lost_at <= self.run_params.rejoin_wait_s:
+                return  # nothing steps that the recorder would miss
+            self._release(f"given up (run.rejoin_wait_s {self.run_params.rejoin_wait_s:g} s): "
+                          "ticks from here are not recorded")
         if self.lockstep:
             if self.cmd is not None and self.goal_state is not None:
                 if self.goal_state == "done":
@@ -206,7 +266,7 @@ class SimBridgeService(Service):
 
     def _announce(self, state: str) -> None:
         lay = self.layout
-        self.publish("sim/episode", SimEpisode(
+        self.last_announcement = self.publish("sim/episode", SimEpisode(
             header=self.header(self.sim.tick, self.sim.tick * self.params.tick_s), state=state,
             layout_name=lay.name, family=lay.family, seed=int(self.sim_seed),
             start_index=int(self.sim.start_index), window_s=self.window_s,
@@ -220,12 +280,35 @@ class SimBridgeService(Service):
             "state": self.state, "end_reason": self.end_reason,
             "tick": self.sim.tick if self.layout else -1, "sim_time_s": sim_t,
             "layout": self.layout.name if self.layout else None, "lockstep": self.lockstep,
+            "config_digest": self.config_digest, "holds": self.holds,
+            "held_for_recorder": self.recorder_lost_at is not None,
             "degraded_ticks": self.degraded_ticks, "stale_cmds": self.stale_cmds,
             "collisions": self.sim.frame.collisions if self.sim.frame else 0,
             "step_ms": round(self.step_ms, 3),
             "real_time_factor": round(sim_t / wall, 3) if wall > 0 else None,
         }
 
+
+
+def _resume_state(value) -> dict | None:
+    """The ``resume`` field of a reset, checked: None for a plain reset."""
+    if value is None:
+        return None
+    if not isinstance(value, dict):
+        raise ValueError("reset: resume must be an object {tick, pose_xyyaw, odom_xyyaw, "
+                         "collisions, degraded_ticks}")
+    out = {k: _integer(value, k, -1) for k in ("tick", "collisions", "degraded_ticks")}
+    if not 0 < out["tick"] <= MAX_TICK or out["collisions"] < 0 or out["degraded_ticks"] < 0:
+        raise ValueError(f"reset: resume tick must be in 1..{MAX_TICK} and counts >= 0, got "
+                         f"{str(out)[:80]}")
+    for k in ("pose_xyyaw", "odom_xyyaw"):
+        v = value.get(k)
+        if (not isinstance(v, list) or len(v) != 3
+                or not all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in v)
+                or not np.isfinite(v).all()):
+            raise ValueError(f"reset: resume {k} must be 3 finite numbers, got {str(v)[:60]!r}")
+        out[k] = np.array(v, dtype=np.float64)
+    return out
 
 
 def _integer(request: dict, key: str, default: int) -> int:

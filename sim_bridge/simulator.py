@@ -154,6 +154,36 @@ class Simulator:
         self._collisions = 0
         self.frame = self._sense(collided=False)
 
+    def resume(self, layout: Layout, start_index: int, seed: int, tick: int, pose_xyyaw: np.ndarray,
+               odom_xyyaw: np.ndarray, collisions: int) -> None:
+        """Continue an episode whose simulator was lost: :meth:`reset`, then the robot at rest at
+        ``pose_xyyaw`` ``(3,)`` (x m, y m, yaw rad) with odometry ``odom_xyyaw`` ``(3,)``, the
+        tick counter at ``tick`` and ``collisions`` blocked ticks so far; the frame of ``tick``
+        is in :attr:`frame`. The noise generators are seeded from ``(seed, tick)``, so that a
+        resume at the same tick gives the same episode (docs/architecture.md "Restarts")."""
+        pose = np.asarray(pose_xyyaw, dtype=np.float64).reshape(-1)
+        odom = np.asarray(odom_xyyaw, dtype=np.float64).reshape(-1)
+        if pose.shape != (3,) or odom.shape != (3,) or not (np.isfinite(pose).all()
+                                                           and np.isfinite(odom).all()):
+            raise ValueError("resume: pose and odometry must be 3 finite numbers each")
+        if not 0 < tick or collisions < 0:
+            raise ValueError(f"resume: tick must be > 0 and collisions >= 0, got {tick}, {collisions}")
+        self.reset(layout, start_index=start_index, seed=seed)
+        self.frame = None
+        x, y, yaw = (float(v) for v in pose)
+        x0, y0, x1, y1 = layout.bounds_m()
+        if not (x0 <= x <= x1 and y0 <= y <= y1) or float(self._scene.clearance_m(np.array([[x, y]]))[0]) < 0.0:
+            raise ValueError(f"resume: pose ({x:.3f}, {y:.3f}) lies outside {layout.name!r} or inside a solid")
+        lidar_ss, depth_ss, odom_ss = np.random.SeedSequence([int(seed), int(tick)]).spawn(3)
+        self._lidar_rng = np.random.default_rng(lidar_ss)
+        self._depth_rng = np.random.default_rng(depth_ss)
+        self._odom_rng = np.random.default_rng(odom_ss)
+        self._state = RobotState(x, y, float(wrap_angle(yaw)), 0.0, 0.0)
+        self._odom = odom.copy()
+        self._tick = int(tick)
+        self._collisions = int(collisions)
+        self.frame = self._sense(collided=False)
+
     def step(self, cmd_v_mps: float, cmd_w_rps: float) -> Frame:
         """Advance one tick under the velocity command; returns (and keeps in :attr:`frame`)
         the new tick's frame. Raises ``ValueError`` for a non-finite command."""

@@ -2,7 +2,8 @@
 
 ``metrics.json`` (deterministic: sim-time quantities only, see
 :mod:`services.recorder.metrics`), ``coverage.csv`` (the coverage curve), ``runtime.json``
-(wall-clock figures: per-stage latency, real-time factor) and ``episode.mcap``.
+(wall-clock figures: per-stage latency, real-time factor) and ``episode.mcap`` (in segments
+while a restarted recorder records, :func:`segments`).
 """
 
 from __future__ import annotations
@@ -18,6 +19,22 @@ COVERAGE_FILE = "coverage.csv"
 RUNTIME_FILE = "runtime.json"
 MCAP_FILE = "episode.mcap"
 COVERAGE_HEADER = "sim_time_s,coverage"
+
+
+def segment_path(out_dir: str | Path, index: int) -> Path:
+    """Where segment ``index`` of an episode's log is written: ``episode.mcap`` first, then
+    ``episode.seg<i>.mcap`` for a recorder that restarted mid-episode; ``finish`` joins them
+    into ``episode.mcap``."""
+    out = Path(out_dir)
+    return out / MCAP_FILE if index == 0 else out / f"episode.seg{index}.mcap"
+
+
+def segments(out_dir: str | Path) -> list[Path]:
+    """The log segments of an episode folder that exist, in the order they were written."""
+    paths: list[Path] = []
+    while (p := segment_path(out_dir, len(paths))).exists():
+        paths.append(p)
+    return paths
 
 
 def write_json(path: str | Path, obj: Any) -> Path:

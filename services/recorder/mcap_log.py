@@ -245,8 +245,21 @@ def topic_counts(path: str | Path) -> dict[str, int]:
 class Recovered(NamedTuple):
     messages: int
     channels: int
-    had_summary: bool  # the source was complete already
+    had_summary: bool  # every source was complete already
     last_log_time_ns: int | None
+
+
+MCAP_MAGIC = b"\x89MCAP0\r\n"
+
+
+def is_complete(path: str | Path) -> bool:
+    """Whether an MCAP file ends with its footer's magic: its writer closed it."""
+    p = Path(path)
+    if p.stat().st_size < 2 * len(MCAP_MAGIC):
+        return False
+    with open(p, "rb") as f:
+        f.seek(-len(MCAP_MAGIC), 2)
+        return f.read() == MCAP_MAGIC
 
 
 def recover_mcap(src: str | Path, dest: str | Path, params: McapParams | None = None) -> Recovered:
@@ -254,36 +267,59 @@ def recover_mcap(src: str | Path, dest: str | Path, params: McapParams | None = 
     as a complete one at ``dest`` that the standard reader (``mcap.reader.make_reader``) opens:
     every schema, channel, message and metadata record up to the last complete chunk, in file
     order. A complete file is copied the same way."""
+    return concat_mcap([src], dest, params)
+
+
+def concat_mcap(sources: list[str | Path], dest: str | Path,
+                params: McapParams | None = None) -> Recovered:
+    """One complete MCAP file at ``dest`` holding every record of ``sources`` in turn (each read
+    up to its last complete chunk, as :func:`recover_mcap`): the segments of an episode whose
+    recorder restarted become one log. Schemas and channels equal in name, encoding and topic
+    are written once."""
     p = params if params is not None else McapParams()
-    src, dest = Path(src), Path(dest)
-    if src.resolve() == dest.resolve():
-        raise ValueError(f"recover writes a new file; {dest} is the file being read")
+    srcs, dest = [Path(x) for x in sources], Path(dest)
+    if any(x.resolve() == dest.resolve() for x in srcs):
+        raise ValueError(f"recover writes a new file; {dest} is a file being read")
     dest.parent.mkdir(parents=True, exist_ok=True)
-    n, last, complete = 0, None, False
-    schema_ids: dict[int, int] = {}
-    channel_ids: dict[int, int] = {}
-    with open(src, "rb") as f, open(dest, "wb") as out:
+    n, last, all_complete = 0, None, True
+    schemas: dict[tuple, int] = {}
+    channels: dict[tuple, int] = {}
+    with open(dest, "wb") as out:
         writer = Writer(out, chunk_size=p.chunk_size_bytes, compression=_COMPRESSION[p.compression])
         writer.start(profile="", library=LIBRARY)
-        try:
-            for rec in StreamReader(f).records:
-                if isinstance(rec, Schema):
-                    schema_ids[rec.id] = writer.register_schema(rec.name, rec.encoding, rec.data)
-                elif isinstance(rec, Channel):
-                    channel_ids[rec.id] = writer.register_channel(
-                        rec.topic, rec.message_encoding, schema_ids.get(rec.schema_id, 0),
-                        dict(rec.metadata))
-                elif isinstance(rec, Message):
-                    writer.add_message(channel_ids[rec.channel_id], rec.log_time, bytes(rec.data),
-                                       rec.publish_time, rec.sequence)
-                    n, last = n + 1, rec.log_time
-                elif isinstance(rec, Metadata):
-                    writer.add_metadata(rec.name, dict(rec.metadata))
-                elif isinstance(rec, Footer):
-                    complete = True
-        except Exception as exc:  # a cut-off record or chunk: keep what came before it
-            if complete:
-                raise
-            log.warning("%s ends early (%r) after %d messages", src, exc, n)
+        for src in srcs:
+            schema_ids: dict[int, int] = {}
+            schema_keys: dict[int, tuple] = {}
+            channel_ids: dict[int, int] = {}
+            complete = False
+            with open(src, "rb") as f:
+                try:
+                    for rec in StreamReader(f).records:
+                        if isinstance(rec, Schema):
+                            k = (rec.name, rec.encoding, bytes(rec.data))
+                            if k not in schemas:
+                                schemas[k] = writer.register_schema(rec.name, rec.encoding, rec.data)
+                            schema_ids[rec.id], schema_keys[rec.id] = schemas[k], k
+                        elif isinstance(rec, Channel):
+                            k = (rec.topic, rec.message_encoding, schema_keys.get(rec.schema_id),
+                                 tuple(sorted(rec.metadata.items())))
+                            if k not in channels:
+                                channels[k] = writer.register_channel(
+                                    rec.topic, rec.message_encoding,
+                                    schema_ids.get(rec.schema_id, 0), dict(rec.metadata))
+                            channel_ids[rec.id] = channels[k]
+                        elif isinstance(rec, Message):
+                            writer.add_message(channel_ids[rec.channel_id], rec.log_time,
+                                               bytes(rec.data), rec.publish_time, rec.sequence)
+                            n, last = n + 1, rec.log_time
+                        elif isinstance(rec, Metadata):
+                            writer.add_metadata(rec.name, dict(rec.metadata))
+                        elif isinstance(rec, Footer):
+                            complete = True
+                except Exception as exc:  # a cut-off record or chunk: keep what came before it
+                    if complete:
+                        raise
+                    log.warning("%s ends early (%r) after %d messages", src, exc, n)
+            all_complete = all_complete and complete
         writer.finish()
-    return Recovered(n, len(channel_ids), complete, last)
+    return Recovered(n, len(channels), all_complete, last)

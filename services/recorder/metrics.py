@@ -489,21 +489,39 @@ def _mean(values: list[float]) -> float | None:
     return math.fsum(values) / len(values) if values else None
 
 
-def log_gaps(metrics: dict, sim: dict | None) -> list[str]:
+def lost_ticks(metrics: dict, sim: dict | None) -> int:
+    """Frames the sim stepped (``sim``: its status' ``tick`` at the end) that the log lacks:
+    what a killed recorder had not written (docs/architecture.md "Restarts"); 0 without the
+    sim's count."""
+    tick = sim.get("tick") if sim is not None else None
+    if not isinstance(tick, int) or isinstance(tick, bool) or tick < 0:
+        return 0
+    return max(0, tick + 1 - metrics["ticks"])
+
+
+def log_gaps(metrics: dict, sim: dict | None, max_lost: int = 0) -> list[str]:
     """Where the recorded frames disagree with the sim's own count (``sim``: its status'
-    ``tick`` and ``degraded_ticks`` at the end): frames missing from the log, or degraded
-    ticks it did not see."""
+    ``tick`` and ``degraded_ticks`` at the end), one line each: more than ``max_lost`` frames
+    missing from the log (:func:`lost_ticks`), frames past the sim's last tick, or degraded
+    ticks that neither the log nor its missing frames account for."""
     if sim is None:
         return []
     gaps = []
     tick = sim.get("tick")
-    if isinstance(tick, int) and tick >= 0 and (metrics["final_tick"] != tick
-                                                or metrics["ticks"] != tick + 1):
-        gaps.append(f"the log holds {metrics['ticks']} frames up to tick {metrics['final_tick']}; "
-                    f"the sim stepped ticks 0..{tick}")
+    lost = lost_ticks(metrics, sim)
+    if isinstance(tick, int) and tick >= 0:
+        if metrics["final_tick"] > tick or metrics["ticks"] > tick + 1:
+            gaps.append(f"the log holds {metrics['ticks']} frames up to tick "
+                        f"{metrics['final_tick']}; the sim stepped ticks 0..{tick}")
+        elif lost > max_lost:
+            gaps.append(f"the log holds {metrics['ticks']} frames up to tick {metrics['final_tick']}; "
+                        f"the sim stepped ticks 0..{tick}: {lost} lost, above run.max_lost_ticks "
+                        f"{max_lost}")
     degraded = sim.get("degraded_ticks")
-    if isinstance(degraded, int) and degraded != metrics["degraded_ticks"]:
-        gaps.append(f"the sim counted {degraded} degraded ticks, the log {metrics['degraded_ticks']}")
+    logged = metrics["degraded_ticks"]
+    if isinstance(degraded, int) and not logged <= degraded <= logged + lost:
+        gaps.append(f"the sim counted {degraded} degraded ticks, the log {logged}"
+                    + (f" and {lost} frames are lost" if lost else ""))
     return gaps
 
 

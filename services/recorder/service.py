@@ -9,11 +9,16 @@ Foxglove views, in slices of ``slice_s`` so that queries are answered meanwhile.
 Queryables besides the common ones:
 
 - ``reset`` ``{"episode", "out_dir", "window_s", "meta": {...}}``: fetches the sim's
-  ``ground_truth`` (the sim must be reset first), opens ``<out_dir>/episode.mcap``.
-- ``finish`` ``{"end_reason", "final_tick", "wait_s", "topics"}``: waits (bounded) until every
-  per-tick topic of the episode reached ``final_tick`` and, with ``final_tick`` and no
+  ``ground_truth`` (the sim must be reset first), opens ``<out_dir>/episode.mcap``. With
+  ``rejoin_tick`` (a restarted recorder, put back into its episode by the runner), the log
+  segments already in ``out_dir`` are made whole (:func:`~services.recorder.mcap_log.recover_mcap`)
+  and replayed into the metrics, and recording goes on in a new segment.
+- ``latest`` ``{"topic"}``: the last message of :data:`LATEST_TOPICS` recorded in this episode.
+- ``finish`` ``{"end_reason", "final_tick", "wait_s", "topics", "sim"}``: waits (bounded) until
+  every per-tick topic of the episode reached ``final_tick`` and, with ``final_tick`` and no
   ``topics``, the sim's ``ended`` announcement arrived, writes ``metrics.json``,
-  ``coverage.csv`` and ``runtime.json``, closes the log, and answers the metrics.
+  ``coverage.csv`` and ``runtime.json``, closes the log (joining its segments into one
+  ``episode.mcap``), and answers the metrics.
 - ``status``: live metrics (coverage, goals, anchors ...) besides the common fields.
 """
 
@@ -21,6 +26,7 @@ from __future__ import annotations
 
 import json
 import logging
+import os
 import time
 from collections import Counter
 from dataclasses import dataclass
@@ -30,13 +36,22 @@ import zenoh
 
 from services.recorder import episode_files as ef
 from services.recorder.foxglove import FoxgloveParams, FoxgloveViews
-from services.recorder.mcap_log import McapLog, McapParams, sim_time_ns
+from services.recorder.mcap_log import (
+    McapLog,
+    McapParams,
+    concat_mcap,
+    is_complete,
+    read_mcap,
+    recover_mcap,
+    sim_time_ns,
+)
 from services.recorder.metrics import (
     EpisodeMetrics,
     GroundTruth,
     MetricsParams,
     episode_problems,
     log_gaps,
+    lost_ticks,
 )
 from shared import codec, keys
 from shared.inbox import Inbox
@@ -47,8 +62,8 @@ from shared.service import LoopTimer, Service, main
 log = logging.getLogger(__name__)
 
 OTHER_KEYS = "<other keys>"  # the queue lane of keys no message schema names
-# Kept for ``latest``: what a restarted mapping and scheduler start from.
-LATEST_TOPICS = ("map/occupancy", "scheduler/goal")
+# Kept for ``latest``: what a restarted mapping, scheduler and sim start from.
+LATEST_TOPICS = ("map/occupancy", "scheduler/goal", "sim/frame")
 
 # Topics not published on every tick: finish does not wait for them.
 SPARSE_TOPICS = ("sim/rgbd", "sim/episode")
@@ -105,6 +120,7 @@ class RecorderService(Service):
         self.processed = 0
         self.max_pending = 0
         self.reset_wall = 0.0
+        self.replayed = 0
         self.message_timer = LoopTimer()
         self._held_ready: tuple[str, bytes] | None = None
         selector = f"{self.bus.prefix}/{self.bus.robot}/**"
@@ -162,12 +178,19 @@ class RecorderService(Service):
         out = request.get("out_dir")
         self.out_dir = Path(out) if out else None
         self.log = None
+        self.replayed = 0
+        rejoin = request.get("rejoin_tick")
+        earlier = (ef.segments(self.out_dir) if self.out_dir is not None and isinstance(rejoin, int)
+                   and not isinstance(rejoin, bool) and rejoin > 0 else [])
+        if earlier:
+            self.state = "recording"  # the replay goes through _process, without logging
+            self.replayed = self._replay(earlier)
         if self.out_dir is not None:
             self.out_dir.mkdir(parents=True, exist_ok=True)
-            self.log = McapLog(self.out_dir / ef.MCAP_FILE, self.params.mcap)
-            self.log.metadata("episode", {"episode": self.episode,
+            self.log = McapLog(ef.segment_path(self.out_dir, len(earlier)), self.params.mcap)
+            self.log.metadata("episode", {"episode": self.episode, "segment": str(len(earlier)),
                                           **{k: json.dumps(v) for k, v in meta.items()}})
-            if self.params.foxglove.enabled:
+            if self.params.foxglove.enabled and not earlier:
                 static = self.views.ground_truth(gt.spec, gt.reachable, gt.doorway_centres_xy)
                 for topic, schema, obj in static:
                     self.log.json(topic, schema, 0, obj)
@@ -175,10 +198,32 @@ class RecorderService(Service):
         held, self._held_ready = self._held_ready, None
         if held is not None:
             self._process(*held)
+        if earlier:
+            log.warning("recorder: rejoined episode %s at tick %s: replayed %d messages of %d log "
+                        "segment(s), recording on in %s", self.episode, rejoin, self.replayed,
+                        len(earlier), self.log.path if self.log else None)
         return {"episode": self.episode, "doorways": len(gt.doorway_centres_xy),
-                "reachable_cells": gt.reachable_cells,
+                "reachable_cells": gt.reachable_cells, "replayed": self.replayed,
                 "reachable_area_m2": gt.reachable_cells * gt.spec.resolution_m**2,
                 "mcap": str(self.log.path) if self.log else None}
+
+    def _replay(self, paths: list[Path]) -> int:
+        """Feed the bus messages of an episode's earlier log segments to the metrics (a
+        restarted recorder's state is what it had written); a segment its killed writer left
+        without a summary is rewritten whole first. Returns the messages replayed."""
+        n = 0
+        prefix = f"{self.bus.prefix}/{self.bus.robot}"
+        known = registered()
+        for path in paths:
+            if not is_complete(path):
+                tmp = path.with_name(path.name + ".recovering")
+                recover_mcap(path, tmp, self.params.mcap)
+                os.replace(tmp, path)
+            for m in read_mcap(path):
+                if m.schema in known:
+                    self._process(f"{prefix}/{m.topic}", m.data, replay=True)
+                    n += 1
+        return n
 
     def _fetch_ground_truth(self) -> dict:
         assert self.session is not None
@@ -202,6 +247,7 @@ class RecorderService(Service):
         topic = request.get("topic")
         if topic not in LATEST_TOPICS:
             raise ValueError(f"latest keeps {list(LATEST_TOPICS)}, not {str(topic)[:60]!r}")
+        self._process_pending(budget_s=1.0)  # what came before the question counts
         if topic not in self.latest:
             raise ValueError(f"no {topic} recorded in episode {self.episode!r} yet")
         return self.latest[topic]
@@ -221,9 +267,12 @@ class RecorderService(Service):
         missing = self._wait_for(final_tick, topics, wait_s)
         metrics = self.metrics.final(end_reason, final_tick)
         sim = request.get("sim") if isinstance(request.get("sim"), dict) else None
-        gaps = log_gaps(metrics, sim)
+        gaps = log_gaps(metrics, sim, self.run_params.max_lost_ticks)
+        lost = lost_ticks(metrics, sim)
         problems = episode_problems(metrics, missing, gaps, self.run_params.max_degraded_ticks)
-        metrics.update({"complete": not missing and not gaps,
+        segs = ef.segments(self.out_dir) if self.out_dir is not None else []
+        metrics.update({"complete": not missing and not gaps and not lost, "lost_ticks": lost,
+                        "log_segments": len(segs),
                         "problems": problems, "window_s": self.window_s, "meta": self.meta,
                         "messages": dict(sorted(self.episode_messages.items()))})
         runtime = self._runtime(missing)
@@ -234,13 +283,26 @@ class RecorderService(Service):
             files["coverage"] = str(ef.write_coverage_csv(self.out_dir / ef.COVERAGE_FILE, t, c))
         if self.log is not None:
             self.log.close()
-            files["mcap"] = str(self.log.path)
-            runtime["recorder"]["mcap_bytes"] = self.log.path.stat().st_size
+            path = self._join_segments(segs) if len(segs) > 1 else self.log.path
+            files["mcap"] = str(path)
+            runtime["recorder"]["mcap_bytes"] = path.stat().st_size
         if self.out_dir is not None:
             files["runtime"] = str(ef.write_json(self.out_dir / ef.RUNTIME_FILE, runtime))
         self.state = "finished"
         return {"metrics": metrics, "missing": missing, "files": files,
                 "runtime": {k: v for k, v in runtime.items() if k != "services"}}
+
+    def _join_segments(self, segs: list[Path]) -> Path:
+        """One ``episode.mcap`` from the segments of a recorder that restarted; the segments
+        are removed once it is written (a kill meanwhile leaves them as they were)."""
+        assert self.out_dir is not None
+        dest = self.out_dir / ef.MCAP_FILE
+        tmp = dest.with_name(dest.name + ".joining")
+        concat_mcap(segs, tmp, self.params.mcap)
+        os.replace(tmp, dest)
+        for seg in segs[1:]:
+            seg.unlink()
+        return dest
 
     def _wait_for(self, final_tick: int | None, topics: list | None, wait_s: float) -> dict:
         """Process messages until every expected topic reached ``final_tick``; returns the
@@ -336,7 +398,9 @@ class RecorderService(Service):
         while (item := self._raw.get(0.0)) is not None:
             self._process(*item)
 
-    def _process(self, key: str, payload: bytes) -> None:
+    def _process(self, key: str, payload: bytes, replay: bool = False) -> None:
+        """Decode, check and take one message: metrics, then (unless ``replay``: a message of
+        an earlier log segment) the log and the Foxglove views."""
         parts = key.split("/")
         if len(parts) != 4 or parts[2] == self.NAME:
             return
@@ -366,7 +430,7 @@ class RecorderService(Service):
             else:
                 self.other_episode += 1
             return
-        if not self.horizon.admit(topic, msg.header.tick):  # shared.tick_horizon
+        if not replay and not self.horizon.admit(topic, msg.header.tick):  # shared.tick_horizon
             self._count_reject(topic, "future_tick")
             return
         t0 = time.perf_counter()
@@ -383,7 +447,7 @@ class RecorderService(Service):
         try:
             assert self.metrics is not None and self.views is not None
             self.metrics.update(topic, msg)
-            if self.log is not None:
+            if self.log is not None and not replay:
                 self.log.raw(topic, msg.header.schema, t_ns, payload)
                 for view_topic, schema, obj in self.views.on_message(topic, msg, t_ns):
                     self.log.json(view_topic, schema, t_ns, obj)
@@ -406,6 +470,7 @@ class RecorderService(Service):
             "pending": len(self._raw),
             "raw_queue": self._raw.stats(),
             "processed": self.processed,
+            "replayed": self.replayed,
             "message_ms": self.message_timer.to_dict(),
             "after_finish_dropped": self.after_finish,
             "unknown_topics": dict(self.unknown_topics),

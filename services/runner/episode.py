@@ -30,9 +30,9 @@ log = logging.getLogger(__name__)
 # Reset order: the recorder first (it fetches ground truth and must see tick 0), then the
 # consumers, the sim last so that nothing of the new episode is published before all listen.
 RESET_ORDER = ("recorder", "perception", "anchors", "mapping", "navigator", "scheduler")
-# Services that a reset puts back into a running episode after a restart (their state then
-# starts empty, docs/architecture.md "Restarts"); the sim and the recorder cannot rejoin yet.
-REJOINABLE = ("perception", "anchors", "mapping", "navigator", "scheduler")
+# Services that a reset puts back into a running episode after a restart (docs/architecture.md
+# "Restarts"); a restarted sim is resumed instead (_resume_sim).
+REJOINABLE = ("recorder", "perception", "anchors", "mapping", "navigator", "scheduler")
 
 
 class EpisodeError(RuntimeError):
@@ -262,30 +262,18 @@ def _drive(bus: Bus, conf: cfg.Config, out_dir: Path, progress: bool, wall_timeo
         last_tick = 0
         while True:
             try:
-                sim = bus.ask("sim", "status")
-            except EpisodeError as exc:
-                if watch.is_gone("sim"):
-                    done = _finish_as(bus, "sim_died", last_tick)
-                    raise EpisodeError(
-                        f"the sim died at tick {last_tick} and did not answer within 30 s; see its "
-                        "log" + (f"; metrics of what ran in {out_dir / 'metrics.json'}"
-                                 if done else "")) from exc
-                raise
-            if sim["state"] not in ("running", "ended"):  # a restarted sim holds no episode
-                done = _finish_as(bus, "sim_restarted", last_tick)
-                raise EpisodeError(
-                    f"the sim restarted at tick {last_tick} and cannot resume an episode yet: "
-                    "the episode ends there" + (f"; metrics of what ran in {out_dir / 'metrics.json'}"
-                                                if done else ""))
+                sim = bus.ask("sim", "status", timeout_s=10.0)
+            except EpisodeError:  # gone, or late: _resume_sim tells which
+                sim = {"state": "gone"}
+            if sim["state"] not in ("running", "ended"):  # gone, or restarted without an episode
+                sim = _resume_sim(bus, request, last_tick, run.rejoin_wait_s, out_dir)
             last_tick = sim["tick"]
             for name in watch.returned():
-                if name == "recorder":
-                    bus.ask("sim", "stop", {})
-                    raise EpisodeError(
-                        f"the recorder restarted at tick {last_tick} and cannot rejoin the episode "
-                        f"yet: its metrics are lost, its log up to then is {out_dir / 'episode.mcap'} "
-                        "(`doorway recover` makes it whole)")
+                if name == "sim":  # resumed above, when its status said so
+                    continue
                 _rejoin(bus, name, common, sim)
+                if name == "recorder":  # the sim held the episode meanwhile
+                    bus.ask("sim", "start", {})
             if bar is not None:
                 _advance(bar, sim, bus)
             if sim["state"] == "ended":
@@ -346,6 +334,48 @@ class _Liveliness:
         self._sub.undeclare()
 
 
+def _resume_sim(bus: Bus, request: dict, last_tick: int, wait_s: float, out_dir: Path) -> dict:
+    """A killed sim, restarted by supervisord, goes on with the episode: reset with ``resume``
+    at the tick after the recorder's last frame (its pose, odometry, collisions, and the
+    degraded ticks the recorder counted), then started. Returns its status. Waits at most
+    ``wait_s`` for it to come back; otherwise, or if it cannot resume, the recorder writes the
+    metrics of what ran and :class:`EpisodeError` says so in one line."""
+    from shared.messages import SimFrame
+    from shared.schema import decode
+
+    deadline = time.monotonic() + wait_s
+    while True:
+        try:
+            sim = bus.ask("sim", "status", timeout_s=2.0)
+            if sim["state"] in ("running", "ended"):  # it only answered late
+                return sim
+            break
+        except EpisodeError:
+            if time.monotonic() > deadline:
+                done = _finish_as(bus, "sim_died", last_tick)
+                raise EpisodeError(
+                    f"the sim died at tick {last_tick} and did not come back within {wait_s:g} s "
+                    "(run.rejoin_wait_s); see its log" + (
+                        f"; metrics of what ran in {out_dir / 'metrics.json'}" if done else "")) from None
+            time.sleep(0.5)
+    try:
+        frame = decode(bus.ask("recorder", "latest", {"topic": "sim/frame"}, timeout_s=10.0), SimFrame)
+        live = (bus.ask("recorder", "status", timeout_s=10.0).get("live") or {})
+        resume = {"tick": frame.header.tick + 1, "pose_xyyaw": frame.pose_xyyaw.tolist(),
+                  "odom_xyyaw": frame.odom_xyyaw.tolist(), "collisions": int(frame.collisions),
+                  "degraded_ticks": int(live.get("degraded_ticks", 0))}
+        bus.ask("sim", "reset", {**request, "resume": resume}, timeout_s=120.0)
+        started = bus.ask("sim", "start", {})
+    except (EpisodeError, ValueError) as exc:
+        done = _finish_as(bus, "sim_restarted", last_tick)
+        raise EpisodeError(
+            f"the sim restarted at tick {last_tick} and could not resume the episode ({exc}); it "
+            "ends there" + (f"; metrics of what ran in {out_dir / 'metrics.json'}" if done else "")) from None
+    log.warning("sim restarted; resumed the episode at tick %d from the recorder's last frame",
+                started["tick"])
+    return bus.ask("sim", "status", timeout_s=10.0)
+
+
 def _rejoin(bus: Bus, name: str, common: dict, sim: dict) -> None:
     """Reset a restarted service into the running episode, its tick horizon at the sim's
     tick (``rejoin_tick``, :meth:`shared.service.Service._reset`)."""
@@ -356,8 +386,9 @@ def _rejoin(bus: Bus, name: str, common: dict, sim: dict) -> None:
         log.warning("%s restarted at tick %s: it cannot rejoin the episode (what it held is lost)",
                     name, sim.get("tick"))
         return
-    try:
-        bus.ask(name, "reset", {**common, "rejoin_tick": sim["tick"]}, timeout_s=10.0)
+    try:  # the recorder replays its log first
+        bus.ask(name, "reset", {**common, "rejoin_tick": sim["tick"]},
+                timeout_s=120.0 if name == "recorder" else 10.0)
     except EpisodeError as exc:
         log.warning("%s restarted at tick %s and did not take the reset: %s", name, sim["tick"], exc)
         return

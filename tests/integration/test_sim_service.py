@@ -38,7 +38,8 @@ def test_lockstep_degraded_ticks_queryables_and_reset(loopback):
     info = loopback.query("doorway/tb3/sim/reset", {"episode": EP, "family": "compact", "layout_seed": 2,
                                                     "seed": 3, "window_s": 1.0}, timeout=90.0)
     assert info["layout_name"] == "compact-2" and info["start_index"] == 3 % 4
-    assert loopback.query("doorway/tb3/sim/start", {}) == {"state": "running", "tick": 0}
+    assert loopback.query("doorway/tb3/sim/start", {}) == {"state": "running", "tick": 0,
+                                                           "held": False}
     for tick in range(4):
         f = frames.wait(tick + 1)[-1]
         assert f.header.tick == tick and f.header.episode == EP and not f.degraded
@@ -95,6 +96,62 @@ def test_lockstep_degraded_ticks_queryables_and_reset(loopback):
     for c in (frames, rgbd, episodes):
         c.close()
     assert sim.handler_errors == 5  # the refused resets
+
+
+def test_a_killed_recorder_holds_the_episode_and_a_reset_resumes_it(loopback):
+    """Issue 13: while the recorder's liveliness token is gone the lockstep sim steps nothing
+    until ``start`` releases it; a reset with ``resume`` goes on at the given tick and pose."""
+    run = RunParams(lockstep_timeout_s=0.3)
+    loopback.add(SimBridgeService(SimParams(), loopback.bus, run=run))
+    client = loopback.connect()
+    frames = Collector(client, "doorway/tb3/sim/frame", SimFrame)
+    reset = {"episode": EP, "family": "compact", "layout_seed": 2, "seed": 3, "window_s": 30.0}
+    loopback.query("doorway/tb3/sim/reset", reset, timeout=90.0)
+    token = client.liveliness().declare_token("doorway/tb3/recorder/alive")
+    loopback.query("doorway/tb3/sim/start", {})
+    for tick in range(3):
+        frames.wait(tick + 1)
+        answer(client, tick)
+    frames.wait(4)
+    token.undeclare()  # the recorder died
+    time.sleep(0.3)
+    answer(client, 3)
+    time.sleep(1.5)  # five lockstep timeouts: a sim that did not hold would have stepped
+    st = loopback.query("doorway/tb3/sim/status")
+    assert (st["tick"], st["held_for_recorder"], st["holds"], st["degraded_ticks"]) == (3, True, 1, 0)
+    assert len(frames.items) == 4
+    assert loopback.query("doorway/tb3/sim/start", {}) == {"state": "running", "tick": 3, "held": True}
+    assert frames.wait(5)[4].header.tick == 4 and not frames.items[4].degraded
+    # Resume at tick 50 from frame 2: that pose at rest, its counts, the tick itself degraded.
+    f2 = frames.items[2]
+    resume = {"tick": 50, "pose_xyyaw": f2.pose_xyyaw.tolist(), "odom_xyyaw": f2.odom_xyyaw.tolist(),
+              "collisions": 2, "degraded_ticks": 7}
+    scans = []
+    for _ in range(2):
+        n = len(frames.items)
+        loopback.query("doorway/tb3/sim/reset", {**reset, "resume": resume}, timeout=90.0)
+        assert loopback.query("doorway/tb3/sim/start", {})["tick"] == 50
+        f = frames.wait(n + 1)[n]
+        assert (f.header.tick, f.degraded, f.collisions) == (50, True, 2)
+        np.testing.assert_allclose(f.pose_xyyaw, f2.pose_xyyaw)
+        np.testing.assert_array_equal(f.velocity_vw, [0.0, 0.0])
+        scans.append(f.scan_m)
+    np.testing.assert_array_equal(scans[0], scans[1])  # noise seeded by (seed, tick)
+    st = loopback.query("doorway/tb3/sim/status")
+    assert (st["tick"], st["degraded_ticks"], st["state"]) == (50, 8, "running")
+    answer(client, 50)
+    assert frames.wait(len(frames.items) + 1)[-1].header.tick == 51
+    # The latched announcement, for a process that starts late.
+    from shared.schema import decode
+
+    ann = decode(client_get(client, "doorway/tb3/sim/episode"), SimEpisode)
+    assert (ann.state, ann.header.episode, ann.header.tick) == ("resumed", EP, 50)
+    assert len(st["config_digest"]) == 0  # no config in these resets
+    for bad, why in (({**resume, "tick": 0}, "resume tick"), ({**resume, "pose_xyyaw": [1.0, "x", 0]},
+                     "resume pose_xyyaw"), ({**resume, "pose_xyyaw": [-50.0, -50.0, 0.0]}, "resume: pose")):
+        err = client_err(client, "doorway/tb3/sim/reset", {**reset, "resume": bad})
+        assert why in err, err
+    frames.close()
 
 
 def client_get(client, key):

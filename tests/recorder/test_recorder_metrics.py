@@ -208,5 +208,16 @@ def test_episode_problems_name_each_way_an_episode_is_not_clean():
     assert episode_problems(holed, {"map/occupancy": 95}, gaps, 50) == [
         "ended by interrupted, not by its window or done",
         "never reached the final tick: map/occupancy (last 95)",
-        "the log holds 97 frames up to tick 99; the sim stepped ticks 0..99",
-        "the sim counted 7 degraded ticks, the log 3"]
+        "the log holds 97 frames up to tick 99; the sim stepped ticks 0..99: 3 lost, above "
+        "run.max_lost_ticks 0",
+        "the sim counted 7 degraded ticks, the log 3 and 3 frames are lost"]
+    # A killed recorder loses what it had not written: within the budget, and its lost frames
+    # may hold the degraded ticks the log lacks (3 + 3 >= 5), not more (3 + 3 < 7).
+    from services.recorder.metrics import lost_ticks
+
+    assert lost_ticks(holed, {"tick": 99}) == 3 and lost_ticks(holed, None) == 0
+    assert log_gaps(holed, {"tick": 99, "degraded_ticks": 5}, max_lost=3) == []
+    assert log_gaps(holed, {"tick": 99, "degraded_ticks": 7}, max_lost=3) == [
+        "the sim counted 7 degraded ticks, the log 3 and 3 frames are lost"]
+    assert log_gaps(clean, {"tick": 98, "degraded_ticks": 3}, max_lost=20) == [
+        "the log holds 100 frames up to tick 99; the sim stepped ticks 0..98"]

@@ -245,3 +245,59 @@ def test_reset_without_a_sim_fails_with_a_clear_message(loopback, tmp_path):
     replies = list(client.get("doorway/tb3/recorder/finish", payload=b'{"end_reason": "window"}',
                               timeout=5))
     assert "reset an episode first" in json.loads(replies[0].err.payload.to_bytes())["error"]
+
+
+def test_a_restarted_recorder_replays_its_log_and_finishes_over_both_segments(loopback, tmp_path):
+    """Issue 13: a recorder killed mid-episode leaves a log without summary; the restarted one,
+    reset with ``rejoin_tick``, makes it whole, replays it into the metrics, records on in a
+    second segment, and ``finish`` joins both into one ``episode.mcap``."""
+    from mcap.reader import make_reader
+
+    from services.recorder.mcap_log import McapParams, is_complete
+
+    params = RecorderParams(mcap=McapParams(flush_period_s=0.2))
+    loopback.add(FakeSim(None, loopback.bus))
+    first = loopback.add(RecorderService(params, loopback.bus))
+    client = loopback.connect()
+    loopback.query("doorway/tb3/sim/reset", {"episode": "ep1"})
+    reset = {"episode": "ep1", "out_dir": str(tmp_path), "window_s": 1.0, "meta": {"seed": 3}}
+    loopback.query("doorway/tb3/recorder/reset", reset)
+    for k in range(6):
+        for topic, msg in tick_messages(k):
+            client.put(f"doorway/tb3/{topic}", encode(msg))
+    deadline = time.monotonic() + 5.0
+    while loopback.query("doorway/tb3/recorder/status")["last_ticks"].get("nav/status") != 5:
+        assert time.monotonic() < deadline
+        time.sleep(0.02)
+    on_disk = (tmp_path / ef.MCAP_FILE).read_bytes()  # what a kill -9 leaves: the flushed chunks
+    first.stop()
+    loopback.threads[loopback.services.index(first)].join(5)
+    (tmp_path / ef.MCAP_FILE).write_bytes(on_disk)
+    assert not is_complete(tmp_path / ef.MCAP_FILE)
+
+    loopback.add(RecorderService(params, loopback.bus))
+    reply = loopback.query("doorway/tb3/recorder/reset", {**reset, "rejoin_tick": 6}, timeout=20)
+    # Flushes after the frames of ticks 2 and 4 (0.2 s apart): ticks 0-3 whole (7 messages a
+    # tick, 8 with a camera frame) and frame 4: 8 + 7 + 8 + 7 + 1.
+    assert reply["replayed"] == 31
+    assert is_complete(tmp_path / ef.MCAP_FILE) and ef.segments(tmp_path)[1].name == "episode.seg1.mcap"
+    for k in range(6, TICKS):
+        for topic, msg in tick_messages(k):
+            client.put(f"doorway/tb3/{topic}", encode(msg))
+    client.put("doorway/tb3/sim/episode", encode(announcement()))
+    out = loopback.query("doorway/tb3/recorder/finish",
+                         {"end_reason": "window", "final_tick": TICKS - 1,
+                          "sim": {"tick": TICKS - 1, "degraded_ticks": 1}}, timeout=20)
+    m = out["metrics"]
+    # Frame 5 was never written: one lost tick, within run.max_lost_ticks, so no problem, but
+    # not complete either.
+    assert (m["ticks"], m["lost_ticks"], m["log_segments"]) == (TICKS - 1, 1, 2)
+    assert m["problems"] == [] and not m["complete"]
+    assert m["coverage_final"] == 0.5 and m["degraded_ticks"] == 1 and m["goals_issued"] == 3
+    assert ef.segments(tmp_path) == [tmp_path / ef.MCAP_FILE]
+    with open(tmp_path / ef.MCAP_FILE, "rb") as f:
+        reader = make_reader(f)
+        ticks = [decode(msg.data, SimFrame).header.tick
+                 for _, ch, msg in reader.iter_messages(topics=["sim/frame"])]
+        assert reader.get_summary() is not None
+    assert ticks == [0, 1, 2, 3, 4, 6, 7, 8, 9]
