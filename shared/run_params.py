@@ -38,8 +38,13 @@ class RunParams:
         source="issue 13")
     rejoin_wait_s: float = param(
         60.0, "wall time the runner waits for a killed sim to come back, and the sim holds the "
-        "episode for a killed recorder, before the episode ends (sim) or goes on unrecorded "
-        "(recorder)", source="issue 13")
+        "episode for a killed service (run.hold_for), before the episode ends (sim) or goes on "
+        "without it", source="issue 13")
+    hold_for: tuple[str, ...] = param(
+        ("recorder", "perception", "anchors", "mapping", "navigator", "scheduler"),
+        "services whose liveliness token gone mid-episode makes the lockstep sim hold (step "
+        "nothing) until the runner has reset the restarted service into the episode",
+        source="issue 13")
     queue_max_per_topic: int = param(
         64, "messages of one topic a service holds unprocessed; beyond, the oldest is dropped "
         "and counted (status queue.dropped): a flood costs bounded memory", source="issue 13")

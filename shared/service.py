@@ -215,18 +215,38 @@ class Service:
         """The recorder's last message of this episode on ``topic`` (``recorder/latest``): what
         a restarted service rejoining its episode starts from. ``ValueError`` (one line) when
         there is none: no recorder answered, it answered an error, or not of this episode."""
+        msg = decode(self._ask_recorder("latest", {"topic": topic}, timeout_s), msg_type)
+        if msg.header.episode != self.episode:
+            raise ValueError(f"the recorder's {topic} is of episode {msg.header.episode!r}")
+        return msg
+
+    def fetch_replay(self, topics: list[str], timeout_s: float) -> list[tuple[str, Message]]:
+        """Every message of this episode on ``topics`` the recorder has logged, in the order
+        logged (``recorder/replay``): what a restarted service rebuilds its state from.
+        ``ValueError`` (one line) as :meth:`fetch_recorded`; a malformed entry is one too."""
+        from shared import codec
+
+        items = codec.unpack(self._ask_recorder("replay", {"topics": list(topics)}, timeout_s))
+        if not isinstance(items, list):
+            raise ValueError("recorder/replay did not answer a list")
+        out = []
+        for item in items:
+            if not (isinstance(item, list) and len(item) == 2 and item[0] in topics):
+                raise ValueError(f"recorder/replay answered an entry of another form: {str(item)[:60]}")
+            msg = decode(item[1], for_topic(item[0]))
+            if msg.header.episode == self.episode and msg.header.robot == self.bus.robot:
+                out.append((item[0], msg))
+        return out
+
+    def _ask_recorder(self, leaf: str, request: dict, timeout_s: float) -> bytes:
         assert self.session is not None
-        key = keys.service_key("recorder", "latest", self.bus.robot, self.bus.prefix)
-        replies = list(self.session.get(key, payload=json.dumps({"topic": topic}).encode(),
-                                        timeout=timeout_s))
+        key = keys.service_key("recorder", leaf, self.bus.robot, self.bus.prefix)
+        replies = list(self.session.get(key, payload=json.dumps(request).encode(), timeout=timeout_s))
         if not replies:
             raise ValueError(f"no recorder answered {key} within {timeout_s:g} s")
         if replies[0].ok is None:
             raise ValueError(replies[0].err.payload.to_bytes().decode(errors="replace"))
-        msg = decode(replies[0].ok.payload.to_bytes(), msg_type)
-        if msg.header.episode != self.episode:
-            raise ValueError(f"the recorder's {topic} is of episode {msg.header.episode!r}")
-        return msg
+        return replies[0].ok.payload.to_bytes()
 
     def _reject(self, topic: str, exc: Rejected) -> None:
         with self._lock:

@@ -16,9 +16,10 @@ latched episode for a process that starts late).
 
 Restarts (docs/architecture.md "Restarts"): a reset carrying ``resume`` (tick, pose, odometry,
 collisions and degraded ticks of the last recorded frame) continues that episode at ``tick``
-instead of starting it; and while the recorder's liveliness token is gone mid-episode the
-lockstep sim holds (steps nothing) until ``start`` releases it or ``run.rejoin_wait_s`` passed,
-so that a killed recorder loses only what it had not written.
+instead of starting it; and while the liveliness token of a service in ``run.hold_for`` is
+gone mid-episode the lockstep sim holds (steps nothing) until ``start`` releases that service
+(``{"release": name}``, once the runner has reset it into the episode) or ``run.rejoin_wait_s``
+passed: a killed service costs the episode wall time, not ticks it would miss.
 """
 
 from __future__ import annotations
@@ -66,12 +67,14 @@ class SimBridgeService(Service):
         self.step_ms = 0.0
         self.run_wall_start = 0.0
         self.config_digest = ""
-        self.recorder_lost_at: float | None = None  # set on Zenoh's thread, read in the loop
+        # Services whose token went away mid-episode, and since when: written on Zenoh's
+        # thread (one dict store), read by the loop.
+        self.away: dict[str, float] = {}
         self.holds = 0
         self.resumed = False
         self.last_announcement: bytes | None = None
         self._declared.append(self.session.liveliness().declare_subscriber(
-            keys.alive_key("recorder", self.bus.robot, self.bus.prefix), self._on_recorder_token))
+            keys.all_alive(self.bus.robot, self.bus.prefix), self._on_token))
         self.subscribe("nav/cmd_vel", CmdVel, self.on_cmd)
         self.subscribe("scheduler/goal", SchedulerGoal, self.on_goal)
         self.queryable("start", self.on_start)
@@ -119,7 +122,7 @@ class SimBridgeService(Service):
         self.goal_state = None
         self.end_reason = ""
         self.degraded_ticks = self.stale_cmds = 0
-        self.recorder_lost_at = None
+        self.away = {}
         self.config_digest = (hashlib.sha256(json.dumps(request["config"], sort_keys=True).encode())
                               .hexdigest()[:16] if request.get("config") is not None else "")
         self.resumed = resume is not None
@@ -142,7 +145,7 @@ class SimBridgeService(Service):
     def on_start(self, request: dict) -> dict:
         if self.state not in ("ready", "running"):
             raise ValueError(f"cannot start in state {self.state!r}: reset an episode first")
-        held = self.recorder_lost_at is not None
+        held = sorted(self.away)
         if self.state == "ready":
             self.state = "running"
             self.run_wall_start = time.monotonic() - self.sim.tick * self.params.tick_s / max(
@@ -151,7 +154,8 @@ class SimBridgeService(Service):
                 self.degraded_ticks += 1
             self._publish(self.sim.frame, degraded=self.resumed)
         elif held:
-            self._release("released")
+            name = request.get("release")
+            self._release([name] if isinstance(name, str) else held, "released")
         return {"state": self.state, "tick": self.sim.tick, "held": held}
 
     def on_episode(self, request: dict) -> bytes:
@@ -159,18 +163,26 @@ class SimBridgeService(Service):
             raise ValueError("no episode announced yet: reset one first")
         return self.last_announcement
 
-    def _on_recorder_token(self, sample) -> None:
-        # Zenoh's thread: one attribute store, read by the loop (on_idle).
-        if self.state == "running" and self.lockstep and str(sample.kind).endswith("DELETE"):
-            self.recorder_lost_at = time.monotonic()
+    def _on_token(self, sample) -> None:
+        # Zenoh's thread: one dict store, read by the loop (on_idle).
+        try:
+            name = keys.split(str(sample.key_expr))[2]
+        except ValueError:
+            return
+        if (self.state == "running" and self.lockstep and name in self.run_params.hold_for
+                and str(sample.kind).endswith("DELETE")):
+            self.away = {**self.away, name: time.monotonic()}
             self.holds += 1
 
-    def _release(self, why: str) -> None:
-        lost_at, self.recorder_lost_at = self.recorder_lost_at, None
-        if lost_at is not None:
-            log.warning("recorder hold %s after %.1f s at tick %d", why, time.monotonic() - lost_at,
-                        self.sim.tick)
-        self.published_wall = time.monotonic()
+    def _release(self, names: list[str], why: str) -> None:
+        now = time.monotonic()
+        away = dict(self.away)
+        for name in names:
+            if name in away:
+                log.warning("hold for %s %s after %.1f s at tick %d", name, why, now - away.pop(name),
+                            self.sim.tick)
+        self.away = away
+        self.published_wall = now
 
     def on_stop(self, request: dict) -> dict:
         if self.state == "running":
@@ -206,12 +218,12 @@ class SimBridgeService(Service):
     def on_idle(self, now: float) -> None:
         if self.state != "running":
             return
-        lost_at = self.recorder_lost_at
-        if lost_at is not None:
-            if now - lost_at <= self.run_params.rejoin_wait_s:
-                return  # nothing steps that the recorder would miss
-            self._release(f"given up (run.rejoin_wait_s {self.run_params.rejoin_wait_s:g} s): "
-                          "ticks from here are not recorded")
+        away = self.away
+        if away:
+            if now - min(away.values()) <= self.run_params.rejoin_wait_s:
+                return  # nothing steps that an absent stage would miss
+            self._release(list(away), f"given up (run.rejoin_wait_s "
+                                      f"{self.run_params.rejoin_wait_s:g} s): the episode goes on without")
         if self.lockstep:
             if self.cmd is not None and self.goal_state is not None:
                 if self.goal_state == "done":
@@ -281,7 +293,7 @@ class SimBridgeService(Service):
             "tick": self.sim.tick if self.layout else -1, "sim_time_s": sim_t,
             "layout": self.layout.name if self.layout else None, "lockstep": self.lockstep,
             "config_digest": self.config_digest, "holds": self.holds,
-            "held_for_recorder": self.recorder_lost_at is not None,
+            "held_for": sorted(self.away),
             "degraded_ticks": self.degraded_ticks, "stale_cmds": self.stale_cmds,
             "collisions": self.sim.frame.collisions if self.sim.frame else 0,
             "step_ms": round(self.step_ms, 3),

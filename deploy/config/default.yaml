@@ -25,6 +25,15 @@ run:
   sync_timeout_s: 0.5
   tick_horizon_ticks: 64
   max_degraded_ticks: 50
+  max_lost_ticks: 20
+  rejoin_wait_s: 60.0
+  hold_for:
+  - recorder
+  - perception
+  - anchors
+  - mapping
+  - navigator
+  - scheduler
   queue_max_per_topic: 64
 robot:
   max_linear_mps: 0.26
@@ -173,7 +182,7 @@ mapping:
     clamp_min_logodds: -2.0
     clamp_max_logodds: 3.5
     occupied_threshold: 0.65
-  rejoin_timeout_s: 3.0
+  rejoin_timeout_s: 30.0
 navigator:
   costmap:
     inflation_radius_m: 0.55
@@ -232,6 +241,7 @@ navigator:
   controller_failure_tolerance_s: 0.3
   goal_timeout_s: 300.0
   default_dt_s: 0.1
+  rejoin_timeout_s: 3.0
   obstacle_memory_s: 5.0
 scheduler:
   replan_period_s: 1.0

@@ -57,8 +57,8 @@ class MappingParams:
         DepthObstacleParams(), "depth-camera obstacle layer merged into map/occupancy "
         "(switch: depth.enabled)")
     rejoin_timeout_s: float = param(
-        3.0, "wall time a restarted mapping waits for the recorder's last map when it rejoins "
-        "an episode", source="issue 13")
+        30.0, "wall time a restarted mapping waits for the recorder's log of the episode's "
+        "scans and observations (or its last map) when it rejoins an episode", source="issue 13")
 
 
 class MappingService(Service):
@@ -120,8 +120,30 @@ class MappingService(Service):
         self._reset_depth_counters()
         reply = {"grid": spec.to_dict()}
         if isinstance(request.get("rejoin_tick"), int):
-            reply["seeded"] = self._seed_from_recorder()
+            reply["seeded"] = self._rebuild_from_recorder()
         return reply
+
+    def _rebuild_from_recorder(self) -> dict:
+        """A restarted mapping joining its episode rebuilds its occupancy and semantic layers
+        by integrating every scan and observation of the episode the recorder logged
+        (``recorder/replay``), tick by tick as it did the first time, so that the map goes
+        on as if it had not stopped (its depth layer starts empty: camera images are not
+        replayed). Without that log, from the last published map (:meth:`_seed_from_recorder`)."""
+        try:
+            logged = self.fetch_replay(["sim/frame", "perception/observations"],
+                                       self.params.rejoin_timeout_s)
+        except ValueError as exc:
+            log.warning("mapping: no log to rebuild from (%s)", exc)
+            return self._seed_from_recorder()
+        obs = {m.header.tick: m for t, m in logged if t == "perception/observations"}
+        frames = [m for t, m in logged if t == "sim/frame"]
+        for frame in frames:
+            self._integrate(frame, obs.get(frame.header.tick))
+        if frames:
+            self.last_tick = frames[-1].header.tick
+        log.info("mapping: rejoined, rebuilt from %d scans and %d observations of the log (to tick %d)",
+                 len(frames), len(obs), self.last_tick)
+        return {"from_tick": self.last_tick, "scans": len(frames), "known_cells": self.grid.known_cells()}
 
     def _seed_from_recorder(self) -> dict:
         """A restarted mapping joining its episode starts from the map it last published, as
@@ -146,17 +168,9 @@ class MappingService(Service):
         if self.grid is None or self.semantic is None:
             raise ValueError("mapping got data before a reset gave it the map extent")
         frame: SimFrame = msgs["sim/frame"]
-        obs: Observations | None = msgs.get("perception/observations")
-        self.grid.update(frame.odom_xyyaw, frame.scan_m, frame.scan_angle_min_rad,
-                         frame.scan_angle_increment_rad, frame.scan_range_min_m, frame.scan_range_max_m)
         if self.depth is not None:
             self._update_depth(frame, msgs.get("sim/rgbd"))
-        prob = self.grid.probability()
-        self.updates_last = 0
-        if obs is not None and obs.camera_tick and self.params.semantic_enabled:
-            result = self.semantic.step(np.asarray(obs.points_xy), prob)
-            self.updates_last = result.updates
-            self.cycles += 1
+        self._integrate(frame, msgs.get("perception/observations"))
         active = self.semantic.active_cells()
         spec = self.spec
         hdr = self.header(tick, frame.header.sim_time_s)
@@ -170,6 +184,18 @@ class MappingService(Service):
             resolution_m=spec.resolution_m, scale=1.0 / SEMANTIC_LEVELS, active_cells=active,
             updates=self.updates_last,
             grid=quantise_semantic(self.semantic.support, self.params.semantic.active_threshold)))
+
+    def _integrate(self, frame: SimFrame, obs: Observations | None) -> None:
+        """One tick's scan into the occupancy grid, then its verified observations (camera
+        ticks) into the semantic layer against the updated occupancy (eq. 15-16)."""
+        assert self.grid is not None and self.semantic is not None
+        self.grid.update(frame.odom_xyyaw, frame.scan_m, frame.scan_angle_min_rad,
+                         frame.scan_angle_increment_rad, frame.scan_range_min_m, frame.scan_range_max_m)
+        self.updates_last = 0
+        if obs is not None and obs.camera_tick and self.params.semantic_enabled:
+            result = self.semantic.step(np.asarray(obs.points_xy), self.grid.probability())
+            self.updates_last = result.updates
+            self.cycles += 1
 
     def _update_depth(self, frame: SimFrame, rgbd: SimRgbd | None) -> None:
         assert self.depth is not None

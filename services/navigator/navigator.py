@@ -121,6 +121,12 @@ class NavigatorParams:
     default_dt_s: float = param(
         0.1, "control period assumed on the first tick of a goal", source="design.md"
     )
+    rejoin_timeout_s: float = param(
+        3.0,
+        "wall time a restarted navigator waits for each of the recorder's last nav/status and "
+        "scheduler/goal when it rejoins an episode",
+        source="issue 13",
+    )
     obstacle_memory_s: float = param(
         5.0,
         "a cell that read occupied stays an obstacle for the costmap (and the scheduler's path "
@@ -256,6 +262,7 @@ class Navigator:
         self._collision_since: float | None = None
         self._last_cmd = (0.0, 0.0)
         self._t_now = 0.0
+        self._resume_path: np.ndarray | None = None
         self.controller.reset()
 
     def set_goal(self, goal_id: str, xy) -> dict | None:
@@ -278,6 +285,15 @@ class Navigator:
         self.goal_id, self.goal_xy = str(goal_id), g
         self.state, self.reason, self.last_failure = "accepted", "", ""
         return preempted
+
+    def resume(self, goal_id: str, xy, path_xy: np.ndarray) -> None:
+        """Take up goal ``goal_id`` at ``xy`` that an earlier navigator process was driving along
+        ``path_xy`` ``(K, 2)`` world metres (its last published path): the first tick with a map
+        follows the rest of that path from the point nearest the robot instead of planning
+        anew, so that a restart does not change the route (docs/architecture.md "Restarts")."""
+        self.set_goal(goal_id, xy)
+        p = np.asarray(path_xy, dtype=np.float64).reshape(-1, 2)
+        self._resume_path = p if len(p) >= 2 and np.all(np.isfinite(p)) else None
 
     def cancel(self) -> None:
         """Cancel the current goal (no-op when none is pending)."""
@@ -376,7 +392,7 @@ class Navigator:
         if self.state == "accepted":
             self.state, self._t_start = "active", float(t_s)
             self._progress = (float(t_s), pose[:2].copy())
-            failure = self._replan(t_s, pose)
+            failure = self._adopt_path(t_s, pose) if self._resume_path is not None else self._replan(t_s, pose)
             if failure:
                 self._finish("aborted", failure)
                 return self._output(0.0, 0.0)
@@ -451,6 +467,20 @@ class Navigator:
             self.path = result
         log.debug("plan failed at t=%.2f: %s", t_s, result.status)
         return result.status
+
+    def _adopt_path(self, t_s: float, pose: np.ndarray) -> str:
+        """Follow the path given to :meth:`resume` from its point nearest ``pose``; plan anew
+        when that rest leaves the map or is blocked on this costmap."""
+        path, self._resume_path = self._resume_path, None
+        rest = path[int(np.argmin(((path - pose[:2]) ** 2).sum(axis=1))):]
+        rc = self.spec.world_to_cell(rest)
+        if len(rest) < 2 or not self.spec.inside(rc).all() or path_blocked(rc, self.layers.cost):
+            return self._replan(t_s, pose)
+        length = float(np.hypot(*np.diff(rest, axis=0).T).sum())
+        self.path = PlanResult("ok", rc, rest, length, length, (int(rc[-1, 0]), int(rc[-1, 1])))
+        self.controller.set_path(rest)
+        self._t_plan = float(t_s)
+        return ""
 
     def _path_blocked(self) -> bool:
         if self.path is None or not self.path.found:

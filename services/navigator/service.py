@@ -7,6 +7,7 @@ the current goal (canceled, as Nav2's NavigateToPose); a ``done`` or ``idle`` de
 
 from __future__ import annotations
 
+import logging
 from collections import Counter
 
 import numpy as np
@@ -15,6 +16,8 @@ from services.navigator.navigator import Navigator, NavigatorParams
 from shared.grid import GridSpec
 from shared.messages import CmdVel, MapOccupancy, NavStatus, SchedulerGoal, SimFrame
 from shared.service import Service, main
+
+log = logging.getLogger(__name__)
 
 
 def _finite_or(x, default: float) -> float:
@@ -42,7 +45,39 @@ class NavigatorService(Service):
         self.nav.reset()
         self.outcomes.clear()
         self.last_status = {}
+        if isinstance(request.get("rejoin_tick"), int):
+            return {"resumed": self._resume_from_recorder()}
         return {}
+
+    def _resume_from_recorder(self) -> dict | None:
+        """A restarted navigator rejoining its episode goes on from its last ``nav/status`` as
+        the recorder holds it: the goal outcome totals (they are cumulative in nav/status and
+        the episode's goal metrics) and, when a goal was under way and the scheduler's last
+        decision is that goal, the path it was following. None when the recorder has none."""
+        timeout = self.params.rejoin_timeout_s
+        try:
+            st = self.fetch_recorded("nav/status", NavStatus, timeout)
+        except ValueError as exc:
+            log.warning("navigator: rejoining without its last status (%s)", exc)
+            return None
+        self.outcomes.update(succeeded=st.succeeded_total, aborted=st.aborted_total,
+                             canceled=st.canceled_total)
+        gid = str(st.goal_id) if st.goal_id >= 0 else ""
+        self.last_status = {"goal_id": gid, "state": st.state}
+        resumed = False
+        if st.state in ("accepted", "active") and gid:
+            try:
+                goal = self.fetch_recorded("scheduler/goal", SchedulerGoal, timeout)
+            except ValueError:
+                goal = None
+            if goal is not None and goal.state == "goal" and goal.goal_id == st.goal_id:
+                self.nav.resume(gid, goal.point_xy, np.asarray(st.path_xy))
+                resumed = True
+        log.info("navigator: rejoined at nav/status of tick %d, goal %s %s%s, totals %s",
+                 st.header.tick, gid or "-", st.state, " (following its path)" if resumed else "",
+                 dict(self.outcomes))
+        return {"from_tick": st.header.tick, "goal_id": gid, "following_path": resumed,
+                "outcomes": dict(self.outcomes)}
 
     def on_tick(self, tick: int, msgs: dict) -> None:
         goal: SchedulerGoal | None = msgs.get("scheduler/goal")  # absent: keep the current goal

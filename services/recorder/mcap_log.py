@@ -206,11 +206,11 @@ class LoggedMessage(NamedTuple):
     data: bytes
 
 
-def read_mcap(path: str | Path, *, strict: bool = False) -> Iterator[LoggedMessage]:
+def read_mcap(path: str | Path, *, strict: bool = False, quiet: bool = False) -> Iterator[LoggedMessage]:
     """Every message of an MCAP file in file order (= the order recorded).
 
-    A file without its summary (the writer crashed) is read up to its last complete chunk;
-    ``strict`` raises instead.
+    A file without its summary (the writer crashed, or is still writing) is read up to its
+    last complete chunk, with a warning unless ``quiet``; ``strict`` raises instead.
     """
     with open(path, "rb") as f:
         reader = StreamReader(f)
@@ -233,7 +233,8 @@ def read_mcap(path: str | Path, *, strict: bool = False) -> Iterator[LoggedMessa
         except Exception as exc:  # a cut-off record or chunk fails in the parser or decompressor
             if strict or complete:
                 raise
-            log.warning("%s ends early (%r) after %d messages: read up to the last complete chunk",
+            if not quiet:
+                log.warning("%s ends early (%r) after %d messages: read up to the last complete chunk",
                         path, exc, n)
 
 

@@ -62,8 +62,11 @@ from shared.service import LoopTimer, Service, main
 log = logging.getLogger(__name__)
 
 OTHER_KEYS = "<other keys>"  # the queue lane of keys no message schema names
-# Kept for ``latest``: what a restarted mapping, scheduler and sim start from.
-LATEST_TOPICS = ("map/occupancy", "scheduler/goal", "sim/frame")
+# Kept for ``latest``: what a restarted mapping, scheduler, navigator and sim start from.
+LATEST_TOPICS = ("map/occupancy", "scheduler/goal", "sim/frame", "nav/status")
+
+# What ``replay`` answers: the inputs a restarted mapping rebuilds its layers from.
+REPLAY_TOPICS = ("sim/frame", "perception/observations")
 
 # Topics not published on every tick: finish does not wait for them.
 SPARSE_TOPICS = ("sim/rgbd", "sim/episode")
@@ -137,6 +140,7 @@ class RecorderService(Service):
         self._raw_sub = self.session.declare_subscriber(selector, on_sample)
         self.queryable("finish", self.on_finish)
         self.queryable("latest", self.on_latest)
+        self.queryable("replay", self.on_replay)
         self.latest: dict[str, bytes] = {}
 
     def teardown(self) -> None:
@@ -251,6 +255,23 @@ class RecorderService(Service):
         if topic not in self.latest:
             raise ValueError(f"no {topic} recorded in episode {self.episode!r} yet")
         return self.latest[topic]
+
+    def on_replay(self, request: dict) -> bytes:
+        """msgpack ``[[topic, payload], ...]``: every message of this episode on
+        ``request["topics"]`` (some of :data:`REPLAY_TOPICS`) that its log holds, in the order
+        logged, after what was queued is logged and the log flushed."""
+        topics = request.get("topics")
+        if (not isinstance(topics, list) or not topics
+                or any(t not in REPLAY_TOPICS for t in topics)):
+            raise ValueError(f"replay takes topics among {list(REPLAY_TOPICS)}, got {str(topics)[:80]}")
+        if self.state != "recording" or self.out_dir is None or self.log is None:
+            raise ValueError(f"no episode log to replay in state {self.state!r}")
+        self._process_pending(budget_s=1.0)
+        self.log.flush()
+        wanted = set(topics)
+        out = [[m.topic, m.data] for seg in ef.segments(self.out_dir)
+               for m in read_mcap(seg, quiet=True) if m.topic in wanted]
+        return codec.pack(out)
 
     def on_finish(self, request: dict) -> dict:
         if self.state != "recording" or self.metrics is None:

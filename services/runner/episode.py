@@ -272,8 +272,8 @@ def _drive(bus: Bus, conf: cfg.Config, out_dir: Path, progress: bool, wall_timeo
                 if name == "sim":  # resumed above, when its status said so
                     continue
                 _rejoin(bus, name, common, sim)
-                if name == "recorder":  # the sim held the episode meanwhile
-                    bus.ask("sim", "start", {})
+                if name in run.hold_for:  # the sim held the episode meanwhile
+                    bus.ask("sim", "start", {"release": name})
             if bar is not None:
                 _advance(bar, sim, bus)
             if sim["state"] == "ended":
@@ -386,9 +386,8 @@ def _rejoin(bus: Bus, name: str, common: dict, sim: dict) -> None:
         log.warning("%s restarted at tick %s: it cannot rejoin the episode (what it held is lost)",
                     name, sim.get("tick"))
         return
-    try:  # the recorder replays its log first
-        bus.ask(name, "reset", {**common, "rejoin_tick": sim["tick"]},
-                timeout_s=120.0 if name == "recorder" else 10.0)
+    try:  # the recorder and the mapping replay the log first; the sim holds meanwhile
+        bus.ask(name, "reset", {**common, "rejoin_tick": sim["tick"]}, timeout_s=120.0)
     except EpisodeError as exc:
         log.warning("%s restarted at tick %s and did not take the reset: %s", name, sim["tick"], exc)
         return

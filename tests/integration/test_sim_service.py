@@ -39,7 +39,7 @@ def test_lockstep_degraded_ticks_queryables_and_reset(loopback):
                                                     "seed": 3, "window_s": 1.0}, timeout=90.0)
     assert info["layout_name"] == "compact-2" and info["start_index"] == 3 % 4
     assert loopback.query("doorway/tb3/sim/start", {}) == {"state": "running", "tick": 0,
-                                                           "held": False}
+                                                           "held": []}
     for tick in range(4):
         f = frames.wait(tick + 1)[-1]
         assert f.header.tick == tick and f.header.episode == EP and not f.degraded
@@ -98,29 +98,37 @@ def test_lockstep_degraded_ticks_queryables_and_reset(loopback):
     assert sim.handler_errors == 5  # the refused resets
 
 
-def test_a_killed_recorder_holds_the_episode_and_a_reset_resumes_it(loopback):
-    """Issue 13: while the recorder's liveliness token is gone the lockstep sim steps nothing
-    until ``start`` releases it; a reset with ``resume`` goes on at the given tick and pose."""
+def test_killed_services_hold_the_episode_and_a_reset_resumes_it(loopback):
+    """Issue 13: while a stage's liveliness token is gone the lockstep sim steps nothing until
+    ``start`` releases it; a reset with ``resume`` goes on at the given tick and pose."""
     run = RunParams(lockstep_timeout_s=0.3)
     loopback.add(SimBridgeService(SimParams(), loopback.bus, run=run))
     client = loopback.connect()
     frames = Collector(client, "doorway/tb3/sim/frame", SimFrame)
     reset = {"episode": EP, "family": "compact", "layout_seed": 2, "seed": 3, "window_s": 30.0}
     loopback.query("doorway/tb3/sim/reset", reset, timeout=90.0)
-    token = client.liveliness().declare_token("doorway/tb3/recorder/alive")
+    tokens = [client.liveliness().declare_token(f"doorway/tb3/{n}/alive")
+              for n in ("recorder", "navigator", "echo")]
     loopback.query("doorway/tb3/sim/start", {})
     for tick in range(3):
         frames.wait(tick + 1)
         answer(client, tick)
     frames.wait(4)
-    token.undeclare()  # the recorder died
+    for t in tokens:  # they died; the echo is no stage of the episode (run.hold_for)
+        t.undeclare()
     time.sleep(0.3)
     answer(client, 3)
     time.sleep(1.5)  # five lockstep timeouts: a sim that did not hold would have stepped
     st = loopback.query("doorway/tb3/sim/status")
-    assert (st["tick"], st["held_for_recorder"], st["holds"], st["degraded_ticks"]) == (3, True, 1, 0)
+    assert (st["tick"], st["held_for"], st["holds"], st["degraded_ticks"]) == (
+        3, ["navigator", "recorder"], 2, 0)
     assert len(frames.items) == 4
-    assert loopback.query("doorway/tb3/sim/start", {}) == {"state": "running", "tick": 3, "held": True}
+    assert loopback.query("doorway/tb3/sim/start", {"release": "recorder"}) == {
+        "state": "running", "tick": 3, "held": ["navigator", "recorder"]}
+    time.sleep(0.5)
+    assert loopback.query("doorway/tb3/sim/status")["held_for"] == ["navigator"]
+    assert len(frames.items) == 4
+    assert loopback.query("doorway/tb3/sim/start", {"release": "navigator"})["held"] == ["navigator"]
     assert frames.wait(5)[4].header.tick == 4 and not frames.items[4].degraded
     # Resume at tick 50 from frame 2: that pose at rest, its counts, the tick itself degraded.
     f2 = frames.items[2]

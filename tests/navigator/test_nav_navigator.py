@@ -279,3 +279,34 @@ def test_a_robot_that_cut_a_corner_to_within_its_footprint_drives_away_from_it()
     final = outs[-1].status
     assert final["state"] == "succeeded" and final["recoveries"] == 0, final
     assert min(clearance_m(occ, spec, p[:2]) for p in poses) >= ROBOT.footprint_radius_m
+
+
+def test_a_resumed_goal_follows_the_path_it_was_given_and_replans_when_that_is_blocked():
+    """Issue 13: a restarted navigator takes up its predecessor's goal and path (nav/status)
+    instead of planning anew; a path blocked on its costmap is planned anew."""
+    occ, spec = _cluttered()
+    first = Navigator()
+    first.set_goal("g1", (5.2, 5.2))
+    outs, poses = drive(first, np.array([0.7, 0.7, 0.0]), lambda t: occ, spec, 3.0)
+    path = outs[-1].status["path_xy"]
+    pose = poses[-1]
+    assert outs[-1].status["state"] == "active" and len(path) > 20
+    second = Navigator()
+    second.resume("g1", (5.2, 5.2), path)
+    out = second.tick(3.1, pose, occ, spec)
+    nearest = int(np.argmin(((path - pose[:2]) ** 2).sum(axis=1)))
+    assert second.replans == 0 and out.status["state"] == "active" and out.cmd_v > 0.0
+    np.testing.assert_array_equal(out.status["path_xy"], path[nearest:])
+    # The same goal re-sent by the scheduler changes nothing; the path is followed to the goal.
+    second.set_goal("g1", (5.2, 5.2))
+    outs, _ = drive(second, pose, lambda t: occ, spec, 120.0)
+    assert outs[-1].status["state"] == "succeeded"
+    # A wall across the given path: planned anew around it.
+    blocked = occ.copy()
+    r, c = spec.world_to_cell(path[nearest + 10])
+    blocked[max(r - 3, 0):r + 4, max(c - 3, 0):c + 4] = 100
+    third = Navigator()
+    third.resume("g1", (5.2, 5.2), path)
+    out = third.tick(3.1, pose, blocked, spec)
+    assert third.replans == 1
+    assert not np.array_equal(out.status["path_xy"], path[nearest:])
