@@ -20,6 +20,10 @@ from shared.params import param
 log = logging.getLogger(__name__)
 
 DEFAULT_ROUTER_PORT = 7447
+# Control queries (status, reset, finish, ...) and their replies (which take the query's QoS)
+# travel on their own priority lane, ahead of any data flood in Zenoh's transmission queues
+# (issue 13: status within 100 ms under a flood; tests/shared/test_flood.py).
+CONTROL_PRIORITY = zenoh.Priority.INTERACTIVE_HIGH
 CONNECT_RETRY = {"period_init_ms": 100, "period_max_ms": 1000, "period_increase_factor": 2}
 
 
@@ -36,6 +40,11 @@ class BusParams:
     gossip_scouting: bool = param(
         True, "let peers learn of each other through the router and link directly (off, peers "
         "do not see each other's liveliness tokens through the router)")
+    shared_memory: bool = param(
+        False, "Zenoh's shared-memory transport between processes of one host (off: every "
+        "receiver kept each sending process's 16 MB pool mapped and locked after that process "
+        "exited, so every restart of a service cost every other process 17 MB for good; "
+        "tests/shared/test_flood.py)", source="issue 13; zenoh issue 2787")
     prefix: str = param("doorway", "first chunk of every key expression")
     robot: str = param("tb3", "robot namespace: one stack per robot name")
     router_listen: list = param(
@@ -63,6 +72,7 @@ def zenoh_config(bus: BusParams, *, as_router: bool = False) -> zenoh.Config:
     conf.insert_json5("connect/endpoints", json.dumps(list(connect)))
     conf.insert_json5("scouting/multicast/enabled", json.dumps(bool(bus.multicast_scouting)))
     conf.insert_json5("scouting/gossip/enabled", json.dumps(bool(bus.gossip_scouting)))
+    conf.insert_json5("transport/shared_memory/enabled", json.dumps(bool(bus.shared_memory)))
     # Processes start together under the supervisor, and the router may restart: retry the
     # connection soon and often rather than Zenoh's default back-off of seconds.
     conf.insert_json5("connect/retry", json.dumps(CONNECT_RETRY))

@@ -97,13 +97,13 @@ def message_summary(msg: Any) -> dict:
 
 def query(bus, selector: str, payload: dict | None = None, timeout_s: float = 3.0) -> list[tuple[str, Any]]:
     """``(key, decoded reply)`` for every reply to a Zenoh get on ``selector``."""
-    from shared.bus import open_session
+    from shared.bus import CONTROL_PRIORITY, open_session
 
     session = open_session(bus, settle_s=CLIENT_SETTLE_S)
     try:
         body = json.dumps(payload).encode() if payload is not None else None
         out = []
-        for reply in session.get(selector, payload=body, timeout=timeout_s):
+        for reply in session.get(selector, payload=body, timeout=timeout_s, priority=CONTROL_PRIORITY):
             if reply.ok is not None:
                 out.append((str(reply.ok.key_expr), _decode_reply(reply.ok.payload.to_bytes())))
             else:

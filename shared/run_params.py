@@ -45,6 +45,15 @@ class RunParams:
         "services whose liveliness token gone mid-episode makes the lockstep sim hold (step "
         "nothing) until the runner has reset the restarted service into the episode",
         source="issue 13")
+    gil_switch_interval_s: float = param(
+        0.001, "how long a service's thread may keep Python's GIL while another waits for it "
+        "(sys.setswitchinterval): Zenoh's threads need it to enqueue each message, and a query "
+        "queues behind them (Python's 5 ms: status took up to 180 ms under a flood of 200 kB "
+        "messages, 1 ms: up to 57 ms)", source="issue 13")
     queue_max_per_topic: int = param(
         64, "messages of one topic a service holds unprocessed; beyond, the oldest is dropped "
         "and counted (status queue.dropped): a flood costs bounded memory", source="issue 13")
+
+    def __post_init__(self) -> None:
+        if not 0.0 < self.gil_switch_interval_s <= 1.0:
+            raise ValueError(f"gil_switch_interval_s must be in (0, 1] s, got {self.gil_switch_interval_s}")

@@ -13,7 +13,9 @@ import argparse
 import copy
 import json
 import logging
+import os
 import signal
+import sys
 import threading
 import time
 from collections import Counter
@@ -24,7 +26,7 @@ from typing import Any, ClassVar, TypeVar
 import zenoh
 
 from shared import keys
-from shared.bus import BusParams, open_session
+from shared.bus import CONTROL_PRIORITY, BusParams, open_session
 from shared.config import to_tree
 from shared.inbox import Inbox
 from shared.run_params import RunParams
@@ -241,7 +243,8 @@ class Service:
     def _ask_recorder(self, leaf: str, request: dict, timeout_s: float) -> bytes:
         assert self.session is not None
         key = keys.service_key("recorder", leaf, self.bus.robot, self.bus.prefix)
-        replies = list(self.session.get(key, payload=json.dumps(request).encode(), timeout=timeout_s))
+        replies = list(self.session.get(key, payload=json.dumps(request).encode(), timeout=timeout_s,
+                                        priority=CONTROL_PRIORITY))
         if not replies:
             raise ValueError(f"no recorder answered {key} within {timeout_s:g} s")
         if replies[0].ok is None:
@@ -562,7 +565,7 @@ def die_with_parent(sig: int = signal.SIGTERM) -> bool:
     killed supervisord leaves no service behind; True where the kernel supports it (Linux).
     A parent that died between the two calls here already reparented us: then the signal is
     sent at once."""
-    import os
+
 
     parent = os.getppid()
     try:
@@ -590,6 +593,10 @@ def main(cls: type[Service], section: str | None = None, argv: list[str] | None 
                     sections=cfg.section_classes(names))
     service = from_config(cls, conf, section)
     die_with_parent()
+    # Zenoh's threads take the GIL for every message they enqueue, and a query waits behind
+    # the messages received before it: at Python's 5 ms the loop held them off long enough
+    # for status to take up to 180 ms under a flood (tests/shared/test_flood.py).
+    sys.setswitchinterval(service.run_params.gil_switch_interval_s)
 
     def on_signal(signum, _frame):
         log.info("%s: signal %d, stopping", cls.NAME, signum)

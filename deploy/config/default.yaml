@@ -8,6 +8,7 @@ bus:
   - tcp/127.0.0.1:7447
   multicast_scouting: false
   gossip_scouting: true
+  shared_memory: false
   prefix: doorway
   robot: tb3
   router_listen:
@@ -34,6 +35,7 @@ run:
   - mapping
   - navigator
   - scheduler
+  gil_switch_interval_s: 0.001
   queue_max_per_topic: 64
 robot:
   max_linear_mps: 0.26

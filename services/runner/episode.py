@@ -22,7 +22,7 @@ from typing import Any
 from services.recorder.metrics import INTERRUPTED_END_REASON
 from shared import config as cfg
 from shared import keys, supervisor
-from shared.bus import BusParams, open_session
+from shared.bus import CONTROL_PRIORITY, BusParams, open_session
 from shared.cli import CLIENT_SETTLE_S, RUNS_DIR, wait_alive
 
 log = logging.getLogger(__name__)
@@ -68,7 +68,8 @@ class Bus:
     def ask(self, service: str, leaf: str, payload: dict | None = None, timeout_s: float = 30.0) -> Any:
         """Query ``<service>/<leaf>``; JSON replies decoded, bytes returned as they are."""
         body = json.dumps(payload).encode() if payload is not None else None
-        replies = list(self.session.get(self.key(service, leaf), payload=body, timeout=timeout_s))
+        replies = list(self.session.get(self.key(service, leaf), payload=body, timeout=timeout_s,
+                                        priority=CONTROL_PRIORITY))
         if not replies:
             raise EpisodeError(f"{service} did not answer {leaf} within {timeout_s:g} s")
         r = replies[0]

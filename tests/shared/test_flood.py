@@ -1,6 +1,7 @@
 """A flood on one topic costs bounded memory, is counted, and never delays ``status`` much
-(issue 13, item 5): 10,000 pings of 200 kB at a real echo process, which answers each with a
-pong of the same size, far slower than the flood comes in."""
+(issue 13, item 5): 10,000 pings of 200 kB from another process at a real echo process, which
+answers each with a pong of the same size, far slower than the flood comes in; ``status`` is
+asked on the control priority lane (shared.bus.CONTROL_PRIORITY) as every control query is."""
 
 from __future__ import annotations
 
@@ -13,11 +14,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from shared.bus import BusParams, open_session
-from shared.messages import Header, Ping
+from shared.bus import CONTROL_PRIORITY, BusParams, open_session
 from shared.router import RouterService
 from shared.run_params import RunParams
-from shared.schema import encode
 from shared.service import TRIM_PERIOD_S
 
 pytestmark = pytest.mark.slow
@@ -28,6 +27,19 @@ def rss_mb(pid: int) -> float:
         if line.startswith("VmRSS:"):
             return int(line.split()[1]) / 1024
     raise AssertionError("no VmRSS")
+
+
+FLOOD = """
+import numpy as np
+from shared.bus import BusParams, open_session
+from shared.messages import Header, Ping
+from shared.schema import encode
+c = open_session(BusParams().with_router_port({port}), settle_s=0.3)
+p = encode(Ping(header=Header(tick=0), seq=0, data=np.zeros(200_000, np.uint8)))
+for _ in range({n}):
+    c.put("doorway/tb3/demo/ping", p)
+c.close()
+"""
 
 
 def test_a_flood_is_bounded_counted_and_status_keeps_answering(free_port):
@@ -45,7 +57,8 @@ def test_a_flood_is_bounded_counted_and_status_keeps_answering(free_port):
     try:
         def status() -> tuple[dict | None, float]:
             t0 = time.perf_counter()
-            replies = [r for r in client.get("doorway/tb3/echo/status", timeout=5.0) if r.ok]
+            replies = [r for r in client.get("doorway/tb3/echo/status", timeout=5.0,
+                                             priority=CONTROL_PRIORITY) if r.ok]
             took = time.perf_counter() - t0
             return (json.loads(replies[0].ok.payload.to_bytes()) if replies else None), took
 
@@ -63,9 +76,9 @@ def test_a_flood_is_bounded_counted_and_status_keeps_answering(free_port):
                 time.sleep(0.3)
             raise AssertionError("the echo never worked off its queue")
 
-        payload = encode(Ping(header=Header(tick=0), seq=0, data=np.zeros(200_000, np.uint8)))
-        for _ in range(2000):  # warm up every buffer the echo and zenoh will use
-            client.put("doorway/tb3/demo/ping", payload)
+        # Warm up every buffer the echo and zenoh will use, with a flood like the one measured.
+        subprocess.run([sys.executable, "-c", FLOOD.format(port=free_port, n=3000)],
+                       cwd=Path(__file__).resolve().parents[2], check=True, timeout=120)
         warm_st = settled()
         warm = warm_st["received"].get("demo/ping", 0)
         warm_dropped = warm_st["queue"]["dropped"].get("demo/ping", 0)
@@ -73,16 +86,10 @@ def test_a_flood_is_bounded_counted_and_status_keeps_answering(free_port):
         before = rss_mb(echo.pid)
 
         n = 10_000
-        done = threading.Event()
-
-        def flood():
-            for _ in range(n):
-                client.put("doorway/tb3/demo/ping", payload)
-            done.set()
-
-        threading.Thread(target=flood, daemon=True).start()
+        flood = subprocess.Popen([sys.executable, "-c", FLOOD.format(port=free_port, n=n)],
+                                 cwd=Path(__file__).resolve().parents[2])
         latencies, peak = [], before
-        while not done.is_set():
+        while flood.poll() is None:
             st, took = status()
             assert st is not None, "status went unanswered during the flood"
             latencies.append(took)
@@ -101,8 +108,9 @@ def test_a_flood_is_bounded_counted_and_status_keeps_answering(free_port):
         assert got + dropped <= n and st["queue"]["high_water"] <= RunParams().queue_max_per_topic + 2
         # Bounded: the queue holds at most 64 pings of 200 kB (13 MB; the peak above that is
         # Zenoh's and the decoders' buffers in flight), and what the flood added is given back
-        # (issue 13: within 20 %). Latency and the peak are printed, not asserted beyond "it
-        # answered": CI machines are loaded.
+        # (issue 13: within 20 %; with Zenoh's shared memory on, every flooding process left
+        # its 16 MB pool locked in the echo, shared.bus.BusParams.shared_memory). Latency and
+        # the peak are printed, not asserted beyond "it answered": CI machines are loaded.
         assert after < before * 1.2 + 5
         assert len(latencies) >= 3 and max(latencies) < 2.0
     finally:
