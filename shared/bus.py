@@ -45,6 +45,11 @@ class BusParams:
         "receiver kept each sending process's 16 MB pool mapped and locked after that process "
         "exited, so every restart of a service cost every other process 17 MB for good; "
         "tests/shared/test_flood.py)", source="issue 13; zenoh issue 2787")
+    block_when_congested: bool = param(
+        True, "a service's publication waits for room in a link's transmission queue (Zenoh's "
+        "congestion control block, up to 5 s before the link is closed) instead of being "
+        "dropped after 1 ms: with drop, 13 of an episode's 1201 map/semantic grids never reached "
+        "the recorder, uncounted", source="issue 13")
     prefix: str = param("doorway", "first chunk of every key expression")
     robot: str = param("tb3", "robot namespace: one stack per robot name")
     router_listen: list = param(

@@ -205,7 +205,11 @@ class Service:
         assert self.session is not None
         pub = self._publishers.get(topic)
         if pub is None:
-            pub = self._publishers[topic] = self.session.declare_publisher(self.key(topic))
+            # Nothing a service publishes may vanish unseen on the way (bus.block_when_congested).
+            cc = (zenoh.CongestionControl.BLOCK if self.bus.block_when_congested
+                  else zenoh.CongestionControl.DROP)
+            pub = self._publishers[topic] = self.session.declare_publisher(
+                self.key(topic), congestion_control=cc)
         payload = encode(msg)
         pub.put(payload)
         self.published[topic] += 1

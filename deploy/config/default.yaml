@@ -9,6 +9,7 @@ bus:
   multicast_scouting: false
   gossip_scouting: true
   shared_memory: false
+  block_when_congested: true
   prefix: doorway
   robot: tb3
   router_listen:
