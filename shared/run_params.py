@@ -40,6 +40,9 @@ class RunParams:
         60.0, "wall time the runner waits for a killed sim to come back, and the sim holds the "
         "episode for a killed service (run.hold_for), before the episode ends (sim) or goes on "
         "without it", source="issue 13")
+    catch_up_timeout_s: float = param(
+        2.0, "wall time a service rejoining its episode waits for each input of the tick it "
+        "rejoins at from the recorder (recorder/latest)", source="issue 13")
     hold_for: tuple[str, ...] = param(
         ("recorder", "perception", "anchors", "mapping", "navigator", "scheduler"),
         "services whose liveliness token gone mid-episode makes the lockstep sim hold (step "

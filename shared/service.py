@@ -423,10 +423,35 @@ class Service:
         if self._sync is not None:
             self._sync.reset()
         try:
-            return self.on_reset(request)
+            reply = self.on_reset(request)
         except Exception:  # a refused reset leaves the running episode's id and horizon
             self.episode, self.last_tick, self.horizon = before
             raise
+        if isinstance(rejoin, int) and not isinstance(rejoin, bool) and rejoin > 0:
+            caught = self._catch_up(rejoin)
+            if isinstance(reply, dict):
+                reply = {**reply, "caught_up": caught}
+        return reply
+
+    def _catch_up(self, tick: int) -> list[str]:
+        """Feed a service rejoining its episode at ``tick`` the inputs of that tick which were
+        published before it was back, as the recorder holds them (``recorder/latest``): the sim
+        held at ``tick``, waiting for what this service answers to it (docs/architecture.md
+        "Restarts"). Returns the topics fed; an input the recorder lacks is simply not fed."""
+        if self._sync is None:
+            return []
+        fed = []
+        for topic, lag in self._sync.topics.items():
+            try:
+                msg = self.fetch_recorded(topic, for_topic(topic), self.run_params.catch_up_timeout_s)
+            except ValueError:
+                continue
+            if msg.header.tick == tick - lag and msg.header.robot == self.bus.robot:
+                self._on_joined_input(topic, msg)
+                fed.append(topic)
+        if fed:
+            log.info("%s: caught up with tick %d from the recorder (%s)", self.NAME, tick, ", ".join(fed))
+        return fed
 
     def _episode_config(self, tree: Any) -> None:
         """Take this service's sections of an episode's configuration ``tree`` (sections it

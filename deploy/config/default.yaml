@@ -29,6 +29,7 @@ run:
   max_degraded_ticks: 50
   max_lost_ticks: 20
   rejoin_wait_s: 60.0
+  catch_up_timeout_s: 2.0
   hold_for:
   - recorder
   - perception

@@ -120,15 +120,17 @@ class MappingService(Service):
         self._reset_depth_counters()
         reply = {"grid": spec.to_dict()}
         if isinstance(request.get("rejoin_tick"), int):
-            reply["seeded"] = self._rebuild_from_recorder()
+            reply["seeded"] = self._rebuild_from_recorder(request["rejoin_tick"])
         return reply
 
-    def _rebuild_from_recorder(self) -> dict:
+    def _rebuild_from_recorder(self, rejoin_tick: int) -> dict:
         """A restarted mapping joining its episode rebuilds its occupancy and semantic layers
         by integrating every scan and observation of the episode the recorder logged
         (``recorder/replay``), tick by tick as it did the first time, so that the map goes
         on as if it had not stopped (its depth layer starts empty: camera images are not
-        replayed). Without that log, from the last published map (:meth:`_seed_from_recorder`)."""
+        replayed), up to the tick before ``rejoin_tick``, which it then handles as any tick
+        (:meth:`shared.service.Service._catch_up`). Without that log, from the last published
+        map (:meth:`_seed_from_recorder`)."""
         try:
             logged = self.fetch_replay(["sim/frame", "perception/observations"],
                                        self.params.rejoin_timeout_s)
@@ -136,7 +138,7 @@ class MappingService(Service):
             log.warning("mapping: no log to rebuild from (%s)", exc)
             return self._seed_from_recorder()
         obs = {m.header.tick: m for t, m in logged if t == "perception/observations"}
-        frames = [m for t, m in logged if t == "sim/frame"]
+        frames = [m for t, m in logged if t == "sim/frame" and m.header.tick < rejoin_tick]
         for frame in frames:
             self._integrate(frame, obs.get(frame.header.tick))
         if frames:

@@ -286,12 +286,18 @@ class Navigator:
         self.state, self.reason, self.last_failure = "accepted", "", ""
         return preempted
 
-    def resume(self, goal_id: str, xy, path_xy: np.ndarray) -> None:
+    def resume(self, goal_id: str, xy, path_xy: np.ndarray,
+               last_cmd: tuple[float, float] = (0.0, 0.0)) -> None:
         """Take up goal ``goal_id`` at ``xy`` that an earlier navigator process was driving along
-        ``path_xy`` ``(K, 2)`` world metres (its last published path): the first tick with a map
-        follows the rest of that path from the point nearest the robot instead of planning
-        anew, so that a restart does not change the route (docs/architecture.md "Restarts")."""
+        ``path_xy`` ``(K, 2)`` world metres (its last published path), its last command
+        ``last_cmd`` (m/s, rad/s; the controller's velocity smoothing starts there): the first
+        tick with a map follows the rest of that path from the point nearest the robot instead
+        of planning anew, so that a restart does not change the route (docs/architecture.md
+        "Restarts")."""
         self.set_goal(goal_id, xy)
+        v, w = (float(x) for x in last_cmd)
+        if np.isfinite(v) and np.isfinite(w):
+            self._last_cmd = (v, w)
         p = np.asarray(path_xy, dtype=np.float64).reshape(-1, 2)
         self._resume_path = p if len(p) >= 2 and np.all(np.isfinite(p)) else None
 

@@ -71,7 +71,12 @@ class NavigatorService(Service):
             except ValueError:
                 goal = None
             if goal is not None and goal.state == "goal" and goal.goal_id == st.goal_id:
-                self.nav.resume(gid, goal.point_xy, np.asarray(st.path_xy))
+                try:
+                    cmd = self.fetch_recorded("nav/cmd_vel", CmdVel, timeout)
+                    last = (cmd.v_mps, cmd.w_rps)
+                except ValueError:
+                    last = (0.0, 0.0)
+                self.nav.resume(gid, goal.point_xy, np.asarray(st.path_xy), last)
                 resumed = True
         log.info("navigator: rejoined at nav/status of tick %d, goal %s %s%s, totals %s",
                  st.header.tick, gid or "-", st.state, " (following its path)" if resumed else "",

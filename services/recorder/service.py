@@ -13,7 +13,7 @@ Queryables besides the common ones:
   ``rejoin_tick`` (a restarted recorder, put back into its episode by the runner), the log
   segments already in ``out_dir`` are made whole (:func:`~services.recorder.mcap_log.recover_mcap`)
   and replayed into the metrics, and recording goes on in a new segment.
-- ``latest`` ``{"topic"}``: the last message of :data:`LATEST_TOPICS` recorded in this episode.
+- ``latest`` ``{"topic"}``: the last message on a topic recorded in this episode.
 - ``finish`` ``{"end_reason", "final_tick", "wait_s", "topics", "sim"}``: waits (bounded) until
   every per-tick topic of the episode reached ``final_tick`` and, with ``final_tick`` and no
   ``topics``, the sim's ``ended`` announcement arrived, writes ``metrics.json``,
@@ -62,8 +62,6 @@ from shared.service import LoopTimer, Service, main
 log = logging.getLogger(__name__)
 
 OTHER_KEYS = "<other keys>"  # the queue lane of keys no message schema names
-# Kept for ``latest``: what a restarted mapping, scheduler, navigator and sim start from.
-LATEST_TOPICS = ("map/occupancy", "scheduler/goal", "sim/frame", "nav/status")
 
 # What ``replay`` answers: the inputs a restarted mapping rebuilds its layers from.
 REPLAY_TOPICS = ("sim/frame", "perception/observations")
@@ -246,11 +244,11 @@ class RecorderService(Service):
                          "is the sim bridge up and reset?")
 
     def on_latest(self, request: dict) -> bytes:
-        """The last message of this episode on ``request["topic"]`` (one of
-        :data:`LATEST_TOPICS`), as received: what a restarted service re-seeds itself from."""
+        """The last message of this episode on ``request["topic"]``, as received: what a
+        restarted service re-seeds itself from, and the inputs of the tick it rejoins at."""
         topic = request.get("topic")
-        if topic not in LATEST_TOPICS:
-            raise ValueError(f"latest keeps {list(LATEST_TOPICS)}, not {str(topic)[:60]!r}")
+        if not isinstance(topic, str):
+            raise ValueError(f"latest needs a topic, got {str(topic)[:60]!r}")
         self._process_pending(budget_s=1.0)  # what came before the question counts
         if topic not in self.latest:
             raise ValueError(f"no {topic} recorded in episode {self.episode!r} yet")
@@ -460,8 +458,7 @@ class RecorderService(Service):
         self.episode_messages[topic] += 1
         tick = msg.header.tick
         self.last_ticks[topic] = max(self.last_ticks.get(topic, -1), tick)
-        if topic in LATEST_TOPICS:
-            self.latest[topic] = payload
+        self.latest[topic] = payload
         if topic == "sim/episode" and msg.state == "ended":
             self.sim_ended = True
         t_ns = sim_time_ns(msg.header.sim_time_s)
