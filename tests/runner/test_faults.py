@@ -188,8 +188,9 @@ def test_a_process_killed_mid_episode_costs_ticks_not_the_episode(stack, undistu
         assert "resumed the episode at tick" in err
     if program == "mapping":  # rebuilt from the recorder's log, not started empty
         assert "mapping: rejoined, rebuilt from" in (stack["run"] / "logs" / "mapping.log").read_text()
-    if program == "navigator":  # its goal totals and path from the recorder's last nav/status
-        assert "(following its path)" in (stack["run"] / "logs" / "navigator.log").read_text()
+    if program == "navigator":  # its goal totals and path from the recorder's last nav/status,
+        text = (stack["run"] / "logs" / "navigator.log").read_text()  # and the held tick's inputs
+        assert "(following its path)" in text and "navigator: caught up with tick" in text
     if program == "scheduler":
         assert "scheduler: rejoined, driving goal" in (stack["run"] / "logs" / "scheduler.log").read_text()
     assert wait_alive(stack, program)
