@@ -68,7 +68,7 @@ class SimBridgeService(Service):
         self.run_wall_start = 0.0
         self.config_digest = ""
         # Services whose token went away mid-episode, and since when: written on Zenoh's
-        # thread (one dict store), read by the loop.
+        # thread and by the loop's releases, both under self._lock.
         self.away: dict[str, float] = {}
         self.holds = 0
         self.resumed = False
@@ -164,24 +164,25 @@ class SimBridgeService(Service):
         return self.last_announcement
 
     def _on_token(self, sample) -> None:
-        # Zenoh's thread: one dict store, read by the loop (on_idle).
+        # Zenoh's thread: records, under the lock; the loop acts (on_idle).
         try:
             name = keys.split(str(sample.key_expr))[2]
         except ValueError:
             return
         if (self.state == "running" and self.lockstep and name in self.run_params.hold_for
                 and str(sample.kind).endswith("DELETE")):
-            self.away = {**self.away, name: time.monotonic()}
-            self.holds += 1
+            with self._lock:
+                self.away = {**self.away, name: time.monotonic()}
+                self.holds += 1
 
     def _release(self, names: list[str], why: str) -> None:
         now = time.monotonic()
-        away = dict(self.away)
-        for name in names:
-            if name in away:
-                log.warning("hold for %s %s after %.1f s at tick %d", name, why, now - away.pop(name),
-                            self.sim.tick)
-        self.away = away
+        with self._lock:
+            away = dict(self.away)
+            since = {name: away.pop(name) for name in names if name in away}
+            self.away = away
+        for name, t in since.items():
+            log.warning("hold for %s %s after %.1f s at tick %d", name, why, now - t, self.sim.tick)
         self.published_wall = now
 
     def on_stop(self, request: dict) -> dict:
