@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 from shared.params import param
@@ -58,5 +59,18 @@ class RunParams:
         "and counted (status queue.dropped): a flood costs bounded memory", source="issue 13")
 
     def __post_init__(self) -> None:
+        # Checked when the configuration loads, so that `run --window 0` is one line (exit 2)
+        # before any process starts (issue 14, item 2).
+        for name in ("window_s", "lockstep_timeout_s", "realtime_factor", "sync_timeout_s",
+                     "rejoin_wait_s", "catch_up_timeout_s"):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+                raise ValueError(f"{name} must be a finite number > 0, got {value}")
+        for name in ("layout_seed", "seed", "max_degraded_ticks", "max_lost_ticks"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
+        for name in ("tick_horizon_ticks", "queue_max_per_topic"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
         if not 0.0 < self.gil_switch_interval_s <= 1.0:
             raise ValueError(f"gil_switch_interval_s must be in (0, 1] s, got {self.gil_switch_interval_s}")

@@ -52,6 +52,7 @@ def _run_sets(args: argparse.Namespace) -> list[str]:
 def cmd_run(args: argparse.Namespace) -> int:
     from services.runner.episode import (
         EpisodeError,
+        check_layout,
         default_out_dir,
         interrupt_on_signals,
         run_episode,
@@ -59,6 +60,7 @@ def cmd_run(args: argparse.Namespace) -> int:
 
     interrupt_on_signals()  # shared.cli.main reports the interruption in one line
     conf = _conf(args, args.variant, _run_sets(args))
+    check_layout(conf["run"].family, conf["run"].layout_file)
     out = Path(args.out) if args.out else default_out_dir(conf)
     attach = Path(args.attach).resolve() if args.attach else None
     print(f"episode -> {out}", file=sys.stderr)
@@ -85,16 +87,27 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 def cmd_experiment(args: argparse.Namespace) -> int:
     from services.experiment import experiment as ex
-    from services.runner.episode import EpisodeError, interrupt_on_signals, run_episode, start_stack
+    from services.runner.episode import (
+        EpisodeError,
+        check_layout,
+        interrupt_on_signals,
+        run_episode,
+        start_stack,
+    )
     from shared import supervisor
     from shared.config import REPO_ROOT
 
     interrupt_on_signals()
     variants = args.variants.split(",")
+    for variant in variants:  # an unknown variant or bad value: one line before anything starts
+        _conf(args, variant, [f"run.window_s={args.window}"] if args.window is not None else [])
     if args.layout:
+        check_layout("", args.layout)
         layouts = [str(Path(args.layout).resolve())]
     else:
         families = (args.families or args.family or "house").split(",")
+        for family in families:
+            check_layout(family, "")
         layouts = ex.family_layouts(families, args.layouts, first=args.first_layout)
     n = args.runs if args.runs else args.pairs
     plan = ex.plan_pairs(layouts, n, arms=variants, first_seed=args.first_seed)

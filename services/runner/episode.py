@@ -117,6 +117,25 @@ def check_can_start(conf: cfg.Config, run_dir: Path) -> None:
 LAYOUT_DIR = "layout"
 
 
+def check_layout(family: str, layout_file: str) -> None:
+    """:class:`shared.config.ConfigError` (one line; the CLI exits 2) for a layout that cannot
+    run, before anything starts: an unknown family, or a layout file that is missing or does
+    not load (issue 14, item 2)."""
+    from sim_bridge.layouts.cli import load_layout_arg
+    from sim_bridge.layouts.families import FAMILIES
+
+    if layout_file:
+        path = Path(layout_file)
+        if not path.is_file():
+            raise cfg.ConfigError(f"no layout file {path}")
+        try:
+            load_layout_arg(path=path.resolve())
+        except ValueError as exc:
+            raise cfg.ConfigError(f"cannot run layout {path}: {exc}") from exc
+    elif family not in FAMILIES:
+        raise cfg.ConfigError(f"unknown layout family {family!r}; choose one of {', '.join(FAMILIES)}")
+
+
 def stage_layout(conf: cfg.Config, out_dir: Path) -> cfg.Config:
     """The configuration with its layout file copied into ``out_dir/layout/`` (a map_server
     YAML together with its image) and ``run.layout_file`` pointing at the copy, so that the run
