@@ -189,6 +189,9 @@ class RecorderService(Service):
             self.replayed = self._replay(earlier)
         if self.out_dir is not None:
             self.out_dir.mkdir(parents=True, exist_ok=True)
+            if not earlier:  # a new episode's log: no segment of an earlier one may join it
+                for stale in ef.segments(self.out_dir)[1:]:
+                    stale.unlink()
             self.log = McapLog(ef.segment_path(self.out_dir, len(earlier)), self.params.mcap)
             self.log.metadata("episode", {"episode": self.episode, "segment": str(len(earlier)),
                                           **{k: json.dumps(v) for k, v in meta.items()}})

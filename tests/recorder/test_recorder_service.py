@@ -4,6 +4,7 @@ synthetic messages, and a finish whose metrics agree with what the MCAP file hol
 from __future__ import annotations
 
 import json
+import shutil
 import time
 from collections import Counter
 
@@ -301,3 +302,7 @@ def test_a_restarted_recorder_replays_its_log_and_finishes_over_both_segments(lo
                  for _, ch, msg in reader.iter_messages(topics=["sim/frame"])]
         assert reader.get_summary() is not None
     assert ticks == [0, 1, 2, 3, 4, 6, 7, 8, 9]
+    # A new episode in the same folder: a segment left from before cannot join its log.
+    shutil.copyfile(tmp_path / ef.MCAP_FILE, tmp_path / "episode.seg1.mcap")
+    loopback.query("doorway/tb3/recorder/reset", reset, timeout=20)
+    assert ef.segments(tmp_path) == [tmp_path / ef.MCAP_FILE]
