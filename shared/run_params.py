@@ -41,9 +41,11 @@ class RunParams:
         60.0, "wall time the runner waits for a killed sim to come back, and the sim holds the "
         "episode for a killed service (run.hold_for), before the episode ends (sim) or goes on "
         "without it", source="issue 13")
-    catch_up_timeout_s: float = param(
-        2.0, "wall time a service rejoining its episode waits for each input of the tick it "
-        "rejoins at from the recorder (recorder/latest)", source="issue 13")
+    rejoin_fetch_timeout_s: float = param(
+        3.0, "wall time a service rejoining its episode waits for each message it takes from "
+        "the recorder (recorder/latest): the inputs of the tick it rejoins at, and the state it "
+        "goes on from (the scheduler's last goal, the navigator's last status, goal and "
+        "command, the mapping's last map when there is no log to replay)", source="issue 13")
     hold_for: tuple[str, ...] = param(
         ("recorder", "perception", "anchors", "mapping", "navigator", "scheduler"),
         "services whose liveliness token gone mid-episode makes the lockstep sim hold (step "
@@ -62,7 +64,7 @@ class RunParams:
         # Checked when the configuration loads, so that `run --window 0` is one line (exit 2)
         # before any process starts (issue 14, item 2).
         for name in ("window_s", "lockstep_timeout_s", "realtime_factor", "sync_timeout_s",
-                     "rejoin_wait_s", "catch_up_timeout_s"):
+                     "rejoin_wait_s", "rejoin_fetch_timeout_s"):
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
                 raise ValueError(f"{name} must be a finite number > 0, got {value}")

@@ -25,7 +25,7 @@ from typing import Any, ClassVar, TypeVar
 
 import zenoh
 
-from shared import keys
+from shared import codec, keys
 from shared.bus import CONTROL_PRIORITY, BusParams, open_session
 from shared.config import to_tree
 from shared.inbox import Inbox
@@ -113,6 +113,9 @@ class Service:
         self._declared: list[Any] = []
         self._publishers: dict[str, Any] = {}
         self.episode = ""
+        # The sim's tick when a restarted service is reset back into its episode under way
+        # (the request's ``rejoin_tick``, set by _reset); None for an episode from its start.
+        self.rejoin_tick: int | None = None
         self.other_episode = 0
         self.gaps: Counter[str] = Counter()
         self._sync: TickSync | None = None
@@ -230,8 +233,6 @@ class Service:
         """Every message of this episode on ``topics`` the recorder has logged, in the order
         logged (``recorder/replay``): what a restarted service rebuilds its state from.
         ``ValueError`` (one line) as :meth:`fetch_recorded`; a malformed entry is one too."""
-        from shared import codec
-
         items = codec.unpack(self._ask_recorder("replay", {"topics": list(topics)}, timeout_s))
         if not isinstance(items, list):
             raise ValueError("recorder/replay did not answer a list")
@@ -413,22 +414,24 @@ class Service:
         several variants (:meth:`_episode_config`)."""
         if request.get("config") is not None:
             self._episode_config(request["config"])
-        before = (self.episode, self.last_tick, copy.deepcopy(self.horizon))
+        before = (self.episode, self.last_tick, copy.deepcopy(self.horizon), self.rejoin_tick)
         self.episode = str(request.get("episode", ""))
         self.last_tick = -1
         self.horizon.reset()
         rejoin = request.get("rejoin_tick")
-        if isinstance(rejoin, int) and not isinstance(rejoin, bool) and rejoin > 0:
-            self.horizon.start_at(rejoin)  # a restarted service joins an episode under way
+        self.rejoin_tick = (rejoin if isinstance(rejoin, int) and not isinstance(rejoin, bool)
+                            and rejoin > 0 else None)
+        if self.rejoin_tick is not None:
+            self.horizon.start_at(self.rejoin_tick)  # a restarted service joins an episode under way
         if self._sync is not None:
             self._sync.reset()
         try:
             reply = self.on_reset(request)
         except Exception:  # a refused reset leaves the running episode's id and horizon
-            self.episode, self.last_tick, self.horizon = before
+            self.episode, self.last_tick, self.horizon, self.rejoin_tick = before
             raise
-        if isinstance(rejoin, int) and not isinstance(rejoin, bool) and rejoin > 0:
-            caught = self._catch_up(rejoin)
+        if self.rejoin_tick is not None:
+            caught = self._catch_up(self.rejoin_tick)
             if isinstance(reply, dict):
                 reply = {**reply, "caught_up": caught}
         return reply
@@ -443,7 +446,7 @@ class Service:
         fed = []
         for topic, lag in self._sync.topics.items():
             try:
-                msg = self.fetch_recorded(topic, for_topic(topic), self.run_params.catch_up_timeout_s)
+                msg = self.fetch_recorded(topic, for_topic(topic), self.run_params.rejoin_fetch_timeout_s)
             except ValueError:
                 continue
             if msg.header.tick == tick - lag and msg.header.robot == self.bus.robot:
@@ -594,8 +597,6 @@ def die_with_parent(sig: int = signal.SIGTERM) -> bool:
     killed supervisord leaves no service behind; True where the kernel supports it (Linux).
     A parent that died between the two calls here already reparented us: then the signal is
     sent at once."""
-
-
     parent = os.getppid()
     try:
         if _libc().prctl(PR_SET_PDEATHSIG, int(sig), 0, 0, 0) != 0:

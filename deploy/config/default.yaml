@@ -29,7 +29,7 @@ run:
   max_degraded_ticks: 50
   max_lost_ticks: 20
   rejoin_wait_s: 60.0
-  catch_up_timeout_s: 2.0
+  rejoin_fetch_timeout_s: 3.0
   hold_for:
   - recorder
   - perception
@@ -245,7 +245,6 @@ navigator:
   controller_failure_tolerance_s: 0.3
   goal_timeout_s: 300.0
   default_dt_s: 0.1
-  rejoin_timeout_s: 3.0
   obstacle_memory_s: 5.0
 scheduler:
   replan_period_s: 1.0
@@ -254,7 +253,6 @@ scheduler:
   finish_within_m: 2.5
   blacklist_radius_m: 0.5
   stall_blacklist_radius_m: 2.0
-  rejoin_timeout_s: 3.0
   blacklist_expiry_s: 60.0
   retry_blacklisted_before_done: true
   done_confirm_s: 6.0

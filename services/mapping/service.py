@@ -58,7 +58,7 @@ class MappingParams:
         "(switch: depth.enabled)")
     rejoin_timeout_s: float = param(
         30.0, "wall time a restarted mapping waits for the recorder's log of the episode's "
-        "scans and observations (or its last map) when it rejoins an episode", source="issue 13")
+        "scans and observations when it rejoins an episode", source="issue 13")
 
 
 class MappingService(Service):
@@ -119,8 +119,8 @@ class MappingService(Service):
         self.cycles = self.updates_last = 0
         self._reset_depth_counters()
         reply = {"grid": spec.to_dict()}
-        if isinstance(request.get("rejoin_tick"), int):
-            reply["seeded"] = self._rebuild_from_recorder(request["rejoin_tick"])
+        if self.rejoin_tick is not None:
+            reply["seeded"] = self._rebuild_from_recorder(self.rejoin_tick)
         return reply
 
     def _rebuild_from_recorder(self, rejoin_tick: int) -> dict:
@@ -153,7 +153,8 @@ class MappingService(Service):
         frontiers the others work from stay. Without it (no recorder, another grid), empty."""
         assert self.grid is not None
         try:
-            occ = self.fetch_recorded("map/occupancy", MapOccupancy, self.params.rejoin_timeout_s)
+            occ = self.fetch_recorded("map/occupancy", MapOccupancy,
+                                      self.run_params.rejoin_fetch_timeout_s)
             cells = self.grid.seed_from_ros(occ.grid)
         except ValueError as exc:  # no map recorded, or one of another grid
             log.warning("mapping: rejoining without a map (%s)", exc)

@@ -121,12 +121,6 @@ class NavigatorParams:
     default_dt_s: float = param(
         0.1, "control period assumed on the first tick of a goal", source="design.md"
     )
-    rejoin_timeout_s: float = param(
-        3.0,
-        "wall time a restarted navigator waits for each of the recorder's last nav/status and "
-        "scheduler/goal when it rejoins an episode",
-        source="issue 13",
-    )
     obstacle_memory_s: float = param(
         5.0,
         "a cell that read occupied stays an obstacle for the costmap (and the scheduler's path "

@@ -45,7 +45,7 @@ class NavigatorService(Service):
         self.nav.reset()
         self.outcomes.clear()
         self.last_status = {}
-        if isinstance(request.get("rejoin_tick"), int):
+        if self.rejoin_tick is not None:
             return {"resumed": self._resume_from_recorder()}
         return {}
 
@@ -54,7 +54,7 @@ class NavigatorService(Service):
         the recorder holds it: the goal outcome totals (they are cumulative in nav/status and
         the episode's goal metrics) and, when a goal was under way and the scheduler's last
         decision is that goal, the path it was following. None when the recorder has none."""
-        timeout = self.params.rejoin_timeout_s
+        timeout = self.run_params.rejoin_fetch_timeout_s
         try:
             st = self.fetch_recorded("nav/status", NavStatus, timeout)
         except ValueError as exc:

@@ -181,9 +181,8 @@ class RecorderService(Service):
         self.out_dir = Path(out) if out else None
         self.log = None
         self.replayed = 0
-        rejoin = request.get("rejoin_tick")
-        earlier = (ef.segments(self.out_dir) if self.out_dir is not None and isinstance(rejoin, int)
-                   and not isinstance(rejoin, bool) and rejoin > 0 else [])
+        earlier = (ef.segments(self.out_dir)
+                   if self.out_dir is not None and self.rejoin_tick is not None else [])
         if earlier:
             self.state = "recording"  # the replay goes through _process, without logging
             self.replayed = self._replay(earlier)
@@ -205,7 +204,7 @@ class RecorderService(Service):
             self._process(*held)
         if earlier:
             log.warning("recorder: rejoined episode %s at tick %s: replayed %d messages of %d log "
-                        "segment(s), recording on in %s", self.episode, rejoin, self.replayed,
+                        "segment(s), recording on in %s", self.episode, self.rejoin_tick, self.replayed,
                         len(earlier), self.log.path if self.log else None)
         return {"episode": self.episode, "doorways": len(gt.doorway_centres_xy),
                 "reachable_cells": gt.reachable_cells, "replayed": self.replayed,

@@ -134,9 +134,6 @@ class SchedulerParams:
         "pocket the robot cannot get into draws it back from every cell of its frontier",
         source="doorway-explorer (issue 12: no stalls)",
     )
-    rejoin_timeout_s: float = param(
-        3.0, "wall time a restarted scheduler waits for the recorder's last goal when it rejoins "
-        "an episode (the service's, not the core's)", source="issue 13")
     blacklist_expiry_s: float = param(
         60.0,
         "sim time after which a blacklisted point may be a goal again: an abort is a verdict "

@@ -56,7 +56,7 @@ class SchedulerService(Service):
     def on_reset(self, request: dict) -> dict:
         self.core.reset()
         reply = {"strategy": self.params.utility.strategy}
-        if isinstance(request.get("rejoin_tick"), int):
+        if self.rejoin_tick is not None:
             reply["resumed_goal"] = self._resume(request.get("start_pose"))
         return reply
 
@@ -65,7 +65,8 @@ class SchedulerService(Service):
         as the recorder holds it (``recorder/latest``): the navigator is on its way there, and
         a fresh choice would send it elsewhere. Returns that goal's id (None: none found)."""
         try:
-            last = self.fetch_recorded("scheduler/goal", SchedulerGoal, self.params.rejoin_timeout_s)
+            last = self.fetch_recorded("scheduler/goal", SchedulerGoal,
+                                      self.run_params.rejoin_fetch_timeout_s)
             start = np.asarray(start_pose, dtype=np.float64)
             if start.shape != (3,) or not np.isfinite(start).all():
                 raise ValueError(f"start_pose must be [x, y, yaw], got {start_pose!r}")

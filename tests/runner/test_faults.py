@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from conftest import _free_port
+from stack_cli import doorway, ports
 
 from shared import supervisor
 from shared.bus import BusParams, open_session
@@ -36,16 +37,6 @@ FAULT_TICK = 120  # mid-episode: 12 s into the 30 s window
 SETS = ["--set", "recorder.mcap.exclude_topics=[sim/rgbd]"]
 PROGRAMS = ("router", "sim_bridge", "perception", "anchors", "mapping", "navigator", "scheduler",
             "recorder")
-
-
-def doorway(*args, timeout=180):
-    return subprocess.run([sys.executable, "-m", "shared.cli", *args], capture_output=True,
-                          text=True, timeout=timeout)
-
-
-def ports(port: int) -> list[str]:
-    ep = f"tcp/127.0.0.1:{port}"
-    return ["--set", f"bus.router_listen=[{ep}]", "--set", f"bus.connect=[{ep}]"]
 
 
 @pytest.fixture(scope="module")

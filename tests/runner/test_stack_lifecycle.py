@@ -15,18 +15,9 @@ import time
 from pathlib import Path
 
 import pytest
+from stack_cli import doorway, ports
 
 from shared import supervisor
-
-
-def doorway(*args, timeout=120):
-    return subprocess.run([sys.executable, "-m", "shared.cli", *args], capture_output=True,
-                          text=True, timeout=timeout)
-
-
-def ports(port: int) -> list[str]:
-    ep = f"tcp/127.0.0.1:{port}"
-    return ["--set", f"bus.router_listen=[{ep}]", "--set", f"bus.connect=[{ep}]"]
 
 
 def wait_until(cond, timeout_s: float, step_s: float = 0.1) -> bool:
