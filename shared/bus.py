@@ -10,6 +10,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import logging
+import re
 import time
 from dataclasses import dataclass
 
@@ -19,7 +20,11 @@ from shared.params import param
 
 log = logging.getLogger(__name__)
 
-DEFAULT_ROUTER_PORT = 7447
+# Port 0 in the router's endpoints: a free loopback port, chosen when a stack starts
+# (resolve_router_port) and written into its run folder's config.yaml, which every command
+# naming that folder reads (docs/architecture.md "Run folders and ports").
+AUTO_PORT = 0
+_ENDPOINT = re.compile(r"^(?:tcp|udp|tls|quic)/(?:\[[0-9a-fA-F:.]+\]|[^\s:/\[\]]+):(\d+)(?:#.*)?$")
 # Control queries (status, reset, finish, ...) and their replies (which take the query's QoS)
 # travel on their own priority lane, ahead of any data flood in Zenoh's transmission queues
 # (issue 13: status within 100 ms under a flood; tests/shared/test_flood.py).
@@ -34,8 +39,8 @@ class BusParams:
     mode: str = param("peer", "Zenoh mode: peer, client or router")
     listen: list = param(["tcp/127.0.0.1:0"], "endpoints this session listens on")
     connect: list = param(
-        [f"tcp/127.0.0.1:{DEFAULT_ROUTER_PORT}"], "endpoints this session connects to (the router)"
-    )
+        [f"tcp/127.0.0.1:{AUTO_PORT}"], "endpoints this session connects to (the router); port 0 "
+        "is the router's, chosen when the stack starts")
     multicast_scouting: bool = param(False, "scout for peers by UDP multicast")
     gossip_scouting: bool = param(
         True, "let peers learn of each other through the router and link directly (off, peers "
@@ -53,13 +58,57 @@ class BusParams:
     prefix: str = param("doorway", "first chunk of every key expression")
     robot: str = param("tb3", "robot namespace: one stack per robot name")
     router_listen: list = param(
-        [f"tcp/127.0.0.1:{DEFAULT_ROUTER_PORT}"], "endpoints the stack's router listens on"
-    )
+        [f"tcp/127.0.0.1:{AUTO_PORT}"], "endpoints the stack's router listens on; port 0: a free "
+        "loopback port chosen when the stack starts (--router-port names one)")
+
+    def __post_init__(self) -> None:
+        for name in ("listen", "connect", "router_listen"):
+            for ep in getattr(self, name):
+                port = endpoint_port(ep)
+                if port is not None and not 0 <= port <= 65535:
+                    raise ValueError(f"bus.{name}: port of {ep!r} must be in 0..65535")
+
+    @property
+    def router_port_auto(self) -> bool:
+        """Whether the router's port is still to be chosen (an endpoint with port 0)."""
+        return any(endpoint_port(ep) == AUTO_PORT for ep in self.router_listen)
 
     def with_router_port(self, port: int) -> BusParams:
         """The same settings with the router (listen and connect) on another loopback port."""
         ep = [f"tcp/127.0.0.1:{port}"]
         return dataclasses.replace(self, connect=ep, router_listen=ep)
+
+
+def endpoint_port(endpoint: str) -> int | None:
+    """The port of a ``tcp/HOST:PORT`` (udp, tls, quic) endpoint; None for other kinds.
+    Raises ValueError for a string that is not an endpoint at all."""
+    ep = str(endpoint)
+    if ep.startswith(("unixsock-stream/", "unixpipe/", "vsock/", "serial/", "ws/")):
+        return None
+    m = _ENDPOINT.match(ep)
+    if m is None:
+        raise ValueError(f"not a Zenoh endpoint: {ep!r} (expected e.g. tcp/127.0.0.1:7447)")
+    return int(m.group(1))
+
+
+def resolve_router_port(bus: BusParams, port: int | None = None) -> BusParams:
+    """``bus`` with its router on loopback ``port`` (``--router-port``); without one, every
+    router endpoint with port 0 (and the connect endpoints with port 0) on one free port of
+    this host (:func:`shared.ports.reserve_free_port`); else ``bus`` itself."""
+    if port is not None:
+        return bus.with_router_port(port)
+    if not bus.router_port_auto:
+        return bus
+    from shared.ports import reserve_free_port
+
+    chosen = reserve_free_port()
+
+    def fill(eps: list) -> list:
+        return [re.sub(r":0(?=$|#)", f":{chosen}", str(ep)) if endpoint_port(ep) == AUTO_PORT
+                else ep for ep in eps]
+
+    return dataclasses.replace(bus, router_listen=fill(bus.router_listen),
+                               connect=fill(bus.connect))
 
 
 def zenoh_config(bus: BusParams, *, as_router: bool = False) -> zenoh.Config:
@@ -68,6 +117,11 @@ def zenoh_config(bus: BusParams, *, as_router: bool = False) -> zenoh.Config:
         raise ValueError(f"bus.mode must be peer, client or router, not {bus.mode!r}")
     conf = zenoh.Config()
     mode = "router" if as_router else bus.mode
+    eps = bus.router_listen if as_router else bus.connect
+    if any(endpoint_port(ep) == AUTO_PORT for ep in eps):
+        raise ValueError(f"bus.{'router_listen' if as_router else 'connect'} has port 0, which "
+                         "only a starting stack resolves: run it under `doorway up`, or name "
+                         "the router's port")
     conf.insert_json5("mode", json.dumps(mode))
     listen = bus.router_listen if as_router else bus.listen
     connect = [] if as_router else bus.connect

@@ -12,6 +12,7 @@ import importlib
 import importlib.util
 import json
 import logging
+import os
 import sys
 import time
 from datetime import datetime
@@ -47,13 +48,33 @@ def _run_dir(arg: str | None) -> Path | None:
 
 
 def bus_for(args: argparse.Namespace):
-    """The bus settings a CLI command uses: the run folder's config, else the defaults."""
+    """The bus settings of the stack a command names: the ``config.yaml`` of the run folder
+    (``--run``, default runs/latest) whose stack is running, with ``--router-port`` (on
+    127.0.0.1) overriding its router. Raises :class:`shared.supervisor.NoStack` (one line)
+    when no live stack is named."""
+    from shared import supervisor
+
+    port = getattr(args, "router_port", None)
     run = _run_dir(getattr(args, "run", None))
-    conf_file = run / "config.yaml" if run and (run / "config.yaml").exists() else cfg.DEFAULT_FILE
-    bus = cfg.load(conf_file, sections=cfg.section_classes(["bus"]))["bus"]
-    if getattr(args, "router_port", None):
-        bus = bus.with_router_port(args.router_port)
-    return bus
+    bus_only = cfg.section_classes(["bus"])
+    if port:  # a stack named by its port alone, perhaps not started from a run folder here
+        conf_file = run / "config.yaml" if run and (run / "config.yaml").is_file() else cfg.DEFAULT_FILE
+        return cfg.load(conf_file, sections=bus_only)["bus"].with_router_port(port)
+    if run is None:
+        raise supervisor.NoStack("no stack named and no runs/latest: pass --run DIR (the run "
+                                 "folder of `doorway up` or `doorway run --keep-up`)")
+    return cfg.load(supervisor.live_stack(run), sections=bus_only)["bus"]
+
+
+def port_arg(text: str) -> int:
+    """argparse type of a router port: an integer in 1..65535."""
+    try:
+        port = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"a port must be an integer, got {text!r}") from None
+    if not 1 <= port <= 65535:
+        raise argparse.ArgumentTypeError(f"a port must be in 1..65535, got {port}")
+    return port
 
 
 def _decode_reply(payload: bytes) -> Any:
@@ -181,12 +202,10 @@ def wait_alive(bus, names: list[str], timeout_s: float) -> list[str]:
 # -------------------------------------------------------------------- commands
 def cmd_up(args: argparse.Namespace) -> int:
     from shared import supervisor
+    from shared.bus import resolve_router_port
 
-    sets = list(args.set)
-    if args.router_port:
-        ep = f"tcp/127.0.0.1:{args.router_port}"
-        sets += [f"bus.connect=[{ep}]", f"bus.router_listen=[{ep}]"]
-    conf = cfg.load(args.config or cfg.DEFAULT_FILE, args.variant, sets)
+    conf = cfg.load(args.config or cfg.DEFAULT_FILE, args.variant, [*args.set, *live_sets(args)])
+    conf = conf.with_section("bus", resolve_router_port(conf["bus"], args.router_port))
     robot = conf["bus"].robot
     run = Path(args.run_dir).resolve() if args.run_dir else RUNS_DIR / f"{datetime.now():%Y%m%d-%H%M%S}-{robot}"
     try:  # before anything is written: a live stack's folder and a taken port stay as they are
@@ -206,62 +225,110 @@ def cmd_up(args: argparse.Namespace) -> int:
         LATEST.symlink_to(run)
     built = [p.service_name for p in progs if p.built()]
     missing = wait_alive(conf["bus"], built, args.timeout)
-    print(f"stack up in {run}")
+    print(f"stack up in {run}, router on {', '.join(conf['bus'].router_listen)}")
     for p in progs:
         state = "not built yet" if not p.built() else ("alive" if p.service_name not in missing else "NOT ALIVE")
-        print(f"  {p.name:<12} {state}")
+        print(f"  {p.service_name:<12} {state}")
     if missing:
         print(f"error: {', '.join(missing)} never came alive; see {run / 'logs'}", file=sys.stderr)
         return 1
+    if args.live:
+        print(f"live view: {live_view(conf['bus'])}")
     return 0
+
+
+def live_sets(args: argparse.Namespace) -> list[str]:
+    """``--live``: the recorder serves its Foxglove views over WebSocket (recorder.live)."""
+    return ["recorder.live.enabled=true"] if getattr(args, "live", False) else []
+
+
+def live_view(bus) -> str:
+    """Where the recorder's live Foxglove server listens (``ws://...``), or why it does not."""
+    replies = query(bus, keys.service_key("recorder", "status", bus.robot, bus.prefix))
+    st = replies[0][1] if replies and isinstance(replies[0][1], dict) else {}
+    return st.get("live_url") or f"not serving ({st.get('live_error') or 'no recorder status'})"
 
 
 def cmd_down(args: argparse.Namespace) -> int:
     from shared import supervisor
 
     run = _run_dir(args.run)
-    if run is None or not supervisor.stop(run):
-        print("no stack is up" + (f" in {run}" if run else ""))
-        return 0
+    if run is None:
+        print("error: no stack named and no runs/latest: pass --run DIR", file=sys.stderr)
+        return 1
+    if not run.is_dir():
+        print(f"error: no run folder {run}", file=sys.stderr)
+        return 1
+    if not supervisor.stop(run):
+        print(f"error: no stack is running in {run}", file=sys.stderr)
+        return 1
     print(f"stack in {run} stopped")
     return 0
+
+
+def expected_services(run: Path | None) -> list[str]:
+    """The services a stack should have alive: the built programs its supervisord runs, or
+    the default stack's when it does not answer (a stack named by its port)."""
+    import xmlrpc.client
+
+    from shared import supervisor
+
+    progs = supervisor.programs()
+    try:
+        running = {p["name"] for p in supervisor.processes(run)} if run is not None else None
+    except (OSError, xmlrpc.client.Error):
+        running = None
+    chosen = [p for p in progs if p.name in running] if running else supervisor.select(progs, None)
+    return [p.service_name for p in chosen if p.built()]
 
 
 def cmd_status(args: argparse.Namespace) -> int:
     from shared import supervisor
 
     bus = bus_for(args)
+    run = _run_dir(args.run)
     names = alive(bus, timeout_s=args.timeout)
-    report: dict[str, Any] = {"robot": bus.robot, "alive": names, "services": {}}
+    expected = expected_services(run)
+    report: dict[str, Any] = {"robot": bus.robot, "router": bus.connect, "alive": names,
+                              "missing": [n for n in expected if n not in names], "services": {}}
     for name in names:
         replies = query(bus, keys.service_key(name, "status", bus.robot, bus.prefix), timeout_s=args.timeout)
         report["services"][name] = replies[0][1] if replies else {"error": "no status reply"}
-    run = _run_dir(args.run)
+    procs: dict[str, dict] = {}
     if run is not None and supervisor.is_up(run):
-        report["supervisor"] = {p["name"]: {"state": p["statename"], "pid": p["pid"]}
-                                for p in supervisor.processes(run)}
+        by_program = {p.name: p.service_name for p in supervisor.programs()}
+        procs = {by_program.get(p["name"], p["name"]): {"state": p["statename"], "pid": p["pid"]}
+                 for p in supervisor.processes(run)}
+        report["supervisor"] = procs
+    rc = 1 if report["missing"] else 0
     if args.json:
         print(json.dumps(report, indent=1))
-        return 0
-    print(f"robot {bus.robot}: {len(names)} service(s) alive")
-    procs = report.get("supervisor", {})
-    for name in sorted(set(names) | set(procs)):
+        return rc
+    print(f"robot {bus.robot} on {', '.join(bus.connect)}: {len(names)} service(s) alive"
+          + (f", missing {', '.join(report['missing'])}" if report["missing"] else ""))
+    for name in [*expected, *sorted((set(names) | set(procs)) - set(expected))]:
         st = report["services"].get(name, {})
         sup = procs.get(name, {})
-        print(f"  {name:<12} {'alive' if name in names else '-':<6} {sup.get('state', ''):<9} "
+        print(f"  {name:<12} {'alive' if name in names else 'MISSING':<8} {sup.get('state', ''):<9} "
               f"tick {st.get('last_tick', '-'):<6} rejected {sum(st.get('rejected', {}).values()) if st else '-'}")
-    return 0
+    return rc
 
 
 def cmd_state(args: argparse.Namespace) -> int:
     bus = bus_for(args)
-    payload = json.loads(args.payload) if args.payload else None
+    try:
+        payload = json.loads(args.payload) if args.payload else None
+    except json.JSONDecodeError as exc:
+        print(f"error: --payload is not JSON: {exc}", file=sys.stderr)
+        return 2
     replies = query(bus, args.key, payload, timeout_s=args.timeout)
     if not replies:
-        print(f"no reply for {args.key}", file=sys.stderr)
+        print(f"error: no reply for {args.key} within {args.timeout:g} s (`doorway status` lists "
+              "the services; their queryables are <prefix>/<robot>/<service>/<leaf>)",
+              file=sys.stderr)
         return 1
-    for key, value in replies:
-        print(json.dumps({"key": key, "value": value}, indent=1))
+    for key, value in replies:  # JSON Lines: one reply per line
+        print(json.dumps({"key": key, "value": value}))
     return 0
 
 
@@ -272,10 +339,17 @@ def cmd_config(args: argparse.Namespace) -> int:
 
 
 # ------------------------------------------------------------------------ main
+class OneLineParser(argparse.ArgumentParser):
+    """A usage error is one line (and exit 2), like every other error of the command."""
+
+    def error(self, message: str):
+        self.exit(2, f"error: {message} (see `{self.prog} --help`)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="doorway", description=__doc__.splitlines()[0])
+    parser = OneLineParser(prog="doorway", description=__doc__.splitlines()[0])
     parser.add_argument("--log-level", default="WARNING")
-    sub = parser.add_subparsers(dest="command", required=True)
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=OneLineParser)
 
     def conf_args(p: argparse.ArgumentParser) -> None:
         p.add_argument("--config", help="YAML configuration (default deploy/config/default.yaml)")
@@ -284,15 +358,19 @@ def build_parser() -> argparse.ArgumentParser:
 
     def bus_args(p: argparse.ArgumentParser) -> None:
         p.add_argument("--run", help="run folder of the stack (default runs/latest)")
-        p.add_argument("--router-port", type=int, help="router port on 127.0.0.1 (overrides the run's)")
+        p.add_argument("--router-port", type=port_arg,
+                       help="router port on 127.0.0.1 (overrides the run folder's)")
         p.add_argument("--timeout", type=float, default=2.0, help="seconds to wait for replies")
 
     p = sub.add_parser("up", help="start the stack under supervisord")
     conf_args(p)
     p.add_argument("--only", help="comma-separated programs instead of the default stack")
     p.add_argument("--run-dir", help="run folder (default runs/<time>-<robot>)")
-    p.add_argument("--router-port", type=int, help="router port on 127.0.0.1")
+    p.add_argument("--router-port", type=port_arg,
+                   help="router port on 127.0.0.1 (default: a free one, recorded in the run folder)")
     p.add_argument("--timeout", type=float, default=30.0, help="seconds to wait for liveliness")
+    p.add_argument("--live", action="store_true", help="serve the Foxglove views live over "
+                   "WebSocket on 127.0.0.1 (recorder.live; the URL is printed)")
     p.set_defaults(func=cmd_up)
 
     p = sub.add_parser("down", help="stop the stack")
@@ -325,14 +403,28 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    from shared.supervisor import NoStack
+
     parser = build_parser()
     args = parser.parse_args(argv)
     logging.basicConfig(level=args.log_level.upper(), format="%(levelname)s %(name)s: %(message)s")
+    # Libraries' own warnings (Python warnings, OpenCV's log) are for --log-level INFO/DEBUG:
+    # a user's terminal gets this project's one-line messages only.
+    quiet = logging.getLogger().getEffectiveLevel() > logging.INFO
+    logging.captureWarnings(True)
+    logging.getLogger("py.warnings").setLevel(logging.ERROR if quiet else logging.NOTSET)
+    if quiet and "cv2" in sys.modules:
+        sys.modules["cv2"].utils.logging.setLogLevel(sys.modules["cv2"].utils.logging.LOG_LEVEL_ERROR)
+    elif quiet:
+        os.environ.setdefault("OPENCV_LOG_LEVEL", "ERROR")  # read when cv2 is first imported
     try:
         return int(args.func(args) or 0)
     except cfg.ConfigError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
+    except NoStack as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
     except KeyboardInterrupt as exc:  # Ctrl-C (or SIGTERM in `run`): one line, no traceback
         print(str(exc) or "interrupted", file=sys.stderr)
         return 130

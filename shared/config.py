@@ -192,6 +192,10 @@ class Config:
     def to_tree(self) -> dict:
         return {name: to_tree(obj) for name, obj in self.sections.items()}
 
+    def with_section(self, name: str, params: Any) -> Config:
+        """The same configuration with section ``name`` replaced by ``params``."""
+        return Config({**self.sections, name: params}, self.variant, self.sources)
+
     def to_yaml(self) -> str:
         return yaml.safe_dump(self.to_tree(), sort_keys=False)
 

@@ -619,8 +619,15 @@ def main(cls: type[Service], section: str | None = None, argv: list[str] | None 
                         format=f"%(asctime)s {cls.NAME} %(levelname)s %(name)s: %(message)s")
     section = section or cls.SECTION or cls.NAME
     names = dict.fromkeys(["bus", "run", section, *cls.EXTRA_SECTIONS])
-    conf = cfg.load(args.config or cfg.DEFAULT_FILE, args.variant, args.set,
-                    sections=cfg.section_classes(names))
+    from shared.bus import zenoh_config
+
+    try:  # a configuration this process cannot run with: one line, exit 2
+        conf = cfg.load(args.config or cfg.DEFAULT_FILE, args.variant, args.set,
+                        sections=cfg.section_classes(names))
+        zenoh_config(conf["bus"], as_router=cls.SESSION_AS_ROUTER)
+    except ValueError as exc:  # ConfigError included
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
     service = from_config(cls, conf, section)
     die_with_parent()
     # Zenoh's threads take the GIL for every message they enqueue, and a query waits behind

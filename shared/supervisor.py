@@ -12,6 +12,7 @@ supervisord is gone (killed, or its socket removed) and :func:`stop` ends them a
 
 from __future__ import annotations
 
+import contextlib
 import errno
 import importlib.util
 import logging
@@ -217,6 +218,25 @@ def busy_endpoints(endpoints: list[str]) -> list[str]:
     return busy
 
 
+class NoStack(RuntimeError):
+    """A command named a run folder that holds no live stack (the message is one line)."""
+
+
+def live_stack(run_dir: Path) -> Path:
+    """The ``config.yaml`` of the stack running in ``run_dir``: the bus settings every command
+    naming the folder uses. :class:`NoStack` when the folder does not exist, is not a run
+    folder, or no process of its stack runs on this host."""
+    run_dir = Path(run_dir)
+    if not run_dir.is_dir():
+        raise NoStack(f"no run folder {run_dir}")
+    conf = run_dir.resolve() / "config.yaml"
+    if not conf.is_file():
+        raise NoStack(f"{run_dir} is not a run folder (no config.yaml)")
+    if not stack_processes(run_dir):
+        raise NoStack(f"no stack is running in {run_dir} (`doorway up` starts one)")
+    return conf
+
+
 class StackBusy(RuntimeError):
     """A stack cannot start: its run folder has live processes or its router port is taken."""
 
@@ -250,9 +270,16 @@ def stop(run_dir: Path, timeout_s: float = 20.0) -> bool:
         except ValueError:
             pid = None
         try:
+            children = [p["pid"] for p in processes(run_dir) if p.get("pid")]
             rpc(run_dir).supervisor.shutdown()
         except (OSError, xmlrpc.client.Error) as exc:
             log.warning("supervisord in %s did not take the shutdown: %s", run_dir, exc)
+            children = []
+        # supervisord stops its programs one after the other, about a second each (a service
+        # closes its Zenoh session); shutting down, it restarts none, so all are told at once.
+        for child in children:
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(child, signal.SIGTERM)
         deadline = time.monotonic() + timeout_s
         while pid is not None and time.monotonic() < deadline and _alive(pid):
             time.sleep(0.1)

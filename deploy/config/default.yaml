@@ -5,7 +5,7 @@ bus:
   listen:
   - tcp/127.0.0.1:0
   connect:
-  - tcp/127.0.0.1:7447
+  - tcp/127.0.0.1:0
   multicast_scouting: false
   gossip_scouting: true
   shared_memory: false
@@ -13,7 +13,7 @@ bus:
   prefix: doorway
   robot: tb3
   router_listen:
-  - tcp/127.0.0.1:7447
+  - tcp/127.0.0.1:0
 run:
   family: house
   layout_seed: 1
@@ -294,16 +294,25 @@ recorder:
     - 0.8
     - 0.9
     - 0.95
+  profile: default
   mcap:
     compression: zstd
     chunk_size_bytes: 1048576
     flush_period_s: 1.0
     exclude_topics: []
+    max_bytes: 2147483648
   foxglove:
     enabled: true
     map_period_s: 1.0
     trajectory_period_s: 1.0
     jpeg_quality: 80
+    depth_period_s: 1.0
+    depth_stride: 2
+  live:
+    enabled: false
+    host: 127.0.0.1
+    port: 8765
+    backlog_messages: 1024
   ground_truth_timeout_s: 10.0
   finish_wait_s: 10.0
   status_timeout_s: 2.0

@@ -212,6 +212,8 @@ def resolve_request(*, suite: str | None = None, families: str | None = None,
         eseed = int(episode_seed) if episode_seed is not None else DEFAULT_EPISODE_SEED
     except (TypeError, ValueError):
         raise BenchmarkInputError(f"--episode-seed must be an integer, got {episode_seed!r}") from None
+    if eseed < 0:
+        raise BenchmarkInputError(f"--episode-seed must be >= 0, got {eseed}")
     return Request(suite, tuple(refs), names, w, eseed, ref, tuple(warnings))
 
 

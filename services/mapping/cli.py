@@ -45,13 +45,16 @@ def cmd_export(args: argparse.Namespace) -> int:
 
 
 def register(sub) -> None:
+    from shared.cli import port_arg
+
     p = sub.add_parser("map", help="maps of a running stack")
     msub = p.add_subparsers(dest="map_command", required=True)
     e = msub.add_parser("export", help="write the current map as map_server pgm + yaml")
     e.add_argument("--out", required=True, help="output folder")
     e.add_argument("--name", default="map", help="file stem (default map)")
     e.add_argument("--run", help="run folder of the stack (default runs/latest)")
-    e.add_argument("--router-port", type=int, help="router port on 127.0.0.1")
+    e.add_argument("--router-port", type=port_arg, help="router port on 127.0.0.1 (overrides "
+                   "the run folder's)")
     e.add_argument("--timeout", type=float, default=3.0)
     e.add_argument("--json", action="store_true")
     e.set_defaults(func=cmd_export)

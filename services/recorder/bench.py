@@ -2,7 +2,8 @@
 
 Times what the recorder does per message on a 400 x 400 map with about 60 000 reachable
 cells, so that its cost per tick can be compared with the tick (it must keep up on average):
-decoding, the metrics update, the raw MCAP write and the Foxglove views. Prints a table, then
+decoding, the metrics update, the raw MCAP write and the Foxglove views (the camera's views
+with a depth image every time, the worst case). Prints a table, then
 one JSON line of medians in milliseconds.
 """
 
@@ -56,7 +57,6 @@ def main(argv: list[str] | None = None) -> dict:
                            visible=np.ones(k, bool), misses=np.zeros(k, np.int32),
                            active=np.ones(k, bool))
     metrics = EpisodeMetrics(gt)
-    views = FoxgloveViews(FoxgloveParams(map_period_s=0.0))
     tick = iter(range(1, 10**9))
     with tempfile.TemporaryDirectory() as tmp:
         log = McapLog(Path(tmp) / "bench.mcap")
@@ -94,12 +94,14 @@ def main(argv: list[str] | None = None) -> dict:
             ("metrics: anchors P/R (20 anchors, 12 doorways)",
              _time_ms(lambda: metrics.on_anchors(next(tick), anchors.p_xy, anchors.active),
                       args.repeats)),
+            # Fresh views each time: a grid equal to the last one drawn is not drawn again.
             ("foxglove: map grid view + write", _time_ms(
-                lambda: [log.json(t, s, 0, o) for t, s, o in views._map_occupancy(occ_decoded, 0)],
+                lambda: [log.json(t, s, 0, o) for t, s, o in FoxgloveViews(
+                    FoxgloveParams(map_period_s=0.0))._map_occupancy(occ_decoded, 0)],
                 args.repeats)),
-            ("foxglove: camera JPEG view + write", _time_ms(
-                lambda: [log.json(t, s, 0, o) for t, s, o in views._sim_rgbd(rgbd_decoded, 0)],
-                args.repeats)),
+            ("foxglove: camera JPEG, depth, calibration + write", _time_ms(
+                lambda: [log.json(t, s, 0, o) for t, s, o in FoxgloveViews()._sim_rgbd(
+                    rgbd_decoded, 0)], args.repeats)),
             ("one sim second (10 ticks, 5 rgbd): all + flush",
              _time_ms(one_second, max(args.repeats // 10, 3))),
             ("metrics: final() after the ticks above", _time_ms(metrics.final, 10)),

@@ -1,14 +1,19 @@
-"""The episode log: an MCAP file of every bus message as recorded, plus Foxglove JSON views.
+"""The episode log: an MCAP file of the bus messages as recorded, plus Foxglove JSON views.
 
-Raw channels are named by their bus topic (``sim/frame``), message encoding ``msgpack``, one
-schema per message type named as on the wire (``sim/frame@1``) whose ``jsonschema`` data
-describes the fields (arrays are msgpack ext type 42, see :mod:`shared.codec`). View channels
-(``foxglove/...``) carry JSON in Foxglove's schemas (:mod:`services.recorder.foxglove`).
+Raw channels are named by their bus topic (``sim/frame``, no leading slash), message encoding
+``msgpack``: the payload exactly as it travelled, a msgpack map whose numpy arrays are msgpack
+ext type 42 holding msgpack ``[dtype, shape]`` and the C-order bytes (:mod:`shared.codec`);
+``shared.schema.decode(data)`` turns it back into its message. Each raw channel's metadata says
+so (``decoder``, ``codec``), and its schema, named as on the wire (``sim/frame@1``), is a
+``jsonschema`` describing the fields. Foxglove does not decode msgpack: it shows the view
+channels (``/map``, ``/scan``, ``/tf`` ...), JSON in Foxglove's schemas
+(:mod:`services.recorder.foxglove`).
 
 Log time and publish time are sim time in nanoseconds, so two runs of one episode line up.
 Chunks are closed and written at least every ``flush_period_s`` of sim time: a crash loses at
 most that much; :func:`read_mcap` reads such a file without its summary up to the last
-complete record.
+complete record. Once the file holds ``max_bytes``, nothing more is logged (counted in
+:attr:`McapLog.capped`); the file ends at most a chunk past it.
 """
 
 from __future__ import annotations
@@ -27,13 +32,18 @@ from mcap.records import Channel, Footer, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
-from services.recorder.foxglove import SCHEMAS as FOXGLOVE_SCHEMAS
+from services.recorder import foxglove as fx
 from shared.params import param
 from shared.schema import registered
 
 log = logging.getLogger(__name__)
 
 LIBRARY = "doorway-explorer recorder"
+RAW_ENCODING = "msgpack"
+# What a raw channel's metadata says about reading it.
+RAW_METADATA = {"decoder": "shared.schema.decode",
+                "codec": "msgpack map; numpy arrays as ext type 42: msgpack [dtype, shape] then "
+                         "the C-order bytes (shared.codec)"}
 _COMPRESSION = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4,
                 "none": CompressionType.NONE}
 
@@ -49,8 +59,11 @@ class McapParams:
         1.0, "sim time between explicit chunk flushes: what a crash may lose at most",
         source="issue 7")
     exclude_topics: tuple[str, ...] = param(
-        (), "bus topics not logged raw (e.g. sim/rgbd to keep the file small)",
+        (), "bus topics not logged raw, besides those recorder.profile leaves out",
         source="doorway-explorer")
+    max_bytes: int = param(
+        2**31, "the log takes no more messages once its file holds this many bytes (0: no cap); "
+        "metrics.json's problems then say from when on", source="issue 14")
 
     def __post_init__(self) -> None:
         if self.compression not in _COMPRESSION:
@@ -58,6 +71,8 @@ class McapParams:
                              f"got {self.compression!r}")
         if self.chunk_size_bytes <= 0 or self.flush_period_s <= 0:
             raise ValueError("chunk_size_bytes and flush_period_s must be > 0")
+        if self.max_bytes < 0:
+            raise ValueError(f"max_bytes must be >= 0 (0: no cap), got {self.max_bytes}")
 
 
 def sim_time_ns(sim_time_s: float) -> int:
@@ -81,8 +96,10 @@ def message_jsonschema(schema_name: str) -> dict:
                                "the C-order bytes"}
         else:
             props[f.name] = _json_type(hints[f.name])
-    return {"title": schema_name, "description": (cls.__doc__ or "").strip(), "type": "object",
-            "properties": props}
+    doc = (cls.__doc__ or "").strip()
+    return {"title": schema_name, "type": "object", "properties": props,
+            "description": f"{doc} Encoding msgpack, decoded by {RAW_METADATA['decoder']}: "
+                           f"{RAW_METADATA['codec']}."}
 
 
 def _json_type(hint: Any) -> dict:
@@ -121,6 +138,8 @@ class McapLog:
         self.counts: Counter[str] = Counter()
         self.bytes: Counter[str] = Counter()
         self.excluded: Counter[str] = Counter()
+        self.capped: Counter[str] = Counter()  # messages not logged once the file was full
+        self.capped_at_ns: int | None = None
         self.flushes = 0
         self._next_flush_s: float | None = None
         self.closed = False
@@ -131,13 +150,21 @@ class McapLog:
         if topic in self.params.exclude_topics:
             self.excluded[topic] += 1
             return False
-        self._add(topic, schema_name, "msgpack", log_time_ns, data)
-        return True
+        return self._add(topic, schema_name, RAW_ENCODING, log_time_ns, data)
 
-    def json(self, topic: str, schema_name: str, log_time_ns: int, obj: dict) -> None:
+    def view(self, topic: str, schema_name: str, log_time_ns: int, data: bytes) -> bool:
+        """Log one JSON view message (``data``: :func:`~services.recorder.foxglove.to_json`
+        of an object of schema ``schema_name``); False when the file is full."""
+        return self._add(topic, schema_name, "json", log_time_ns, data)
+
+    def json(self, topic: str, schema_name: str, log_time_ns: int, obj: dict) -> bool:
         """Log one JSON message of a Foxglove schema."""
-        self._add(topic, schema_name, "json", log_time_ns,
-                  json.dumps(obj, separators=(",", ":")).encode())
+        return self.view(topic, schema_name, log_time_ns, fx.to_json(obj))
+
+    @property
+    def file_bytes(self) -> int:
+        """Bytes written to the file so far (the open chunk is not among them)."""
+        return self._file.tell() if not self.closed else self.path.stat().st_size
 
     def metadata(self, name: str, values: dict[str, Any]) -> None:
         """A metadata record (string values), e.g. the episode's identity."""
@@ -168,26 +195,36 @@ class McapLog:
         self._file.close()
         self.closed = True
 
-    def _add(self, topic: str, schema_name: str, encoding: str, t_ns: int, data: bytes) -> None:
+    def _add(self, topic: str, schema_name: str, encoding: str, t_ns: int, data: bytes) -> bool:
         if self.closed:
             raise ValueError(f"MCAP log {self.path} is closed")
+        cap = self.params.max_bytes
+        if cap and self._file.tell() >= cap:
+            if self.capped_at_ns is None:
+                self.capped_at_ns = int(t_ns)
+                log.warning("%s holds %d bytes, recorder.mcap.max_bytes: logging nothing more",
+                            self.path, self._file.tell())
+            self.capped[topic] += 1
+            return False
         cid = self._channels.get((topic, schema_name))
         if cid is None:
             sid = self._schema(schema_name, encoding)
-            cid = self._writer.register_channel(topic=topic, message_encoding=encoding,
-                                                schema_id=sid)
+            cid = self._writer.register_channel(
+                topic=topic, message_encoding=encoding, schema_id=sid,
+                metadata=dict(RAW_METADATA) if encoding == RAW_ENCODING else {})
             self._channels[(topic, schema_name)] = cid
         self._writer.add_message(channel_id=cid, log_time=int(t_ns), data=data,
                                  publish_time=int(t_ns), sequence=self._seq[cid])
         self._seq[cid] += 1
         self.counts[topic] += 1
         self.bytes[topic] += len(data)
+        return True
 
     def _schema(self, name: str, encoding: str) -> int:
         sid = self._schemas.get(name)
         if sid is None:
             if encoding == "json":
-                body = FOXGLOVE_SCHEMAS[name]
+                body = fx.schema(name)
             elif name in registered():
                 body = message_jsonschema(name)
             else:

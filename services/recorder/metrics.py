@@ -304,6 +304,7 @@ class EpisodeMetrics:
         self._nav = _Series()  # (succeeded, aborted, canceled)
         self._goals = _Series()  # (goal id or -1, switch reason or "")
         self._camera_ticks: set[int] = set()
+        self._path_m, self._path_n = 0.0, 1  # running(): the path over the first _path_n frames
 
     # ------------------------------------------------------------------ feeding
     def update(self, topic: str, msg: Any) -> None:
@@ -472,6 +473,30 @@ class EpisodeMetrics:
                                 if final_tick is None or k <= final_tick),
         })
         return out
+
+    def running(self) -> dict:
+        """The latest values, at a cost that does not grow with the episode (for the live plots
+        of ``/doorway/metrics``; :meth:`final` recomputes everything): coverage of the last map,
+        the path length so far (summed as frames arrive, so it may differ from
+        ``path_length_m`` in the last digits), the last frame's collisions, the last
+        ``nav/status`` totals, the last semantic activation ratio and matched anchors."""
+        frames = self._frames.rows
+        for f0, f1 in zip(frames[self._path_n - 1:], frames[self._path_n:]):
+            self._path_m += math.hypot(f1[1] - f0[1], f1[2] - f0[2])
+        self._path_n = max(len(frames), 1)
+        n = self.gt.reachable_cells
+        cov, sem, nav, anc = (s.rows[-1] if s.rows else None for s in
+                              (self._coverage, self._semantic, self._nav, self._anchors))
+        return {
+            "tick": self._frames.last_tick,
+            "coverage": cov[1] / n if cov and n else 0.0,
+            "path_length_m": self._path_m,
+            "collisions": frames[-1][3] if frames else 0,
+            "goals_succeeded": nav[0] if nav else 0,
+            "goals_aborted": nav[1] if nav else 0,
+            "activation_ratio": sem[0] if sem else 0.0,
+            "anchors_matched": anc[0] if anc else 0,
+        }
 
     def live(self) -> dict:
         """A compact subset of :meth:`final` for ``status`` and progress bars."""

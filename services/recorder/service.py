@@ -19,11 +19,19 @@ Queryables besides the common ones:
   ``topics``, the sim's ``ended`` announcement arrived, writes ``metrics.json``,
   ``coverage.csv`` and ``runtime.json``, closes the log (joining its segments into one
   ``episode.mcap``), and answers the metrics.
-- ``status``: live metrics (coverage, goals, anchors ...) besides the common fields.
+- ``status``: live metrics (coverage, goals, anchors ...) besides the common fields, and
+  ``live_url`` (``ws://127.0.0.1:<port>``) while the live Foxglove server runs.
+
+What the log keeps is ``profile``'s (:data:`PROFILES`): every per-tick bus message raw (the
+metrics' replay of a restarted recorder, ``replay`` for a restarted mapping and the run
+folder's report read them), the camera's raw frames only in ``full``, and the Foxglove views
+(:mod:`services.recorder.foxglove`), those of the camera except in ``light``. The views also go
+to the live server (``live``, :mod:`services.recorder.live`) when it is enabled.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import logging
 import os
@@ -35,7 +43,9 @@ from pathlib import Path
 import zenoh
 
 from services.recorder import episode_files as ef
+from services.recorder import foxglove as fx
 from services.recorder.foxglove import FoxgloveParams, FoxgloveViews
+from services.recorder.live import LiveParams, LiveView
 from services.recorder.mcap_log import (
     McapLog,
     McapParams,
@@ -58,6 +68,7 @@ from shared.inbox import Inbox
 from shared.params import param
 from shared.schema import Rejected, decode, for_topic, registered
 from shared.service import LoopTimer, Service, main
+from sim_bridge.sensors import CameraParams, LidarParams, SensorParams
 
 log = logging.getLogger(__name__)
 
@@ -71,12 +82,32 @@ SPARSE_TOPICS = ("sim/rgbd", "sim/episode")
 
 
 @dataclass(frozen=True)
+class Profile:
+    """What a ``recorder.profile`` keeps beyond every per-tick bus message and the views."""
+
+    raw_camera: bool  # sim/rgbd as received (95 % of a full log)
+    camera_views: bool  # /camera/image/compressed, /camera/depth, /camera/calibration
+
+
+PROFILES = {"full": Profile(raw_camera=True, camera_views=True),
+            "default": Profile(raw_camera=False, camera_views=True),
+            "light": Profile(raw_camera=False, camera_views=False)}
+CAMERA_TOPIC = "sim/rgbd"
+
+
+@dataclass(frozen=True)
 class RecorderParams:
     """The recorder service: metrics, the episode log and its Foxglove views."""
 
     metrics: MetricsParams = param(MetricsParams(), "how an episode is scored")
+    profile: str = param(
+        "default", "what the log keeps: full (every bus message raw, camera frames included: "
+        "1.4 MB per sim second), default (every bus message raw but the camera's, which the "
+        "views show as JPEG and a depth image), light (default without the camera views)",
+        source="issue 14")
     mcap: McapParams = param(McapParams(), "the episode log")
     foxglove: FoxgloveParams = param(FoxgloveParams(), "Foxglove views written into the log")
+    live: LiveParams = param(LiveParams(), "the Foxglove views served live over WebSocket")
     ground_truth_timeout_s: float = param(
         10.0, "wall time reset waits for the sim's ground truth", source="doorway-explorer")
     finish_wait_s: float = param(
@@ -95,6 +126,36 @@ class RecorderParams:
     slice_s: float = param(
         0.05, "wall time of message processing between two looks at the query queue",
         source="doorway-explorer")
+
+    def __post_init__(self) -> None:
+        if self.profile not in PROFILES:
+            raise ValueError(f"profile must be one of {list(PROFILES)}, got {self.profile!r}")
+
+    @property
+    def log_params(self) -> McapParams:
+        """``mcap`` with the topics ``profile`` leaves out added to ``exclude_topics``."""
+        dropped = () if PROFILES[self.profile].raw_camera else (CAMERA_TOPIC,)
+        keep = tuple(self.mcap.exclude_topics)
+        return dataclasses.replace(self.mcap, exclude_topics=keep + tuple(
+            t for t in dropped if t not in keep))
+
+
+def sensors_from_config(tree: object) -> tuple[SensorParams, str]:
+    """The sim's sensor mounts from an episode's configuration ``tree`` (its ``sim.sensors``;
+    the recorder does not load the sim's section, whose module needs SAPIEN), and where they
+    came from: the defaults where the tree has none or holds what the params refuse."""
+    node = tree.get("sim", {}).get("sensors") if isinstance(tree, dict) and isinstance(
+        tree.get("sim"), dict) else None
+    if not isinstance(node, dict):
+        return SensorParams(), "defaults"
+    try:
+        cam, lidar = node.get("camera", {}), node.get("lidar", {})
+        return SensorParams(camera=dataclasses.replace(CameraParams(), **cam),
+                            lidar=dataclasses.replace(LidarParams(), **lidar)), "config"
+    except (TypeError, ValueError) as exc:
+        log.warning("recorder: sim.sensors of the episode's config refused (%s): /tf_static "
+                    "from the defaults", exc)
+        return SensorParams(), f"defaults ({str(exc)[:120]})"
 
 
 class RecorderService(Service):
@@ -122,8 +183,26 @@ class RecorderService(Service):
         self.max_pending = 0
         self.reset_wall = 0.0
         self.replayed = 0
+        self._replay_end_ns = 0
         self.message_timer = LoopTimer()
         self._held_ready: tuple[str, bytes] | None = None
+        self._static: list = []  # this episode's static views: /tf_static, the ground truth
+        self._live_ns = 0  # the latest log time sent live: what a resend is stamped with
+        self.sensors_from = "defaults"
+        self.views_rejected: Counter[str] = Counter()
+        self.live: LiveView | None = None
+        self.live_error: str | None = None
+        if self.params.live.enabled:
+            try:
+                camera = PROFILES[self.params.profile].camera_views
+                self.live = LiveView(self.params.live, {
+                    topic: (name, fx.schema(name)) for topic, name in fx.TOPICS.items()
+                    if camera or topic not in fx.CAMERA_TOPICS})
+                log.info("recorder: live Foxglove views at %s", self.live.url)
+            except Exception as exc:  # a port taken, say: record on without the live view
+                self.live_error = f"live server on {self.params.live.host}:{self.params.live.port} " \
+                                  f"did not start: {exc}"
+                log.error("recorder: %s", self.live_error)
         selector = f"{self.bus.prefix}/{self.bus.robot}/**"
 
         # One lane per topic a message schema names, one for every other key: made-up keys
@@ -143,6 +222,8 @@ class RecorderService(Service):
 
     def teardown(self) -> None:
         self._raw_sub.undeclare()
+        if self.live is not None:
+            self.live.close()
         if self.log is not None and not self.log.closed:
             log.warning("recorder stopping with episode %s unfinished: closing its log",
                         self.episode)
@@ -165,7 +246,11 @@ class RecorderService(Service):
             raise ValueError(f"the sim holds episode {sim_episode!r}, not {self.episode!r}: "
                              "reset the sim with the same episode first")
         self.metrics = EpisodeMetrics(gt, self.params.metrics)
-        self.views = FoxgloveViews(self.params.foxglove)
+        self.views = FoxgloveViews(self.params.foxglove,
+                                   camera=PROFILES[self.params.profile].camera_views)
+        sensors, self.sensors_from = sensors_from_config(request.get("config"))
+        self.views_rejected = Counter()
+        self._live_ns = 0
         window = request.get("window_s")
         self.window_s = float(window) if window is not None else None
         meta = request.get("meta", {})
@@ -191,13 +276,18 @@ class RecorderService(Service):
             if not earlier:  # a new episode's log: no segment of an earlier one may join it
                 for stale in ef.segments(self.out_dir)[1:]:
                     stale.unlink()
-            self.log = McapLog(ef.segment_path(self.out_dir, len(earlier)), self.params.mcap)
+            self.log = McapLog(ef.segment_path(self.out_dir, len(earlier)), self.params.log_params)
             self.log.metadata("episode", {"episode": self.episode, "segment": str(len(earlier)),
+                                          "profile": self.params.profile,
                                           **{k: json.dumps(v) for k, v in meta.items()}})
-            if self.params.foxglove.enabled and not earlier:
-                static = self.views.ground_truth(gt.spec, gt.reachable, gt.doorway_centres_xy)
-                for topic, schema, obj in static:
-                    self.log.json(topic, schema, 0, obj)
+        # A rejoining recorder's segment gets the mounts again (at the tick it rejoins, so that
+        # the joined log stays in time order); the ground truth is in the first segment.
+        t0 = self._replay_end_ns if earlier else 0
+        self._static = self.views.static(sensors, 0)
+        self._emit(self._static, t0)
+        truth = self.views.ground_truth(gt.spec, gt.reachable, gt.doorway_centres_xy)
+        self._emit(truth, t0, log=not earlier)
+        self._static += truth
         self.state = "recording"
         held, self._held_ready = self._held_ready, None
         if held is not None:
@@ -216,6 +306,7 @@ class RecorderService(Service):
         restarted recorder's state is what it had written); a segment its killed writer left
         without a summary is rewritten whole first. Returns the messages replayed."""
         n = 0
+        self._replay_end_ns = 0
         prefix = f"{self.bus.prefix}/{self.bus.robot}"
         known = registered()
         for path in paths:
@@ -227,6 +318,7 @@ class RecorderService(Service):
                 if m.schema in known:
                     self._process(f"{prefix}/{m.topic}", m.data, replay=True)
                     n += 1
+                    self._replay_end_ns = max(self._replay_end_ns, m.log_time_ns)
         return n
 
     def _fetch_ground_truth(self) -> dict:
@@ -291,6 +383,12 @@ class RecorderService(Service):
         gaps = log_gaps(metrics, sim, self.run_params.max_lost_ticks)
         lost = lost_ticks(metrics, sim)
         problems = episode_problems(metrics, missing, gaps, self.run_params.max_degraded_ticks)
+        if self.log is not None and self.log.capped:
+            problems.append(
+                f"the log reached recorder.mcap.max_bytes ({self.log.params.max_bytes} bytes) at "
+                f"sim time {self.log.capped_at_ns / 1e9:.1f} s: {sum(self.log.capped.values())} "
+                "messages after it are not in episode.mcap (raise the cap, or record with "
+                "recorder.profile light)")
         segs = ef.segments(self.out_dir) if self.out_dir is not None else []
         metrics.update({"complete": not missing and not gaps and not lost, "lost_ticks": lost,
                         "log_segments": len(segs),
@@ -404,6 +502,8 @@ class RecorderService(Service):
     # ------------------------------------------------------------------ messages
     def on_idle(self, now_wall_s: float) -> None:
         self._process_pending(budget_s=self.params.slice_s)
+        if self.live is not None and self.views is not None and self.live.resend_due():
+            self._resend(self._live_ns)  # a viewer joined while nothing moves
 
     def _process_pending(self, budget_s: float | None) -> None:
         end = time.perf_counter() + budget_s if budget_s is not None else None
@@ -467,11 +567,11 @@ class RecorderService(Service):
         try:
             assert self.metrics is not None and self.views is not None
             self.metrics.update(topic, msg)
-            if self.log is not None and not replay:
-                self.log.raw(topic, msg.header.schema, t_ns, payload)
-                for view_topic, schema, obj in self.views.on_message(topic, msg, t_ns):
-                    self.log.json(view_topic, schema, t_ns, obj)
-                if topic == "sim/frame":
+            if not replay:
+                if self.log is not None:
+                    self.log.raw(topic, msg.header.schema, t_ns, payload)
+                self._views(topic, msg, t_ns)
+                if self.log is not None and topic == "sim/frame":
                     self.log.tick(msg.header.sim_time_s)
         except Exception:
             self.handler_errors += 1
@@ -479,6 +579,43 @@ class RecorderService(Service):
         if topic == "sim/frame":
             self.last_tick = max(self.last_tick, tick)
         self.message_timer.add((time.perf_counter() - t0) * 1e3)
+
+    def _views(self, topic: str, msg, t_ns: int) -> None:
+        """The Foxglove views of one message, into the log and to the live server; the
+        metrics are only read here, never changed."""
+        to_log = self.log is not None and self.params.foxglove.enabled
+        if not to_log and self.live is None:
+            return
+        assert self.views is not None and self.metrics is not None
+        views = self.views.on_message(topic, msg, t_ns)
+        if topic == "map/occupancy":  # coverage moves with the map
+            views += self.views.doorway_metrics(self.metrics.running(), t_ns)
+        if self.live is not None and self.live.resend_due():
+            self._resend(t_ns)
+        self._emit(views, t_ns, log=to_log)
+
+    def _resend(self, t_ns: int) -> None:
+        """What a viewer that just subscribed would otherwise wait for or never get: the
+        static views and the last grids (the protocol latches nothing)."""
+        assert self.views is not None
+        self._emit(self._static + list(self.views.latched.values()), t_ns, log=False)
+
+    def _emit(self, views: list, t_ns: int, log: bool = True) -> None:
+        """Write ``views`` ``[(topic, schema, obj)]`` at log time ``t_ns`` into the log (when
+        ``log`` and views are logged at all) and to the live server; a view JSON cannot carry
+        (a NaN in a message that allows one) is counted by topic and dropped."""
+        log = log and self.log is not None and self.params.foxglove.enabled
+        for topic, schema_name, obj in views:
+            try:
+                data = fx.to_json(obj)
+            except ValueError:
+                self.views_rejected[topic] += 1
+                continue
+            if log:
+                self.log.view(topic, schema_name, t_ns, data)
+            if self.live is not None:
+                self.live.publish(topic, t_ns, data)
+                self._live_ns = max(self._live_ns, t_ns)
 
     def _count_reject(self, topic: str, reason: str) -> None:
         self.rejected[reason] += 1
@@ -498,7 +635,14 @@ class RecorderService(Service):
             "live": self.metrics.live() if self.metrics is not None else None,
             "mcap": ({"path": str(self.log.path), "messages": sum(self.log.counts.values()),
                       "bytes_logged": sum(self.log.bytes.values()), "flushes": self.log.flushes,
+                      "file_bytes": self.log.file_bytes, "capped": sum(self.log.capped.values()),
                       "closed": self.log.closed} if self.log is not None else None),
+            "profile": self.params.profile,
+            "tf_static_from": self.sensors_from,
+            "views_rejected": dict(self.views_rejected),
+            "live_url": self.live.url if self.live is not None else None,
+            "live_error": self.live_error,
+            "live_view": self.live.stats() if self.live is not None else None,
         }
 
 

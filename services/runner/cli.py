@@ -46,12 +46,15 @@ def _run_sets(args: argparse.Namespace) -> list[str]:
         sets.append(f"run.window_s={args.window}")
     if args.free_run:
         sets.append("run.lockstep=false")
-    return sets
+    from shared.cli import live_sets
+
+    return [*sets, *live_sets(args)]
 
 
 def cmd_run(args: argparse.Namespace) -> int:
     from services.runner.episode import (
         EpisodeError,
+        attached_bus,
         check_layout,
         default_out_dir,
         interrupt_on_signals,
@@ -63,6 +66,12 @@ def cmd_run(args: argparse.Namespace) -> int:
     check_layout(conf["run"].family, conf["run"].layout_file)
     out = Path(args.out) if args.out else default_out_dir(conf)
     attach = Path(args.attach).resolve() if args.attach else None
+    if attach is not None:
+        try:
+            attached_bus(attach)  # a folder without a live stack: one line, nothing written
+        except EpisodeError as exc:
+            print(f"error: {exc}", file=sys.stderr)
+            return 1
     print(f"episode -> {out}", file=sys.stderr)
     try:
         ep = run_episode(conf, out, attach=attach, keep_up=args.keep_up, progress=not args.json)
@@ -98,6 +107,13 @@ def cmd_experiment(args: argparse.Namespace) -> int:
     from shared.config import REPO_ROOT
 
     interrupt_on_signals()
+    for name, least in (("pairs", 1), ("runs", 1), ("layouts", 1), ("first_layout", 0),
+                        ("first_seed", 0)):
+        value = getattr(args, name)
+        if value is not None and value < least:
+            from shared.config import ConfigError
+
+            raise ConfigError(f"--{name.replace('_', '-')} must be >= {least}, got {value}")
     variants = args.variants.split(",")
     for variant in variants:  # an unknown variant or bad value: one line before anything starts
         _conf(args, variant, [f"run.window_s={args.window}"] if args.window is not None else [])
@@ -115,9 +131,9 @@ def cmd_experiment(args: argparse.Namespace) -> int:
     root = Path(args.out) if args.out else REPO_ROOT / "runs" / default_name
     root.mkdir(parents=True, exist_ok=True)
     print(f"experiment -> {root}: {len(plan)} episodes", file=sys.stderr)
-    from tqdm import tqdm
+    from shared.progress import progress
 
-    bar = tqdm(total=len(plan), unit="episode")
+    bar = progress(len(plan), "episodes")
     failed = []
     for variant in variants:
         todo = [e for e in plan if e.variant == variant]
@@ -281,13 +297,17 @@ def cmd_benchmark(args: argparse.Namespace) -> int:
             tb3=args.tb3, variants=args.variants, window=args.window,
             episode_seed=args.episode_seed, reference=args.reference,
             known_variants=cfg.variants())
-        try:
-            port = int(args.port)
-        except ValueError:
-            raise bm.BenchmarkInputError(f"--port must be an integer, got {args.port!r}") from None
-        if not 1024 <= port <= 65535 - len(req.variants) + 1:
-            raise bm.BenchmarkInputError(f"--port must be in 1024..{65536 - len(req.variants)} "
-                                         f"(one port per variant from it), got {port}")
+        port = None  # each stack on a free port, recorded in its folder
+        if args.port != "auto":
+            try:
+                port = int(args.port)
+            except ValueError:
+                raise bm.BenchmarkInputError(
+                    f"--port must be an integer or auto, got {args.port!r}") from None
+            if not 1024 <= port <= 65535 - len(req.variants) + 1:
+                raise bm.BenchmarkInputError(
+                    f"--port must be in 1024..{65536 - len(req.variants)} (one port per "
+                    f"variant from it), got {port}")
     except bm.BenchmarkInputError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
@@ -298,12 +318,13 @@ def cmd_benchmark(args: argparse.Namespace) -> int:
     interrupt_on_signals()
     name = req.suite or "custom"
     root = Path(args.out) if args.out else REPO_ROOT / "runs" / f"benchmark-{name}"
-    defaults = [] if args.keep_rgbd else ["recorder.mcap.exclude_topics=[sim/rgbd]"]
+    defaults = ["recorder.profile=full"] if args.keep_rgbd else []  # full: sim/rgbd raw too
     config = args.config or cfg.DEFAULT_FILE
 
     def stack_sets(i: int) -> list[str]:
         # defaults < the user's --set < what the benchmark fixes (the window)
-        return [*_router_sets(port + i), *defaults, *args.set, f"run.window_s={req.window_s}"]
+        routers = _router_sets(port + i) if port is not None else []
+        return [*routers, *defaults, *args.set, f"run.window_s={req.window_s}"]
 
     # Every variant's configuration resolves before anything starts (ConfigError: exit 2).
     # Variants that one stack can serve share it and its port (stack_groups).
@@ -321,9 +342,9 @@ def cmd_benchmark(args: argparse.Namespace) -> int:
     for left in sorted((root / _Stacks.DIR).glob("*")):  # of a benchmark here that was killed
         if supervisor.stop(left):
             print(f"stopped the stack left running in {left}", file=sys.stderr)
-    busy = sorted({port + index[v] for v in req.variants
-                   if any(e.variant == v for e in todo)
-                   and supervisor.busy_endpoints([f"tcp/127.0.0.1:{port + index[v]}"])})
+    busy = [] if port is None else sorted(
+        {port + index[v] for v in req.variants if any(e.variant == v for e in todo)
+         and supervisor.busy_endpoints([f"tcp/127.0.0.1:{port + index[v]}"])})
     if busy:
         print(f"error: port {busy[0]} on 127.0.0.1 is in use (another stack?); pick another "
               f"--port (stack i of the benchmark routes on --port + i)", file=sys.stderr)
@@ -332,14 +353,14 @@ def cmd_benchmark(args: argparse.Namespace) -> int:
     bm.write_plan(root, plan_rec)
     print(f"benchmark -> {root}: {len(plan)} episodes ({len(todo)} to run), "
           f"{len(req.layouts)} layouts x {len(req.variants)} variants, window {req.window_s:g} s, "
-          f"{len(firsts)} stack(s) on ports {port}..{port + len(firsts) - 1}", file=sys.stderr)
-    from tqdm import tqdm
-
+          f"{len(firsts)} stack(s)" + (f" on ports {port}..{port + len(firsts) - 1}" if port else
+                                     ", each on a free port"), file=sys.stderr)
     from services.runner.episode import run_episode
+    from shared.progress import progress
 
     stacks = _Stacks(root, confs)
     families = {e["layout"]: e["family"] for e in plan_rec["layouts"]}
-    bar = tqdm(total=len(plan), unit="episode", dynamic_ncols=True)
+    bar = progress(len(plan), "episodes")
 
     def one(ep: ex.PlannedEpisode, folder: Path) -> None:
         stack_dir = stacks.ensure(ep.variant)
@@ -394,6 +415,8 @@ def register(sub) -> None:
     p.add_argument("--keep-up", action="store_true", help="leave the stack running afterwards")
     p.add_argument("--free-run", action="store_true", help="step against the wall clock, not in lockstep")
     p.add_argument("--json", action="store_true", help="print the result as JSON, no progress bar")
+    p.add_argument("--live", action="store_true", help="serve the Foxglove views live over "
+                   "WebSocket on 127.0.0.1 while the episode runs (the URL is printed)")
     p.set_defaults(func=cmd_run)
 
     e = sub.add_parser("experiment", help="the paired same-condition protocol (Tables 4 and 5)")
@@ -430,10 +453,11 @@ def register(sub) -> None:
     b.add_argument("--episode-seed", help="start pose and noise seed, the same in every variant "
                    "(default 1)")
     b.add_argument("--out", help="benchmark folder (default runs/benchmark-<suite>)")
-    b.add_argument("--port", default="7447", help="router port of the first variant's stack; "
-                   "variant i uses PORT + i (default 7447)")
+    b.add_argument("--port", default="auto", help="router port of the first stack; stack i "
+                   "uses PORT + i (default auto: each stack on a free port)")
     b.add_argument("--keep-rgbd", action="store_true",
-                   help="log sim/rgbd in episode.mcap too (by default it is left out)")
+                   help="log sim/rgbd raw in episode.mcap too (recorder.profile=full; by default "
+                   "the camera is kept as JPEG and depth views only)")
     b.add_argument("--summarise-only", action="store_true",
                    help="only label and summarise what --out holds; run nothing")
     b.add_argument("--quiet", action="store_true")

@@ -12,6 +12,7 @@ import json
 import logging
 import shutil
 import signal
+import sys
 import threading
 import time
 from dataclasses import dataclass
@@ -22,7 +23,7 @@ from typing import Any
 from services.recorder.metrics import INTERRUPTED_END_REASON
 from shared import config as cfg
 from shared import keys, supervisor
-from shared.bus import CONTROL_PRIORITY, BusParams, open_session
+from shared.bus import CONTROL_PRIORITY, BusParams, open_session, resolve_router_port
 from shared.cli import CLIENT_SETTLE_S, RUNS_DIR, wait_alive
 
 log = logging.getLogger(__name__)
@@ -85,13 +86,16 @@ class Bus:
         self.session.close()
 
 
-def start_stack(conf: cfg.Config, run_dir: Path, timeout_s: float = 60.0) -> list[str]:
-    """Write the run folder's config, start supervisord, wait for every service; returns
-    the service names. Raises :class:`EpisodeError` naming those that never came alive."""
+def start_stack(conf: cfg.Config, run_dir: Path, timeout_s: float = 60.0) -> cfg.Config:
+    """Write the run folder's config, start supervisord, wait for every service; returns the
+    configuration the stack runs with (its router on a free port where ``conf`` leaves the
+    port to be chosen, :func:`shared.bus.resolve_router_port`). Raises :class:`EpisodeError`
+    naming the services that never came alive."""
     progs = supervisor.select(supervisor.programs(), None)
     missing_code = [p.name for p in progs if not p.built()]
     if missing_code:
         raise EpisodeError(f"services not built yet: {', '.join(missing_code)}")
+    conf = conf.with_section("bus", resolve_router_port(conf["bus"]))
     check_can_start(conf, run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
     (run_dir / "config.yaml").write_text(conf.to_yaml())
@@ -102,7 +106,17 @@ def start_stack(conf: cfg.Config, run_dir: Path, timeout_s: float = 60.0) -> lis
     if missing:
         supervisor.stop(run_dir)
         raise EpisodeError(f"{', '.join(missing)} never came alive; see {run_dir / 'logs'}")
-    return names
+    return conf
+
+
+def attached_bus(run_dir: Path) -> BusParams:
+    """The bus settings of the live stack in ``run_dir`` (its ``config.yaml``); an
+    :class:`EpisodeError` (one line) when the folder holds no live stack."""
+    try:
+        conf_file = supervisor.live_stack(run_dir)
+    except supervisor.NoStack as exc:
+        raise EpisodeError(str(exc)) from exc
+    return cfg.load(conf_file, sections=cfg.section_classes(["bus"]))["bus"]
 
 
 def check_can_start(conf: cfg.Config, run_dir: Path) -> None:
@@ -166,8 +180,7 @@ def stage_layout(conf: cfg.Config, out_dir: Path) -> cfg.Config:
             if str(image) and not image.is_absolute():
                 (dest_dir / image).parent.mkdir(parents=True, exist_ok=True)
                 shutil.copyfile(src.parent / image, dest_dir / image)
-    staged = dataclasses.replace(run, layout_file=str(dest))
-    return cfg.Config({**conf.sections, "run": staged}, conf.variant, conf.sources)
+    return conf.with_section("run", dataclasses.replace(run, layout_file=str(dest)))
 
 
 def episode_id(conf: cfg.Config) -> str:
@@ -183,6 +196,8 @@ def run_episode(conf: cfg.Config, out_dir: Path, *, attach: Path | None = None, 
     run_dir = attach if attach is not None else out_dir
     if attach is None:  # before anything is written; and a stack that is not ours stays up
         check_can_start(conf, run_dir)
+    else:  # the episode talks to the stack where it listens, whatever conf's bus says
+        conf = conf.with_section("bus", attached_bus(attach))
     out_dir.mkdir(parents=True, exist_ok=True)
     conf = stage_layout(conf, out_dir)
     t0 = time.monotonic()
@@ -190,7 +205,7 @@ def run_episode(conf: cfg.Config, out_dir: Path, *, attach: Path | None = None, 
     bus = None
     try:
         if attach is None:
-            start_stack(conf, run_dir)
+            conf = start_stack(conf, run_dir)
         bus = Bus(conf["bus"])
         ep = _drive(bus, conf, out_dir, progress, wall_timeout_s)
     except KeyboardInterrupt:  # a second one skips the metrics; the stack still stops below
@@ -274,6 +289,10 @@ def _drive(bus: Bus, conf: cfg.Config, out_dir: Path, progress: bool, wall_timeo
     common = {**info, "episode": eid, "out_dir": str(out_dir), "meta": meta, "config": tree}
     for name in RESET_ORDER:
         bus.ask(name, "reset", common)
+    if conf["recorder"].live.enabled:
+        from shared.cli import live_view
+
+        print(f"live view: {live_view(bus.params)}", file=sys.stderr)
     watch = _Liveliness(bus)
     bus.ask("sim", "start", {})
     t_wall = time.monotonic()
@@ -415,9 +434,10 @@ def _rejoin(bus: Bus, name: str, common: dict, sim: dict) -> None:
 
 
 def _progress(window_s: float):
-    from tqdm import tqdm
+    from shared.progress import progress
 
-    return tqdm(total=round(window_s, 1), unit="sim s", bar_format="{l_bar}{bar}| {n:.1f}/{total:.0f} sim s {postfix}")
+    return progress(round(window_s, 1), "sim s",
+                    bar_format="{l_bar}{bar}| {n:.1f}/{total:.0f} sim s {postfix}")
 
 
 def _advance(bar, sim: dict, bus: Bus) -> None:

@@ -71,7 +71,11 @@ def read_map_yaml(yaml_path: str | Path, params: MapYamlParams | None = None) ->
     image_path = Path(meta["image"])
     if not image_path.is_absolute():
         image_path = yaml_path.parent / image_path
-    img = cv2.imread(str(image_path), cv2.IMREAD_UNCHANGED)
+    if not image_path.is_file():  # cv2.imread would also print its own warning line
+        raise ValueError(f"{yaml_path}: no map image {image_path}")
+    # An unreadable file: imdecode says nothing on the terminal, imread warns there.
+    data = np.fromfile(image_path, dtype=np.uint8)
+    img = cv2.imdecode(data, cv2.IMREAD_UNCHANGED) if data.size else None
     if img is None:
         raise ValueError(f"{yaml_path}: cannot read map image {image_path}")
     if img.ndim == 3:

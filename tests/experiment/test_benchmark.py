@@ -390,7 +390,7 @@ def test_cli_runs_one_stack_for_the_strategies_and_resumes(tmp_path, monkeypatch
     def run_episode(conf, folder, *, attach=None, progress=True, **kw):
         run = conf["run"]
         episodes.append((conf.variant, run.family, attach, conf["bus"].connect,
-                         run.lockstep_timeout_s, conf["recorder"].mcap.exclude_topics))
+                         run.lockstep_timeout_s, conf["recorder"].log_params.exclude_topics))
         if run.family == "apartment" and conf.variant == "proposed" and not crashed:
             crashed.append(folder)
             raise RuntimeError("the sim fell over")

@@ -47,8 +47,10 @@ def test_short_episode_ends_normally_and_its_files_agree(episode):
                  "coverage.csv", "logs/sim_bridge.log", "logs/recorder.log"):
         assert (out / name).exists(), name
     logged = list(read_mcap(out / "episode.mcap"))
-    counts = Counter(x.topic for x in logged if "/" in x.topic and not x.topic.startswith("foxglove"))
-    assert dict(counts) == m["messages"]
+    # Raw bus channels are named by bus topic, Foxglove views by a ROS topic ("/map"); the
+    # default recorder profile keeps camera frames only as views.
+    counts = Counter(x.topic for x in logged if not x.topic.startswith("/"))
+    assert dict(counts) == {t: n for t, n in m["messages"].items() if t != "sim/rgbd"}
     frames = [decode(x.data) for x in logged if x.topic == "sim/frame"]
     assert [f.header.tick for f in frames] == list(range(m["ticks"]))
     poses = np.array([f.pose_xyyaw[:2] for f in frames])
@@ -56,7 +58,8 @@ def test_short_episode_ends_normally_and_its_files_agree(episode):
     assert path == pytest.approx(m["path_length_m"], rel=1e-9)
     status = [decode(x.data) for x in logged if x.topic == "nav/status"]
     assert status[-1].succeeded_total == m["goals_succeeded"]
-    assert sum(x.topic == "foxglove/map" for x in logged) >= WINDOW_S // 2
+    assert sum(x.topic == "/map" for x in logged) >= WINDOW_S // 2
+    assert sum(x.topic == "/camera/image/compressed" for x in logged) == m["messages"]["sim/rgbd"]
 
 
 def test_same_config_and_seed_give_identical_metrics(episode, tmp_path):

@@ -81,6 +81,16 @@ def test_exchange_status_kill_and_restart(up):
         # The restarted process serves again, with fresh counters.
         res = doorway("state", "--run", str(run), "doorway/tb3/echo/status")
         assert json.loads(res.stdout)["value"]["echoed"] == 0
+        # a selector: one JSON document per line (JSON Lines), one per replying service
+        res = doorway("state", "--run", str(run), "doorway/tb3/*/status")
+        docs = [json.loads(line) for line in res.stdout.splitlines()]
+        assert sorted(d["key"] for d in docs) == ["doorway/tb3/echo/status", "doorway/tb3/router/status"]
+        # one row per service; a stopped one is MISSING and the exit is non-zero
+        supervisor.rpc(run).supervisor.stopProcess("echo")
+        res = doorway("status", "--run", str(run))
+        rows = [line.split() for line in res.stdout.splitlines()[1:]]
+        assert res.returncode == 1 and "missing echo" in res.stdout.splitlines()[0]
+        assert [r[:2] for r in rows] == [["router", "alive"], ["echo", "MISSING"]]
     finally:
         sub.undeclare()
         live.undeclare()

@@ -10,102 +10,29 @@ from collections import Counter
 
 import numpy as np
 import pytest
+from synthetic import TICKS, FakeSim, announcement, tick_messages
 
 from services.recorder import episode_files as ef
+from services.recorder import foxglove as fx
 from services.recorder.mcap_log import read_mcap
 from services.recorder.metrics import path_length
 from services.recorder.service import RecorderParams, RecorderService
-from shared import codec
-from shared.grid import GridSpec
-from shared.messages import (
-    AnchorsState,
-    Header,
-    MapOccupancy,
-    MapSemantic,
-    NavStatus,
-    Observations,
-    SchedulerGoal,
-    SimEpisode,
-    SimFrame,
-    SimRgbd,
-)
+from shared.messages import SimEpisode, SimFrame
 from shared.schema import decode, encode
-from shared.service import Service
 
-SPEC = GridSpec((0.0, 0.0), 0.1, (10, 10))
-DOORS = np.array([[0.5, 0.5], [2.0, 2.0]])
-TICKS = 10
-
-
-class FakeSim(Service):
-    """Answers ``ground_truth`` like the sim bridge: 36 reachable cells, two doorways."""
-
-    NAME = "sim"
-
-    def setup(self) -> None:
-        reach = np.zeros(SPEC.shape, np.uint8)
-        reach[2:8, 2:8] = 1
-        self.queryable("ground_truth", lambda req: codec.pack({
-            "episode": self.episode, "spec": SPEC.to_dict(), "reachable": reach,
-            "occupied": np.zeros(SPEC.shape, np.uint8), "doorway_centres_xy": DOORS,
-            "doorway_widths_m": np.ones(2), "doorway_directions_rad": np.zeros(2),
-            "doorway_styles": ["open", "open"]}))
-
-    def status_extra(self) -> dict:
-        return {"real_time_factor": 2.5}
+# Views of every profile, per episode of TICKS ticks (5 camera frames): the grids at most once
+# a second, and only when changed (the map changes at ticks 3, 6 and 9, the semantic layer
+# every tick); one depth image a second.
+VIEWS = {fx.TF: TICKS, fx.TF_STATIC: 1, fx.SCAN: TICKS, fx.POSE: TICKS, fx.CMD_VEL: TICKS,
+         fx.MAP: 1, fx.SEMANTIC: 1, fx.METRICS: TICKS, fx.PLAN: 1, fx.TRAJECTORY: 1,
+         fx.ANCHORS: TICKS, fx.GOAL: TICKS, fx.FRONTIERS: TICKS, fx.REACHABLE: 1, fx.DOORWAYS: 1}
+CAMERA_VIEWS = {fx.CAMERA: 5, fx.CALIBRATION: 5, fx.DEPTH: 1}
 
 
-def tick_messages(k: int, episode: str = "ep1") -> list[tuple[str, object]]:
-    def h(frame_id: str = "map") -> Header:
-        return Header(tick=k, sim_time_s=0.1 * k, episode=episode, frame_id=frame_id)
-
-    cam = k % 2 == 0
-    occ = np.full(SPEC.shape, -1, np.int8)
-    occ[:, : 2 + k // 3] = 0  # at tick 9 the free columns 0..4 hold 3 reachable columns
-    sem = np.zeros(SPEC.shape, np.uint8)
-    sem.flat[:k] = 3
-    pts = np.array([[0.55, 0.5]]) if cam else np.zeros((0, 2))
-    anchors = np.array([[0.5, 0.6], [5.0, 5.0]]) if k >= 4 else np.zeros((0, 2))
-    out: list[tuple[str, object]] = [
-        ("sim/frame", SimFrame(header=h(), pose_xyyaw=np.array([0.1 * k, 0.05 * k * k, 0.0]),
-                               odom_xyyaw=np.zeros(3), velocity_vw=np.zeros(2),
-                               scan_m=np.full(16, np.inf, np.float32), collisions=k // 5,
-                               degraded=k == 7, camera_tick=cam)),
-    ]
-    if cam:
-        out.append(("sim/rgbd", SimRgbd(header=h("camera"), rgb=np.full((24, 32, 3), 90, np.uint8),
-                                        depth_m=np.ones((24, 32), np.float32), K=np.eye(3),
-                                        T_world_cam=np.eye(4))))
-    n = len(pts)
-    out += [
-        ("perception/observations", Observations(
-            header=h(), points_xy=pts, s_det=np.ones(n, np.float32), s_geo=np.ones(n, np.float32),
-            r_depth=np.ones(n, np.float32), r_plane=np.ones(n, np.float32),
-            rejected_boxes_xyxy=np.zeros((0, 4), np.float32), rejected_reasons=[],
-            camera_tick=cam)),
-        ("anchors/state", AnchorsState(
-            header=h(), ids=np.arange(len(anchors), dtype=np.int64), labels=["door"] * len(anchors),
-            p_xy=anchors, q=np.full(len(anchors), 0.7), visible=np.ones(len(anchors), bool),
-            misses=np.zeros(len(anchors), np.int32), active=np.ones(len(anchors), bool))),
-        ("map/occupancy", MapOccupancy(header=h(), origin_xy_m=SPEC.origin_xy_m,
-                                       resolution_m=SPEC.resolution_m, grid=occ)),
-        ("map/semantic", MapSemantic(header=h(), origin_xy_m=SPEC.origin_xy_m,
-                                     resolution_m=SPEC.resolution_m, scale=1 / 255, active_cells=k,
-                                     updates=2 if cam else 0, grid=sem)),
-        ("scheduler/goal", SchedulerGoal(
-            header=h(), state="goal", goal_id=1 + k // 4, point_xy=(1.0, 2.0), frontier_id=0,
-            info=1.0, cost=1.0, anchor=0.0, utility=1.0, reference_utility=1.0, reason="",
-            strategy="proposed")),
-        ("nav/status", NavStatus(header=h(), goal_id=1 + k // 4, state="active", reason="",
-                                 path_xy=np.array([[0.0, 0.0], [1.0, 2.0]]),
-                                 succeeded_total=k // 4, aborted_total=int(k >= 8))),
-    ]
-    return out
-
-
-def test_finish_writes_metrics_that_agree_with_the_mcap(loopback, tmp_path):
+@pytest.mark.parametrize("profile", ["full", "default", "light"])
+def test_finish_writes_metrics_that_agree_with_the_mcap(loopback, tmp_path, profile):
     loopback.add(FakeSim(None, loopback.bus))
-    loopback.add(RecorderService(RecorderParams(), loopback.bus))
+    loopback.add(RecorderService(RecorderParams(profile=profile), loopback.bus))
     client = loopback.connect()
     assert loopback.query("doorway/tb3/sim/reset", {"episode": "ep1"}) == {}
     reply = loopback.query("doorway/tb3/recorder/reset", {
@@ -149,15 +76,20 @@ def test_finish_writes_metrics_that_agree_with_the_mcap(loopback, tmp_path):
     np.testing.assert_allclose(t, 0.1 * np.arange(TICKS))
     assert c[-1] == 0.5
     logged = list(read_mcap(tmp_path / ef.MCAP_FILE))
-    raw = Counter(x.topic for x in logged if not x.topic.startswith("foxglove/"))
-    assert raw == sent
+    raw = Counter(x.topic for x in logged if not x.topic.startswith("/"))
+    assert raw == (sent if profile == "full" else sent - Counter({"sim/rgbd": 5}))
     frames = [decode(x.data, SimFrame) for x in logged if x.topic == "sim/frame"]
     assert [f.header.tick for f in frames] == list(range(TICKS))
     xy = np.array([f.pose_xyyaw[:2] for f in frames])
     assert m["path_length_m"] == path_length(xy)
-    views = Counter(x.topic for x in logged if x.topic.startswith("foxglove/"))
-    assert views["foxglove/pose"] == TICKS and views["foxglove/camera"] == sent["sim/rgbd"]
-    assert views["foxglove/map"] >= 1 and views["foxglove/ground_truth/doorways"] == 1
+    views = Counter(x.topic for x in logged if x.topic.startswith("/"))
+    assert views == Counter({**VIEWS, **(CAMERA_VIEWS if profile != "light" else {})})
+    # The live plot's coverage is the metrics' coverage of the same map.
+    plotted = [json.loads(x.data) for x in logged if x.topic == fx.METRICS]
+    assert [p["tick"] for p in plotted] == list(range(TICKS))
+    assert plotted[-1]["coverage"] == m["coverage_final"] and plotted[-1]["anchor_q_max"] == 0.7
+    assert plotted[-1]["anchors_active"] == 2 and plotted[-1]["collisions"] == m["collisions"]
+    assert plotted[-1]["path_length_m"] == pytest.approx(m["path_length_m"], rel=1e-12)
     runtime = json.loads((tmp_path / ef.RUNTIME_FILE).read_text())
     assert runtime["real_time_factor"] == 2.5 and "sim" in runtime["services"]
     status = loopback.query("doorway/tb3/recorder/status")
@@ -165,16 +97,8 @@ def test_finish_writes_metrics_that_agree_with_the_mcap(loopback, tmp_path):
     assert status["rejected"] == {"malformed": 1, "future_tick": 1, "wrong_robot": 1}
     assert status["other_episode_dropped"] == 1 and status["last_tick"] == TICKS - 1
     assert status["live"]["coverage_final"] == 0.5
-
-
-def announcement(state: str = "ended", episode: str = "ep1") -> SimEpisode:
-    tick = TICKS - 1 if state == "ended" else 0
-    return SimEpisode(
-        header=Header(tick=tick, sim_time_s=0.1 * tick, episode=episode),
-        state=state, layout_name="test", family="test", seed=3, start_index=0, window_s=1.0,
-        tick_s=0.1, bounds_m=(0.0, 0.0, 1.0, 1.0),
-        end_reason="window" if state == "ended" else "",
-    )
+    assert status["profile"] == profile and status["mcap"]["capped"] == 0
+    assert status["live_url"] is None and status["tf_static_from"] == "defaults"
 
 
 @pytest.mark.parametrize("arrives", ["before_reset", "after_reset"])
@@ -206,6 +130,14 @@ def test_the_sims_ready_announcement_is_logged_whenever_it_arrives(loopback, tmp
     logged = [decode(x.data, SimEpisode).state for x in read_mcap(tmp_path / ef.MCAP_FILE)
               if x.topic == "sim/episode"]
     assert logged == ["ready", "ended"]
+
+
+def answering(client, key: str, timeout_s: float = 10.0) -> None:
+    """A service just started answers its queries once its declarations went round: a query
+    sent sooner gets no reply at all."""
+    deadline = time.monotonic() + timeout_s
+    while not any(r.ok is not None for r in client.get(key, timeout=1.0)):
+        assert time.monotonic() < deadline, f"nothing answers {key}"
 
 
 def wait_until_processed(loopback, client) -> None:
@@ -277,10 +209,11 @@ def test_a_restarted_recorder_replays_its_log_and_finishes_over_both_segments(lo
     assert not is_complete(tmp_path / ef.MCAP_FILE)
 
     loopback.add(RecorderService(params, loopback.bus))
+    answering(loopback.client, "doorway/tb3/recorder/status")  # its queryables reached the router
     reply = loopback.query("doorway/tb3/recorder/reset", {**reset, "rejoin_tick": 6}, timeout=20)
-    # Flushes after the frames of ticks 2 and 4 (0.2 s apart): ticks 0-3 whole (7 messages a
-    # tick, 8 with a camera frame) and frame 4: 8 + 7 + 8 + 7 + 1.
-    assert reply["replayed"] == 31
+    # Flushes after the frames of ticks 2 and 4 (0.2 s apart): ticks 0-3 whole (9 messages a
+    # tick; the default profile does not log camera frames raw) and frame 4: 4 * 9 + 1.
+    assert reply["replayed"] == 37
     assert is_complete(tmp_path / ef.MCAP_FILE) and ef.segments(tmp_path)[1].name == "episode.seg1.mcap"
     for k in range(6, TICKS):
         for topic, msg in tick_messages(k):

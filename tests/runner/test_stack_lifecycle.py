@@ -108,10 +108,10 @@ def test_sigterm_ends_a_run_like_ctrl_c_and_a_killed_supervisord_leaves_nothing(
                                "--seed", "1", "--window", "120", "--out", str(run), *ports(free_port)],
                               stdout=subprocess.DEVNULL, stderr=err)
     try:
-        # stepping: the progress bar shows sim seconds past 2
+        # stepping: the progress (one line per tenth, stderr being a file) passed 10 %
         def stepping() -> bool:
-            text = (tmp_path / "stderr").read_text().replace("\r", "\n")
-            return any(ln.strip().startswith(("2%", "3%", "4%", "5%")) for ln in text.splitlines())
+            text = (tmp_path / "stderr").read_text()
+            return any(ln.strip().startswith("10% ") for ln in text.splitlines())
 
         assert wait_until(stepping, 180, 0.5), (tmp_path / "stderr").read_text()[-2000:]
         assert supervisor.stack_processes(run)
@@ -135,7 +135,8 @@ def test_sigterm_ends_a_run_like_ctrl_c_and_a_killed_supervisord_leaves_nothing(
     text = (tmp_path / "stderr").read_text()
     assert rc == 130, text[-2000:]
     assert "Traceback" not in text
-    assert text.replace("\r", "\n").strip().splitlines()[-1].startswith("interrupted; metrics of the")
+    assert "\r" not in text  # no bar redraws in a file
+    assert text.strip().splitlines()[-1].startswith("interrupted; metrics of the")
     assert took < 10.0, f"{took:.1f} s to end"
     assert supervisor.stack_processes(run) == [] and port_is_free(free_port)
     m = json.loads((run / "metrics.json").read_text())
@@ -158,4 +159,4 @@ def test_sigterm_ends_a_run_like_ctrl_c_and_a_killed_supervisord_leaves_nothing(
     finally:
         supervisor.stop(run)
     down = doorway("down", "--run", str(run))
-    assert down.returncode == 0 and down.stdout.strip() == f"no stack is up in {run}"
+    assert down.returncode == 1 and down.stderr.strip() == f"error: no stack is running in {run}"
