@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import base64
+import dataclasses
 import importlib
 import importlib.util
 import json
@@ -47,6 +48,14 @@ def _run_dir(arg: str | None) -> Path | None:
     return LATEST.resolve() if LATEST.exists() else None
 
 
+def stack_folder(args: argparse.Namespace) -> Path | None:
+    """The run folder a command names: ``--run``; without it runs/latest, unless
+    ``--router-port`` names the stack (whose folder, if any, is then unknown)."""
+    if getattr(args, "router_port", None) and not getattr(args, "run", None):
+        return None
+    return _run_dir(getattr(args, "run", None))
+
+
 def bus_for(args: argparse.Namespace):
     """The bus settings of the stack a command names: the ``config.yaml`` of the run folder
     (``--run``, default runs/latest) whose stack is running, with ``--router-port`` (on
@@ -55,9 +64,9 @@ def bus_for(args: argparse.Namespace):
     from shared import supervisor
 
     port = getattr(args, "router_port", None)
-    run = _run_dir(getattr(args, "run", None))
+    run = stack_folder(args)
     bus_only = cfg.section_classes(["bus"])
-    if port:  # a stack named by its port alone, perhaps not started from a run folder here
+    if port:  # a stack named by its port, perhaps not started from a run folder here
         conf_file = run / "config.yaml" if run and (run / "config.yaml").is_file() else cfg.DEFAULT_FILE
         return cfg.load(conf_file, sections=bus_only)["bus"].with_router_port(port)
     if run is None:
@@ -94,8 +103,6 @@ def _decode_reply(payload: bytes) -> Any:
 
 def message_summary(msg: Any) -> dict:
     """A message as JSON: small arrays in full, large ones by shape, dtype and range."""
-    import dataclasses
-
     import numpy as np
 
     out: dict[str, Any] = {}
@@ -208,6 +215,10 @@ def cmd_up(args: argparse.Namespace) -> int:
     conf = conf.with_section("bus", resolve_router_port(conf["bus"], args.router_port))
     robot = conf["bus"].robot
     run = Path(args.run_dir).resolve() if args.run_dir else RUNS_DIR / f"{datetime.now():%Y%m%d-%H%M%S}-{robot}"
+    # What a query may name (an episode's out_dir, its layout file) lies in the run folder,
+    # unless the configuration names another folder.
+    root = Path(conf["run"].out_root).resolve() if conf["run"].out_root else run
+    conf = conf.with_section("run", dataclasses.replace(conf["run"], out_root=str(root)))
     try:  # before anything is written: a live stack's folder and a taken port stay as they are
         supervisor.check_can_start(run, conf["bus"].router_listen)
     except supervisor.StackBusy as exc:
@@ -286,7 +297,7 @@ def cmd_status(args: argparse.Namespace) -> int:
     from shared import supervisor
 
     bus = bus_for(args)
-    run = _run_dir(args.run)
+    run = stack_folder(args)
     names = alive(bus, timeout_s=args.timeout)
     expected = expected_services(run)
     report: dict[str, Any] = {"robot": bus.robot, "router": bus.connect, "alive": names,

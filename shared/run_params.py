@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from pathlib import Path
 
 from shared.params import param
 
@@ -56,6 +57,11 @@ class RunParams:
         "(sys.setswitchinterval): Zenoh's threads need it to enqueue each message, and a query "
         "queues behind them (Python's 5 ms: status took up to 180 ms under a flood of 200 kB "
         "messages, 1 ms: up to 57 ms)", source="issue 13")
+    out_root: str = param(
+        "", "the folder every path a query names must lie in (the recorder's out_dir, the sim's "
+        "layout_file): a stack's start sets it, where the configuration leaves it empty, to "
+        "its run folder or to the experiment's or benchmark's folder; empty in a process: a "
+        "query may name no path", source="issue 15")
     queue_max_per_topic: int = param(
         64, "messages of one topic a service holds unprocessed; beyond, the oldest is dropped "
         "and counted (status queue.dropped): a flood costs bounded memory", source="issue 13")
@@ -76,3 +82,16 @@ class RunParams:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
         if not 0.0 < self.gil_switch_interval_s <= 1.0:
             raise ValueError(f"gil_switch_interval_s must be in (0, 1] s, got {self.gil_switch_interval_s}")
+
+    def confine(self, path: str, what: str) -> Path:
+        """``path`` resolved (symbolic links too), when it lies in :attr:`out_root`; else a
+        one-line ValueError. A query names paths a root process writes or reads: the stack's
+        folder bounds them, whoever asks."""
+        if not self.out_root:
+            raise ValueError(f"{what} {path!r} refused: this process takes no path from a query "
+                             "(run.out_root is not set; a stack's start sets it)")
+        root, p = Path(self.out_root).resolve(), Path(path).resolve()
+        if not p.is_relative_to(root):
+            raise ValueError(f"{what} {str(p)!r} refused: outside the stack's folder {root} "
+                             "(run.out_root)")
+        return p

@@ -95,6 +95,10 @@ class SimBridgeService(Service):
         layout_seed = _integer(request, "layout_seed", rp.layout_seed)
         seed = _integer(request, "seed", rp.seed)
         layout_file = request.get("layout_file", rp.layout_file)
+        if layout_file and layout_file != rp.layout_file:  # named by the query: in the stack's folder
+            if not isinstance(layout_file, str):
+                raise ValueError(f"layout_file must be a path string, got {type(layout_file).__name__}")
+            layout_file = str(rp.confine(layout_file, "layout_file"))
         start_index = _integer(request, "start_index", rp.start_index)
         # Checked before the scene changes: a refused reset leaves the last episode as it was.
         window_s = _positive(request, "window_s", rp.window_s, most=MAX_TICK * self.params.tick_s)

@@ -38,6 +38,7 @@ run:
   - navigator
   - scheduler
   gil_switch_interval_s: 0.001
+  out_root: ''
   queue_max_per_topic: 64
 robot:
   max_linear_mps: 0.26

@@ -111,7 +111,8 @@ class RecorderParams:
     ground_truth_timeout_s: float = param(
         10.0, "wall time reset waits for the sim's ground truth", source="doorway-explorer")
     finish_wait_s: float = param(
-        10.0, "wall time finish waits at most for the final tick's messages", source="issue 7")
+        10.0, "wall time finish waits at most for the final tick's messages (a finish asking "
+        "for longer waits this long: the recorder answers no query meanwhile)", source="issue 7")
     status_timeout_s: float = param(
         2.0, "wall time finish waits for each service's status (runtime.json)",
         source="doorway-explorer")
@@ -231,6 +232,10 @@ class RecorderService(Service):
 
     # ------------------------------------------------------------------ control
     def on_reset(self, request: dict) -> dict:
+        out = request.get("out_dir")  # refused before anything of the episode changes
+        if out is not None and not isinstance(out, str):
+            raise ValueError(f"out_dir must be a path string, got {type(out).__name__}")
+        out_dir = self.run_params.confine(out, "out_dir") if out else None
         if self.log is not None and not self.log.closed:
             log.warning("reset while episode was still recording: its log is closed unfinished")
             self.log.close()
@@ -262,8 +267,7 @@ class RecorderService(Service):
         self.sim_ended = False
         self.after_finish = self.processed = self.max_pending = 0
         self.reset_wall = time.monotonic()
-        out = request.get("out_dir")
-        self.out_dir = Path(out) if out else None
+        self.out_dir = out_dir
         self.log = None
         self.replayed = 0
         earlier = (ef.segments(self.out_dir)
@@ -375,9 +379,17 @@ class RecorderService(Service):
         if final_tick is not None and (isinstance(final_tick, bool)
                                        or not isinstance(final_tick, int)):
             raise ValueError(f"final_tick must be an integer, got {final_tick!r}")
+        if final_tick is not None and final_tick < 0:
+            raise ValueError(f"final_tick must be >= 0, got {final_tick}")
         topics = request.get("topics")
-        wait_s = float(request.get("wait_s", self.params.finish_wait_s))
-        missing = self._wait_for(final_tick, topics, wait_s)
+        if topics is not None and not (isinstance(topics, list)
+                                       and all(isinstance(t, str) for t in topics)):
+            raise ValueError("topics must be a list of topic names")
+        wait_s = request.get("wait_s", self.params.finish_wait_s)
+        if isinstance(wait_s, bool) or not isinstance(wait_s, (int, float)) or not wait_s >= 0:
+            raise ValueError(f"wait_s must be a number >= 0, got {wait_s!r}")
+        # Capped: the loop waits here, and status, latest and every other query wait with it.
+        missing = self._wait_for(final_tick, topics, min(float(wait_s), self.params.finish_wait_s))
         metrics = self.metrics.final(end_reason, final_tick)
         sim = request.get("sim") if isinstance(request.get("sim"), dict) else None
         gaps = log_gaps(metrics, sim, self.run_params.max_lost_ticks)

@@ -64,11 +64,12 @@ def cmd_run(args: argparse.Namespace) -> int:
     interrupt_on_signals()  # shared.cli.main reports the interruption in one line
     conf = _conf(args, args.variant, _run_sets(args))
     check_layout(conf["run"].family, conf["run"].layout_file)
-    out = Path(args.out) if args.out else default_out_dir(conf)
     attach = Path(args.attach).resolve() if args.attach else None
+    # An attached stack writes episodes only into its own folder (run.out_root).
+    out = Path(args.out) if args.out else default_out_dir(conf, under=attach)
     if attach is not None:
-        try:
-            attached_bus(attach)  # a folder without a live stack: one line, nothing written
+        try:  # a folder without a live stack, an --out outside it: one line, nothing written
+            attached_bus(attach, out.resolve())
         except EpisodeError as exc:
             print(f"error: {exc}", file=sys.stderr)
             return 1
@@ -143,7 +144,7 @@ def cmd_experiment(args: argparse.Namespace) -> int:
         stack_dir = root / variant / "stack"
         conf = _conf(args, variant, [f"run.window_s={args.window}"] if args.window else [])
         try:
-            start_stack(conf, stack_dir)
+            start_stack(conf, stack_dir, out_root=root)
         except EpisodeError as exc:
             print(f"error: {exc}", file=sys.stderr)
             return 1
@@ -234,7 +235,7 @@ class _Stacks:
         if supervisor.stack_processes(d):  # left running in this folder by a failed start
             supervisor.stop(d)
         try:
-            start_stack(self.confs[g], d)
+            start_stack(self.confs[g], d, out_root=self.root)
         except Exception as exc:
             self.start_failures[g] = self.start_failures.get(g, 0) + 1
             raise EpisodeError(f"the {g} stack did not start: {exc}") from exc
@@ -410,8 +411,10 @@ def register(sub) -> None:
     p.add_argument("--seed", type=int, help="layout seed, also the episode seed")
     p.add_argument("--episode-seed", type=int, help="episode seed only (start pose and noise)")
     p.add_argument("--layout", help="layout file (.json, .sdf or map_server .yaml) instead of a family")
-    p.add_argument("--out", help="run folder (default runs/<time>-<episode>)")
-    p.add_argument("--attach", help="use the stack already up in this run folder")
+    p.add_argument("--out", help="run folder (default runs/<time>-<episode>; with --attach, "
+                   "inside the attached folder)")
+    p.add_argument("--attach", help="use the stack already up in this run folder (the episode "
+                   "goes into a folder inside it)")
     p.add_argument("--keep-up", action="store_true", help="leave the stack running afterwards")
     p.add_argument("--free-run", action="store_true", help="step against the wall clock, not in lockstep")
     p.add_argument("--json", action="store_true", help="print the result as JSON, no progress bar")

@@ -8,6 +8,7 @@ mapping service exports, :mod:`services.runner.report` draws from what was recor
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import json
 import logging
 import shutil
@@ -86,16 +87,21 @@ class Bus:
         self.session.close()
 
 
-def start_stack(conf: cfg.Config, run_dir: Path, timeout_s: float = 60.0) -> cfg.Config:
+def start_stack(conf: cfg.Config, run_dir: Path, timeout_s: float = 60.0,
+                out_root: Path | None = None) -> cfg.Config:
     """Write the run folder's config, start supervisord, wait for every service; returns the
-    configuration the stack runs with (its router on a free port where ``conf`` leaves the
-    port to be chosen, :func:`shared.bus.resolve_router_port`). Raises :class:`EpisodeError`
-    naming the services that never came alive."""
+    configuration the stack runs with: its router on a free port where ``conf`` leaves the
+    port to be chosen (:func:`shared.bus.resolve_router_port`), and ``run.out_root``, the only
+    folder its services write episodes into or read layouts from: ``out_root`` (an experiment's
+    folder), else the configuration's own, else ``run_dir``. Raises :class:`EpisodeError` naming the services that never
+    came alive."""
     progs = supervisor.select(supervisor.programs(), None)
     missing_code = [p.name for p in progs if not p.built()]
     if missing_code:
         raise EpisodeError(f"services not built yet: {', '.join(missing_code)}")
     conf = conf.with_section("bus", resolve_router_port(conf["bus"]))
+    root = out_root or conf["run"].out_root or run_dir  # a configured root is kept
+    conf = conf.with_section("run", dataclasses.replace(conf["run"], out_root=str(Path(root).resolve())))
     check_can_start(conf, run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
     (run_dir / "config.yaml").write_text(conf.to_yaml())
@@ -109,14 +115,21 @@ def start_stack(conf: cfg.Config, run_dir: Path, timeout_s: float = 60.0) -> cfg
     return conf
 
 
-def attached_bus(run_dir: Path) -> BusParams:
+def attached_bus(run_dir: Path, out_dir: Path | None = None) -> BusParams:
     """The bus settings of the live stack in ``run_dir`` (its ``config.yaml``); an
-    :class:`EpisodeError` (one line) when the folder holds no live stack."""
+    :class:`EpisodeError` (one line) when the folder holds no live stack, or when ``out_dir``
+    lies outside the folder that stack writes into (``run.out_root``)."""
     try:
         conf_file = supervisor.live_stack(run_dir)
     except supervisor.NoStack as exc:
         raise EpisodeError(str(exc)) from exc
-    return cfg.load(conf_file, sections=cfg.section_classes(["bus"]))["bus"]
+    conf = cfg.load(conf_file, sections=cfg.section_classes(["bus", "run"]))
+    if out_dir is not None:
+        try:
+            conf["run"].confine(str(out_dir), "--out")
+        except ValueError as exc:
+            raise EpisodeError(f"{exc}: the stack in {run_dir} writes episodes only there") from exc
+    return conf["bus"]
 
 
 def check_can_start(conf: cfg.Config, run_dir: Path) -> None:
@@ -156,8 +169,6 @@ def stage_layout(conf: cfg.Config, out_dir: Path) -> cfg.Config:
     folder holds everything the episode was run from. Without a layout file, ``conf`` itself.
     The file is loaded once here, so that a file that cannot be run is an
     :class:`EpisodeError` before any stack starts."""
-    import dataclasses
-
     import yaml
 
     from sim_bridge.layouts.cli import load_layout_arg
@@ -197,7 +208,7 @@ def run_episode(conf: cfg.Config, out_dir: Path, *, attach: Path | None = None, 
     if attach is None:  # before anything is written; and a stack that is not ours stays up
         check_can_start(conf, run_dir)
     else:  # the episode talks to the stack where it listens, whatever conf's bus says
-        conf = conf.with_section("bus", attached_bus(attach))
+        conf = conf.with_section("bus", attached_bus(attach, out_dir))
     out_dir.mkdir(parents=True, exist_ok=True)
     conf = stage_layout(conf, out_dir)
     t0 = time.monotonic()
@@ -488,5 +499,6 @@ def _collect_logs(run_dir: Path, out_dir: Path, start: dict[str, int]) -> None:
             (dest / p.name).write_bytes(f.read())
 
 
-def default_out_dir(conf: cfg.Config) -> Path:
-    return RUNS_DIR / f"{datetime.now():%Y%m%d-%H%M%S}-{episode_id(conf)}"
+def default_out_dir(conf: cfg.Config, under: Path | None = None) -> Path:
+    """``runs/<time>-<episode>``, or that name inside ``under`` (an attached stack's folder)."""
+    return (under or RUNS_DIR) / f"{datetime.now():%Y%m%d-%H%M%S}-{episode_id(conf)}"

@@ -383,7 +383,8 @@ def test_cli_runs_one_stack_for_the_strategies_and_resumes(tmp_path, monkeypatch
     episodes: list = []
     crashed: list = []
 
-    def start_stack(conf, run_dir, timeout_s=60.0):
+    def start_stack(conf, run_dir, timeout_s=60.0, out_root=None):
+        assert out_root == out  # its services write episodes only into the benchmark's folder
         starts.append((conf.variant, conf["bus"].router_listen, Path(run_dir)))
         return []
 

@@ -92,10 +92,13 @@ def test_lockstep_degraded_ticks_queryables_and_reset(loopback):
         err = client_err(client, "doorway/tb3/sim/reset", {"episode": "bad", "family": "compact",
                                                            "layout_seed": 2, **bad})
         assert err.startswith(f"reset: {next(iter(bad))} must be"), err
+    # A layout file a query names must lie in the stack's folder (run.out_root; none here).
+    err = client_err(client, "doorway/tb3/sim/reset", {"episode": "bad", "layout_file": "/etc/passwd"})
+    assert "layout_file '/etc/passwd' refused" in err, err
     assert loopback.query("doorway/tb3/sim/status")["episode"] == EP + "b"
     for c in (frames, rgbd, episodes):
         c.close()
-    assert sim.handler_errors == 5  # the refused resets
+    assert sim.handler_errors == 6  # the refused resets
 
 
 def test_killed_services_hold_the_episode_and_a_reset_resumes_it(loopback):

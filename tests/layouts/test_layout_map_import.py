@@ -101,7 +101,7 @@ def test_rectangles_tile_the_mask_exactly():
     assert occupied_rectangles(np.zeros((4, 4), bool)).shape == (0, 4)
 
 
-def test_bad_inputs(tmp_path):
+def test_bad_inputs(tmp_path, capfd):
     spec = GridSpec((0.0, 0.0), 0.05, (2, 2))
     with pytest.raises(ValueError, match="does not match"):
         export_map_yaml(np.zeros((3, 2), np.int8), spec, tmp_path)
@@ -116,8 +116,13 @@ def test_bad_inputs(tmp_path):
     with pytest.raises(ValueError, match="missing key"):
         read_map_yaml(bad)
     bad.write_text("image: x.pgm\nresolution: 0.05\norigin: [0, 0, 0]\n")
-    with pytest.raises(ValueError, match="cannot read map image"):
+    with pytest.raises(ValueError, match="no map image .*x.pgm"):
         read_map_yaml(bad)
+    for content in (b"", b"not an image"):  # there, but no image: said without OpenCV's warning
+        (tmp_path / "x.pgm").write_bytes(content)
+        with pytest.raises(ValueError, match="cannot read map image .*x.pgm"):
+            read_map_yaml(bad)
+    assert "WARN" not in capfd.readouterr().err
     _, yml = export_map_yaml(np.zeros((2, 2), np.int8), spec, tmp_path, "empty")
     with pytest.raises(ValueError, match="no occupied cells"):
         import_map_yaml(yml)

@@ -20,6 +20,7 @@ from synthetic import TICKS, FakeSim, announcement, tick_messages
 
 from services.recorder import episode_files as ef
 from services.recorder.service import RecorderParams, RecorderService
+from shared.run_params import RunParams
 from shared.schema import encode
 
 VENDORED = Path(__file__).resolve().parents[2] / "services" / "recorder" / "foxglove_schemas"
@@ -109,7 +110,7 @@ def test_the_validator_refuses_what_foxglove_would_not_draw():
 @pytest.fixture
 def recorded(loopback, tmp_path) -> Path:
     loopback.add(FakeSim(None, loopback.bus))
-    loopback.add(RecorderService(RecorderParams(profile="full"), loopback.bus))
+    loopback.add(RecorderService(RecorderParams(profile="full"), loopback.bus, run=RunParams(out_root=str(tmp_path))))
     client = loopback.connect()
     loopback.query("doorway/tb3/sim/reset", {"episode": "ep1"})
     loopback.query("doorway/tb3/recorder/reset", {"episode": "ep1", "out_dir": str(tmp_path)})

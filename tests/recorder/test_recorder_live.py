@@ -19,6 +19,7 @@ from websockets.sync.client import connect
 from services.recorder import foxglove as fx
 from services.recorder.live import LiveParams
 from services.recorder.service import RecorderParams, RecorderService
+from shared.run_params import RunParams
 from shared.schema import encode
 
 SUBPROTOCOL = "foxglove.sdk.v1"  # foxglove-sdk's name of the foxglove.websocket.v1 framing
@@ -77,7 +78,7 @@ def viewer_of(url: str):
 
 def start(loopback, tmp_path, live: LiveParams) -> tuple[object, dict]:
     loopback.add(FakeSim(None, loopback.bus))
-    loopback.add(RecorderService(RecorderParams(live=live), loopback.bus))
+    loopback.add(RecorderService(RecorderParams(live=live), loopback.bus, run=RunParams(out_root=str(tmp_path))))
     client = loopback.connect()
     loopback.query("doorway/tb3/sim/reset", {"episode": "ep1"})
     loopback.query("doorway/tb3/recorder/reset", {"episode": "ep1", "out_dir": str(tmp_path)})

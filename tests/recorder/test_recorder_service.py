@@ -18,6 +18,7 @@ from services.recorder.mcap_log import read_mcap
 from services.recorder.metrics import path_length
 from services.recorder.service import RecorderParams, RecorderService
 from shared.messages import SimEpisode, SimFrame
+from shared.run_params import RunParams
 from shared.schema import decode, encode
 
 # Views of every profile, per episode of TICKS ticks (5 camera frames): the grids at most once
@@ -32,7 +33,7 @@ CAMERA_VIEWS = {fx.CAMERA: 5, fx.CALIBRATION: 5, fx.DEPTH: 1}
 @pytest.mark.parametrize("profile", ["full", "default", "light"])
 def test_finish_writes_metrics_that_agree_with_the_mcap(loopback, tmp_path, profile):
     loopback.add(FakeSim(None, loopback.bus))
-    loopback.add(RecorderService(RecorderParams(profile=profile), loopback.bus))
+    loopback.add(RecorderService(RecorderParams(profile=profile), loopback.bus, run=RunParams(out_root=str(tmp_path))))
     client = loopback.connect()
     assert loopback.query("doorway/tb3/sim/reset", {"episode": "ep1"}) == {}
     reply = loopback.query("doorway/tb3/recorder/reset", {
@@ -106,7 +107,7 @@ def test_the_sims_ready_announcement_is_logged_whenever_it_arrives(loopback, tmp
     """The sim announces ``ready`` at its reset, which precedes the recorder's: it belongs to
     the new episode whether it reaches the recorder before or after the recorder's reset."""
     loopback.add(FakeSim(None, loopback.bus))
-    loopback.add(RecorderService(RecorderParams(), loopback.bus))
+    loopback.add(RecorderService(RecorderParams(), loopback.bus, run=RunParams(out_root=str(tmp_path))))
     client = loopback.connect()
     loopback.query("doorway/tb3/sim/reset", {"episode": "ep1"})
     # A previous episode is recording, so the announcement of ep1 is first of another episode.
@@ -153,7 +154,7 @@ def wait_until_processed(loopback, client) -> None:
 
 def test_finish_waits_for_the_sims_end_announcement(loopback, tmp_path):
     loopback.add(FakeSim(None, loopback.bus))
-    loopback.add(RecorderService(RecorderParams(), loopback.bus))
+    loopback.add(RecorderService(RecorderParams(), loopback.bus, run=RunParams(out_root=str(tmp_path))))
     client = loopback.connect()
     loopback.query("doorway/tb3/sim/reset", {"episode": "ep1"})
     loopback.query("doorway/tb3/recorder/reset", {"episode": "ep1", "out_dir": str(tmp_path)})
@@ -169,7 +170,7 @@ def test_finish_waits_for_the_sims_end_announcement(loopback, tmp_path):
 
 def test_reset_without_a_sim_fails_with_a_clear_message(loopback, tmp_path):
     params = RecorderParams(ground_truth_timeout_s=0.5)
-    loopback.add(RecorderService(params, loopback.bus))
+    loopback.add(RecorderService(params, loopback.bus, run=RunParams(out_root=str(tmp_path))))
     client = loopback.connect()
     replies = list(client.get("doorway/tb3/recorder/reset", payload=json.dumps(
         {"episode": "x", "out_dir": str(tmp_path)}).encode(), timeout=5))
@@ -190,7 +191,7 @@ def test_a_restarted_recorder_replays_its_log_and_finishes_over_both_segments(lo
 
     params = RecorderParams(mcap=McapParams(flush_period_s=0.2))
     loopback.add(FakeSim(None, loopback.bus))
-    first = loopback.add(RecorderService(params, loopback.bus))
+    first = loopback.add(RecorderService(params, loopback.bus, run=RunParams(out_root=str(tmp_path))))
     client = loopback.connect()
     loopback.query("doorway/tb3/sim/reset", {"episode": "ep1"})
     reset = {"episode": "ep1", "out_dir": str(tmp_path), "window_s": 1.0, "meta": {"seed": 3}}
@@ -208,7 +209,7 @@ def test_a_restarted_recorder_replays_its_log_and_finishes_over_both_segments(lo
     (tmp_path / ef.MCAP_FILE).write_bytes(on_disk)
     assert not is_complete(tmp_path / ef.MCAP_FILE)
 
-    loopback.add(RecorderService(params, loopback.bus))
+    loopback.add(RecorderService(params, loopback.bus, run=RunParams(out_root=str(tmp_path))))
     answering(loopback.client, "doorway/tb3/recorder/status")  # its queryables reached the router
     reply = loopback.query("doorway/tb3/recorder/reset", {**reset, "rejoin_tick": 6}, timeout=20)
     # Flushes after the frames of ticks 2 and 4 (0.2 s apart): ticks 0-3 whole (9 messages a
@@ -239,3 +240,55 @@ def test_a_restarted_recorder_replays_its_log_and_finishes_over_both_segments(lo
     shutil.copyfile(tmp_path / ef.MCAP_FILE, tmp_path / "episode.seg1.mcap")
     loopback.query("doorway/tb3/recorder/reset", reset, timeout=20)
     assert ef.segments(tmp_path) == [tmp_path / ef.MCAP_FILE]
+
+
+def test_the_recorder_writes_only_inside_its_stacks_folder(loopback, tmp_path):
+    """Issue 15, item 2: a reset naming a folder outside run.out_root (directly, by '..', or
+    through a symbolic link inside it) is refused, and nothing is written there; the recorder
+    keeps serving."""
+    root, outside = tmp_path / "stack", tmp_path / "elsewhere"
+    root.mkdir()
+    outside.mkdir()
+    (root / "link").symlink_to(outside)
+    loopback.add(FakeSim(None, loopback.bus))
+    loopback.add(RecorderService(RecorderParams(), loopback.bus, run=RunParams(out_root=str(root))))
+    client = loopback.connect()
+    loopback.query("doorway/tb3/sim/reset", {"episode": "ep1"})
+    for bad in (outside, root / ".." / "elsewhere", root / "link" / "ep", "/etc", 42):
+        replies = list(client.get("doorway/tb3/recorder/reset", payload=json.dumps(
+            {"episode": "ep1", "out_dir": bad if bad == 42 else str(bad)}).encode(), timeout=5))
+        err = json.loads(replies[0].err.payload.to_bytes())["error"]
+        assert ("outside the stack's folder" in err) if bad != 42 else ("path string" in err), err
+    assert list(outside.iterdir()) == []
+    ok = loopback.query("doorway/tb3/recorder/reset", {"episode": "ep1", "out_dir": str(root / "ep")})
+    assert ok is not None and (root / "ep" / "episode.mcap").exists()
+
+
+def test_a_path_is_confined_to_out_root_and_nothing_is_without_one(tmp_path):
+    rp = RunParams(out_root=str(tmp_path))
+    assert rp.confine(str(tmp_path / "a" / "b"), "out_dir") == (tmp_path / "a" / "b").resolve()
+    assert rp.confine(str(tmp_path), "out_dir") == tmp_path.resolve()
+    with pytest.raises(ValueError, match="outside the stack's folder"):
+        rp.confine(str(tmp_path / "a" / ".." / ".."), "out_dir")
+    with pytest.raises(ValueError, match="run.out_root is not set"):
+        RunParams().confine(str(tmp_path), "out_dir")
+
+
+def test_finish_arguments_are_checked_and_its_wait_is_capped(loopback, tmp_path):
+    loopback.add(FakeSim(None, loopback.bus))
+    loopback.add(RecorderService(RecorderParams(finish_wait_s=0.5), loopback.bus,
+                                 run=RunParams(out_root=str(tmp_path))))
+    client = loopback.connect()
+    loopback.query("doorway/tb3/sim/reset", {"episode": "ep1"})
+    loopback.query("doorway/tb3/recorder/reset", {"episode": "ep1", "out_dir": str(tmp_path)})
+    for bad, why in (({"wait_s": "x"}, "wait_s must be a number >= 0"),
+                     ({"wait_s": -1}, "wait_s must be a number >= 0"),
+                     ({"final_tick": -3}, "final_tick must be >= 0"),
+                     ({"topics": "sim/frame"}, "topics must be a list")):
+        replies = list(client.get("doorway/tb3/recorder/finish", payload=json.dumps(
+            {"end_reason": "window", "final_tick": 5, **bad}).encode(), timeout=5))
+        assert why in json.loads(replies[0].err.payload.to_bytes())["error"]
+    t0 = time.monotonic()  # nothing will come: a wait of 10^9 s ends at finish_wait_s
+    out = loopback.query("doorway/tb3/recorder/finish",
+                         {"end_reason": "window", "final_tick": 5, "wait_s": 1e9}, timeout=20)
+    assert time.monotonic() - t0 < 5.0 and out["missing"]

@@ -20,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import zenoh
 from conftest import _free_port
 from stack_cli import doorway, ports
 
@@ -43,7 +44,9 @@ PROGRAMS = ("router", "sim_bridge", "perception", "anchors", "mapping", "navigat
 def stack(tmp_path_factory):
     run = tmp_path_factory.mktemp("faults") / "stack"
     port = _free_port()
-    res = doorway("up", "--run-dir", str(run), *ports(port), *SETS, "--timeout", "120")
+    # The episodes go to the tests' own folders: the stack may write anywhere under pytest's.
+    res = doorway("up", "--run-dir", str(run), *ports(port), *SETS, "--set",
+                  f"run.out_root={tmp_path_factory.getbasetemp()}", "--timeout", "120")
     try:
         assert res.returncode == 0, res.stdout + res.stderr
         client = open_session(BusParams().with_router_port(port), settle_s=0.5)
@@ -129,8 +132,11 @@ def test_forged_far_future_frames_and_a_wrong_robot_flood_change_nothing(stack, 
                          scan_m=np.full(360, 1.0, np.float32))
         client.put("doorway/tb3/sim/frame", encode(frame))
         frame.header.tick, frame.header.robot = st["tick"] + 1, "intruder"
+        # Blocking, so that all 1000 reach the services (a dropping put may lose some on a
+        # busy link before any service sees them, and then no count could add up).
         for _ in range(1000):
-            client.put("doorway/tb3/sim/frame", encode(frame))
+            client.put("doorway/tb3/sim/frame", encode(frame),
+                       congestion_control=zenoh.CongestionControl.BLOCK)
 
     before = {n: status(stack, n)["rejected"] for n in ("mapping", "perception", "recorder")}
     rc, m, err = episode(stack, tmp_path / "ep", inject, at_tick=60)

@@ -113,3 +113,19 @@ def test_two_runs_started_at_the_same_moment_without_port_flags_both_finish(tmp_
     for o, m in zip(outs, metrics):
         assert m["normal_termination"] and not m["problems"] and m["sim_time_s"] > 0
         assert (o / "episode.mcap").stat().st_size > 0  # each stack's recorder wrote its own log
+
+
+def test_an_attached_episode_goes_inside_the_stacks_folder_or_nowhere(tmp_path):
+    run = tmp_path / "stack"
+    up = doorway("up", "--only", "router", "--run-dir", str(run), timeout=60)
+    try:
+        assert up.returncode == 0, up.stdout + up.stderr
+        conf = yaml.safe_load((run / "config.yaml").read_text())
+        assert conf["run"]["out_root"] == str(run)  # what its services may write into
+        res = doorway("run", "--attach", str(run), "--out", str(tmp_path / "elsewhere"),
+                      "--window", "5", timeout=30)
+        lines = res.stderr.strip().splitlines()
+        assert res.returncode == 1 and len(lines) == 1, res.stderr
+        assert "outside the stack's folder" in lines[0] and not (tmp_path / "elsewhere").exists()
+    finally:
+        doorway("down", "--run", str(run))

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import signal
 import socket
 import subprocess
@@ -111,7 +112,7 @@ def test_sigterm_ends_a_run_like_ctrl_c_and_a_killed_supervisord_leaves_nothing(
         # stepping: the progress (one line per tenth, stderr being a file) passed 10 %
         def stepping() -> bool:
             text = (tmp_path / "stderr").read_text()
-            return any(ln.strip().startswith("10% ") for ln in text.splitlines())
+            return re.search(r"^\s*\d+% [\d.]+/120 sim s", text, re.MULTILINE) is not None
 
         assert wait_until(stepping, 180, 0.5), (tmp_path / "stderr").read_text()[-2000:]
         assert supervisor.stack_processes(run)
