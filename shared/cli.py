@@ -38,6 +38,7 @@ EXTENSIONS = (
     "services.perception.detector.cli",
     "services.recorder.cli",
     "services.runner.cli",
+    "shared.certs_cli",
 )
 
 

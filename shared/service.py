@@ -13,6 +13,7 @@ import argparse
 import copy
 import json
 import logging
+import math
 import os
 import signal
 import sys
@@ -31,6 +32,7 @@ from shared.config import to_tree
 from shared.inbox import Inbox
 from shared.run_params import RunParams
 from shared.schema import Header, Message, Rejected, decode, encode, for_topic
+from shared.supervisor import NoStack
 from shared.sync import Gap, TickSync
 from shared.tick_horizon import FRAME_TOPIC, TickHorizon
 
@@ -68,6 +70,10 @@ class LoopTimer:
         mean = self.total_ms / self.count if self.count else 0.0
         return {"count": self.count, "mean_ms": round(mean, 3), "max_ms": round(self.max_ms, 3),
                 "last_ms": round(self.last_ms, 3)}
+
+
+# Every message of the episode carries its id (Header.episode): a reset may not make it large.
+MAX_EPISODE_ID = 200
 
 
 class Service:
@@ -379,7 +385,14 @@ class Service:
 
     def run(self) -> int:
         """Open the session, serve until stopped, close everything. Returns an exit code."""
-        self.session = open_session(self.bus, as_router=self.SESSION_AS_ROUTER)
+        try:  # a client (the secure profile) waits here for its router, until stopped
+            self.session = open_session(self.bus, as_router=self.SESSION_AS_ROUTER,
+                                        identity=self.NAME, router_wait_s=math.inf,
+                                        stop=self._stop)
+        except NoStack:
+            if self._stop.is_set():
+                return 0
+            raise
         token = None
         try:
             self.queryable("status", lambda req: self.status(), urgent=True)
@@ -412,10 +425,14 @@ class Service:
         may carry the episode's resolved configuration (``config``, a tree as
         :meth:`shared.config.Config.to_tree` gives), so that one stack serves episodes of
         several variants (:meth:`_episode_config`)."""
+        episode = request.get("episode", "")
+        if not isinstance(episode, str) or len(episode) > MAX_EPISODE_ID:
+            raise ValueError(f"reset episode must be a string of at most {MAX_EPISODE_ID} "
+                             f"characters, got {str(episode)[:60]!r}")
         if request.get("config") is not None:
             self._episode_config(request["config"])
         before = (self.episode, self.last_tick, copy.deepcopy(self.horizon), self.rejoin_tick)
-        self.episode = str(request.get("episode", ""))
+        self.episode = episode
         self.last_tick = -1
         self.horizon.reset()
         rejoin = request.get("rejoin_tick")
@@ -624,7 +641,7 @@ def main(cls: type[Service], section: str | None = None, argv: list[str] | None 
     try:  # a configuration this process cannot run with: one line, exit 2
         conf = cfg.load(args.config or cfg.DEFAULT_FILE, args.variant, args.set,
                         sections=cfg.section_classes(names))
-        zenoh_config(conf["bus"], as_router=cls.SESSION_AS_ROUTER)
+        zenoh_config(conf["bus"], as_router=cls.SESSION_AS_ROUTER, identity=cls.NAME)
     except ValueError as exc:  # ConfigError included
         print(f"error: {exc}", file=sys.stderr)
         return 2

@@ -14,6 +14,10 @@ bus:
   robot: tb3
   router_listen:
   - tcp/127.0.0.1:0
+  security:
+    enabled: false
+    certs_dir: ''
+    connect_wait_s: 20.0
 run:
   family: house
   layout_seed: 1

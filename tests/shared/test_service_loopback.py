@@ -75,9 +75,13 @@ def test_bad_query_payload_gets_an_error_and_the_service_survives(stack):
     assert value is None and "error" in err
     value, err = get_json(client, "doorway/tb3/echo/reset", payload=b"{}")
     assert value == {"reset": True}
+    # an episode id every message would carry: a string, bounded
+    for bad in (b'{"episode": 42}', b'{"episode": "' + b"x" * 201 + b'"}'):
+        value, err = get_json(client, "doorway/tb3/echo/reset", payload=bad)
+        assert value is None and "at most 200 characters" in err["error"]
     config, _ = get_json(client, "doorway/tb3/echo/config")
     assert config == {"echo": {"reply": True}}
-    assert get_json(client, "doorway/tb3/echo/status")[0]["handler_errors"] == 1
+    assert get_json(client, "doorway/tb3/echo/status")[0]["handler_errors"] == 3
 
 
 def test_sigterm_stops_within_two_seconds(free_port):
