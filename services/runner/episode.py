@@ -99,6 +99,7 @@ def start_stack(conf: cfg.Config, run_dir: Path, timeout_s: float = 60.0,
     missing_code = [p.name for p in progs if not p.built()]
     if missing_code:
         raise EpisodeError(f"services not built yet: {', '.join(missing_code)}")
+    check_identities(conf, [p.service_name for p in progs])
     conf = conf.with_section("bus", resolve_router_port(conf["bus"]))
     root = out_root or conf["run"].out_root or run_dir  # a configured root is kept
     conf = conf.with_section("run", dataclasses.replace(conf["run"], out_root=str(Path(root).resolve())))
@@ -113,6 +114,22 @@ def start_stack(conf: cfg.Config, run_dir: Path, timeout_s: float = 60.0,
         supervisor.stop(run_dir)
         raise EpisodeError(f"{', '.join(missing)} never came alive; see {run_dir / 'logs'}")
     return conf
+
+
+def check_identities(conf: cfg.Config, services: list[str]) -> None:
+    """In the secure profile, :class:`EpisodeError` (one line) before anything starts when a
+    service's or the CLI's certificate is missing, rather than "never came alive" a minute
+    later with the reason in that service's log."""
+    sec = conf["bus"].security
+    if not sec.enabled:
+        return
+    from shared.security import CLI, identity_files
+
+    for identity in [*services, CLI]:
+        try:
+            identity_files(sec.certs_dir, identity)
+        except ValueError as exc:
+            raise EpisodeError(str(exc)) from exc
 
 
 def attached_bus(run_dir: Path, out_dir: Path | None = None) -> BusParams:

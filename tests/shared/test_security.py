@@ -127,6 +127,15 @@ def test_a_missing_certificate_or_a_key_others_can_read_is_one_line(certs_dir, t
     os.chmod(partial / "sim.key", 0o644)
     with pytest.raises(ValueError, match=r"readable by others \(mode 0644\): `chmod 600"):
         zenoh_settings("doorway", "tb3", partial, "sim", as_router=False)
+    # a stack is not started on such a folder: one line naming the first identity it lacks
+    from services.runner.episode import EpisodeError, check_identities
+    from shared import config as cfg
+
+    secure = cfg.load(cfg.REPO_ROOT / "deploy" / "config" / "secure.yaml",
+                      sets=[f"bus.security.certs_dir={partial}"])
+    with pytest.raises(EpisodeError, match=r"needs .*router\.pem"):
+        check_identities(secure, ["router", "sim"])
+    check_identities(secure.with_section("bus", cfg.load(None)["bus"]), ["router"])  # plain: no check
 
 
 # ------------------------------------------------------------------ certificates
