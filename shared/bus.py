@@ -31,7 +31,7 @@ log = logging.getLogger(__name__)
 # (resolve_router_port) and written into its run folder's config.yaml, which every command
 # naming that folder reads (docs/architecture.md "Run folders and ports").
 AUTO_PORT = 0
-_ENDPOINT = re.compile(r"^(?:tcp|udp|tls|quic)/(?:\[[0-9a-fA-F:.]+\]|[^\s:/\[\]]+):(\d+)(?:#.*)?$")
+_ENDPOINT = re.compile(r"^(tcp|udp|tls|quic)/(?:\[([0-9a-fA-F:.]+)\]|([^\s:/\[\]]+)):(\d+)(?:#.*)?$")
 # Control queries (status, reset, finish, ...) and their replies (which take the query's QoS)
 # travel on their own priority lane, ahead of any data flood in Zenoh's transmission queues
 # (issue 13: status within 100 ms under a flood; tests/shared/test_flood.py).
@@ -40,9 +40,8 @@ CONNECT_RETRY = {"period_init_ms": 100, "period_max_ms": 1000, "period_increase_
 # A client session (the secure profile's mode) cannot open without its router: it tries for
 # this long at a time, so that a service waiting for its router still sees its stop signal.
 CLIENT_ATTEMPT_S = 1.0
-CLI_IDENTITY = "cli"  # shared.security.CLI: the identity of every session but a service's
+CLI_IDENTITY = "cli"  # the identity of every session but a service's (shared.security.CLI)
 LOOPBACK_NAMES = ("localhost",)
-_HOST = re.compile(r"^[a-z0-9+-]+/(?:\[([^\]]+)\]|([^\s:/\[\]]+)):\d+(?:#.*)?$")
 
 
 @dataclass(frozen=True)
@@ -144,6 +143,19 @@ class BusParams:
         return dataclasses.replace(self, connect=ep, router_listen=ep)
 
 
+def split_endpoint(endpoint: str) -> tuple[str, str, int] | None:
+    """``(protocol, host, port)`` of a ``tcp/HOST:PORT`` (udp, tls, quic; ``[v6]`` hosts,
+    ``#`` options) endpoint; None for kinds without a network address and port (unix sockets,
+    vsock, serial, ws). Raises ValueError for a string that is not an endpoint at all."""
+    ep = str(endpoint)
+    if ep.startswith(("unixsock-stream/", "unixpipe/", "vsock/", "serial/", "ws/")):
+        return None
+    m = _ENDPOINT.match(ep)
+    if m is None:
+        raise ValueError(f"not a Zenoh endpoint: {ep!r} (expected e.g. tcp/127.0.0.1:7447)")
+    return m.group(1), m.group(2) or m.group(3), int(m.group(4))
+
+
 def is_loopback(endpoint: str) -> bool:
     """Whether ``endpoint`` stays on this host: a tcp/udp/tls/quic endpoint on 127.0.0.0/8,
     ::1 or ``localhost``, or a kind without a network address (unix sockets). Any other name
@@ -151,10 +163,10 @@ def is_loopback(endpoint: str) -> bool:
     ep = str(endpoint)
     if ep.startswith(("unixsock-stream/", "unixpipe/")):
         return True
-    if endpoint_port(ep) is None:  # vsock, serial, ws: they leave this host
+    parts = split_endpoint(ep)
+    if parts is None:  # vsock, serial, ws: they leave this host
         return False
-    m = _HOST.match(ep)
-    host = (m.group(1) or m.group(2)) if m else ""
+    host = parts[1]
     if host.lower() in LOOPBACK_NAMES:
         return True
     try:
@@ -164,15 +176,10 @@ def is_loopback(endpoint: str) -> bool:
 
 
 def endpoint_port(endpoint: str) -> int | None:
-    """The port of a ``tcp/HOST:PORT`` (udp, tls, quic) endpoint; None for other kinds.
-    Raises ValueError for a string that is not an endpoint at all."""
-    ep = str(endpoint)
-    if ep.startswith(("unixsock-stream/", "unixpipe/", "vsock/", "serial/", "ws/")):
-        return None
-    m = _ENDPOINT.match(ep)
-    if m is None:
-        raise ValueError(f"not a Zenoh endpoint: {ep!r} (expected e.g. tcp/127.0.0.1:7447)")
-    return int(m.group(1))
+    """The port of a ``tcp/HOST:PORT`` (udp, tls, quic) endpoint (:func:`split_endpoint`);
+    None for other kinds."""
+    parts = split_endpoint(endpoint)
+    return None if parts is None else parts[2]
 
 
 def resolve_router_port(bus: BusParams, port: int | None = None) -> BusParams:

@@ -22,9 +22,10 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from shared.bus import CLI_IDENTITY
 from shared.certs import CA, cert_path, key_path
 
-CLI = "cli"  # the identity of the command line and the episode runner
+CLI = CLI_IDENTITY  # the identity of the command line and the episode runner
 
 
 @dataclass(frozen=True)

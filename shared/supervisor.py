@@ -17,7 +17,6 @@ import errno
 import importlib.util
 import logging
 import os
-import re
 import signal
 import socket
 import subprocess
@@ -188,20 +187,22 @@ def _alive(pid: int) -> bool:
         return False
 
 
-_ENDPOINT = re.compile(r"^(tcp|tls|udp|quic)/\[?([^\]]+?)\]?:(\d+)$")
-
-
 def busy_endpoints(endpoints: list[str]) -> list[str]:
     """The listen endpoints (``tcp/HOST:PORT`` and the like) some process already holds.
 
     An endpoint on an address this host does not have (another host's, a namespace's) is not
     checked here: the router reports it when it starts."""
+    from shared.bus import split_endpoint
+
     busy = []
     for ep in endpoints:
-        m = _ENDPOINT.match(str(ep).split("#", 1)[0])
-        if m is None:
+        try:
+            parts = split_endpoint(ep)
+        except ValueError:
+            parts = None
+        if parts is None:
             continue
-        proto, host, port = m.group(1), m.group(2), int(m.group(3))
+        proto, host, port = parts
         kind = socket.SOCK_DGRAM if proto in ("udp", "quic") else socket.SOCK_STREAM
         try:
             infos = socket.getaddrinfo(host, port, type=kind)

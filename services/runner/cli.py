@@ -181,9 +181,11 @@ def cmd_experiment(args: argparse.Namespace) -> int:
     return 1 if failed or unclean else 0
 
 
-def _router_sets(port: int) -> list[str]:
-    ep = f"tcp/127.0.0.1:{port}"
-    return [f"bus.router_listen=[{ep}]", f"bus.connect=[{ep}]"]
+def _router_sets(bus, port: int) -> list[str]:
+    """``--set`` items putting the router of ``bus`` on loopback ``port``, as
+    :meth:`shared.bus.BusParams.with_router_port` does (over TLS in the secure profile)."""
+    b = bus.with_router_port(port)
+    return [f"bus.router_listen=[{','.join(b.router_listen)}]", f"bus.connect=[{','.join(b.connect)}]"]
 
 
 # Sections a running service takes from an episode's reset (on_reconfigure); variants that
@@ -322,9 +324,11 @@ def cmd_benchmark(args: argparse.Namespace) -> int:
     defaults = ["recorder.profile=full"] if args.keep_rgbd else []  # full: sim/rgbd raw too
     config = args.config or cfg.DEFAULT_FILE
 
+    user_bus = cfg.load(config, None, args.set, sections=cfg.section_classes(["bus"]))["bus"]
+
     def stack_sets(i: int) -> list[str]:
         # defaults < the user's --set < what the benchmark fixes (the window)
-        routers = _router_sets(port + i) if port is not None else []
+        routers = _router_sets(user_bus, port + i) if port is not None else []
         return [*routers, *defaults, *args.set, f"run.window_s={req.window_s}"]
 
     # Every variant's configuration resolves before anything starts (ConfigError: exit 2).

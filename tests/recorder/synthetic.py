@@ -129,3 +129,26 @@ def announcement(state: str = "ended", episode: str = "ep1") -> SimEpisode:
         tick_s=0.1, bounds_m=(0.0, 0.0, 1.0, 1.0),
         end_reason="window" if state == "ended" else "",
     )
+
+
+def start_recording(loopback, out_dir, params) -> object:
+    """A :class:`FakeSim` and a recorder (``params``) writing into ``out_dir``, both reset into
+    episode ``ep1``; returns the test's client session."""
+    from services.recorder.service import RecorderService
+    from shared.run_params import RunParams
+
+    loopback.add(FakeSim(None, loopback.bus))
+    loopback.add(RecorderService(params, loopback.bus, run=RunParams(out_root=str(out_dir))))
+    client = loopback.connect()
+    loopback.query("doorway/tb3/sim/reset", {"episode": "ep1"})
+    loopback.query("doorway/tb3/recorder/reset", {"episode": "ep1", "out_dir": str(out_dir)})
+    return client
+
+
+def send_ticks(client, ticks: int = TICKS) -> None:
+    """Every bus message of ticks ``0 .. ticks - 1`` (:func:`tick_messages`)."""
+    from shared.schema import encode
+
+    for k in range(ticks):
+        for topic, msg in tick_messages(k):
+            client.put(f"doorway/tb3/{topic}", encode(msg))

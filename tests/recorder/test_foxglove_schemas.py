@@ -16,11 +16,10 @@ from pathlib import Path
 import jsonschema
 import pytest
 from mcap.reader import make_reader
-from synthetic import TICKS, FakeSim, announcement, tick_messages
+from synthetic import TICKS, announcement, send_ticks, start_recording
 
 from services.recorder import episode_files as ef
-from services.recorder.service import RecorderParams, RecorderService
-from shared.run_params import RunParams
+from services.recorder.service import RecorderParams
 from shared.schema import encode
 
 VENDORED = Path(__file__).resolve().parents[2] / "services" / "recorder" / "foxglove_schemas"
@@ -109,14 +108,8 @@ def test_the_validator_refuses_what_foxglove_would_not_draw():
 
 @pytest.fixture
 def recorded(loopback, tmp_path) -> Path:
-    loopback.add(FakeSim(None, loopback.bus))
-    loopback.add(RecorderService(RecorderParams(profile="full"), loopback.bus, run=RunParams(out_root=str(tmp_path))))
-    client = loopback.connect()
-    loopback.query("doorway/tb3/sim/reset", {"episode": "ep1"})
-    loopback.query("doorway/tb3/recorder/reset", {"episode": "ep1", "out_dir": str(tmp_path)})
-    for k in range(TICKS):
-        for topic, msg in tick_messages(k):
-            client.put(f"doorway/tb3/{topic}", encode(msg))
+    client = start_recording(loopback, tmp_path, RecorderParams(profile="full"))
+    send_ticks(client)
     client.put("doorway/tb3/sim/episode", encode(announcement()))
     out = loopback.query("doorway/tb3/recorder/finish",
                          {"end_reason": "window", "final_tick": TICKS - 1}, timeout=20)

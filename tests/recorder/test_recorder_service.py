@@ -10,7 +10,7 @@ from collections import Counter
 
 import numpy as np
 import pytest
-from synthetic import TICKS, FakeSim, announcement, tick_messages
+from synthetic import TICKS, FakeSim, announcement, send_ticks, start_recording, tick_messages
 
 from services.recorder import episode_files as ef
 from services.recorder import foxglove as fx
@@ -153,14 +153,8 @@ def wait_until_processed(loopback, client) -> None:
 
 
 def test_finish_waits_for_the_sims_end_announcement(loopback, tmp_path):
-    loopback.add(FakeSim(None, loopback.bus))
-    loopback.add(RecorderService(RecorderParams(), loopback.bus, run=RunParams(out_root=str(tmp_path))))
-    client = loopback.connect()
-    loopback.query("doorway/tb3/sim/reset", {"episode": "ep1"})
-    loopback.query("doorway/tb3/recorder/reset", {"episode": "ep1", "out_dir": str(tmp_path)})
-    for k in range(TICKS):
-        for topic, msg in tick_messages(k):
-            client.put(f"doorway/tb3/{topic}", encode(msg))
+    client = start_recording(loopback, tmp_path, RecorderParams())
+    send_ticks(client)
     # Every tick is in, the announcement is not: finish waits for it, then says it is missing.
     out = loopback.query("doorway/tb3/recorder/finish",
                          {"end_reason": "window", "final_tick": TICKS - 1, "wait_s": 0.5},
@@ -275,12 +269,7 @@ def test_a_path_is_confined_to_out_root_and_nothing_is_without_one(tmp_path):
 
 
 def test_finish_arguments_are_checked_and_its_wait_is_capped(loopback, tmp_path):
-    loopback.add(FakeSim(None, loopback.bus))
-    loopback.add(RecorderService(RecorderParams(finish_wait_s=0.5), loopback.bus,
-                                 run=RunParams(out_root=str(tmp_path))))
-    client = loopback.connect()
-    loopback.query("doorway/tb3/sim/reset", {"episode": "ep1"})
-    loopback.query("doorway/tb3/recorder/reset", {"episode": "ep1", "out_dir": str(tmp_path)})
+    client = start_recording(loopback, tmp_path, RecorderParams(finish_wait_s=0.5))
     for bad, why in (({"wait_s": "x"}, "wait_s must be a number >= 0"),
                      ({"wait_s": -1}, "wait_s must be a number >= 0"),
                      ({"final_tick": -3}, "final_tick must be >= 0"),
