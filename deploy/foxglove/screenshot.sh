@@ -27,7 +27,7 @@
 #       in headless Chromium (screenshot.cjs, via puppeteer-core), waits until the file has
 #       been read and the panels have drawn, and saves a 1600 x 900 PNG.
 #       OUT defaults to docs/img/foxglove-replay.png, TIME_S (seconds on the MCAP's clock) to
-#       0.5 s before its last message. 15 to 30 s on 2 CPU cores.
+#       0.5 s before its last message. 13 to 30 s on 2 CPU cores.
 #
 # Environment: VIEWER_DIR (default /work/viewer; outside the repository), LAYOUT (default
 # deploy/foxglove/layout.json), CHROMIUM (default /usr/bin/chromium), WIDTH, HEIGHT.
