@@ -61,6 +61,10 @@ class SecurityParams:
         20.0, "how long a client session waits for the router before a one-line error (a "
         "client cannot open without its router; a service waits until it is there)",
         source="issue 15")
+    count_denials: bool = param(
+        True, "the router counts what its access-control list denies, by identity, message and "
+        "key (its status, `doorway status`), from Zenoh's trace of every decision of the list, "
+        "which it reads from its own output", source="issue 15")
 
 
 @dataclass(frozen=True)

@@ -323,6 +323,10 @@ def cmd_status(args: argparse.Namespace) -> int:
         sup = procs.get(name, {})
         print(f"  {name:<12} {'alive' if name in names else 'MISSING':<8} {sup.get('state', ''):<9} "
               f"tick {st.get('last_tick', '-'):<6} rejected {sum(st.get('rejected', {}).values()) if st else '-'}")
+    denied = report["services"].get("router", {}).get("security", {}).get("denied")
+    if denied is not None:
+        who = ", ".join(f"{i} {n}" for i, n in denied["by_identity"].items())
+        print(f"  access control: {denied['total']} denied" + (f" ({who}; --json for what)" if who else ""))
     return rc
 
 

@@ -18,6 +18,7 @@ bus:
     enabled: false
     certs_dir: ''
     connect_wait_s: 20.0
+    count_denials: true
 run:
   family: house
   layout_seed: 1

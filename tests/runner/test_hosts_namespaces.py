@@ -1,23 +1,29 @@
 """Across hosts (issue 15, item 3): the stack split over three Linux network namespaces, each a
 "host" with its own interface, joined by veth pairs to a bridge in the router's namespace:
 
-    dwR (router, 10.77.0.1 on the bridge)  <- veth ->  dwS (sim bridge, recorder: 10.77.0.2)
+    dwR (router, 10.77.N.1 on the bridge)  <- veth ->  dwS (sim bridge, recorder: 10.77.N.2)
                                            <- veth ->  dwX (perception, anchors, mapping,
-                                                           navigator, scheduler, the runner: 10.77.0.3)
-                                           <- veth ->  this test's own namespace (10.77.0.9)
+                                                           navigator, scheduler, the runner: 10.77.N.3)
+                                           <- veth ->  this test's own namespace (10.77.N.9)
+
+(N: the first 10.77.N.0/24 no interface of this host holds, so that two runs side by side do
+not share a subnet.)
 
 Every process runs as supervisord would run it, ``python -m <module> --config <run>/config.yaml``,
 but started here under ``ip netns exec`` (supervisord runs all its programs in one namespace);
 the episode is ``doorway run --attach <run>`` started in dwX. The secure profile links them over
 mutual TLS. While the episode runs, this test plays a rogue from its own namespace: no
 certificate, another CA's, and the perception's certificate forging the navigator's commands, a
-"done" goal, sim frames and control queries. The episode's metrics.json must equal that of the
-single-host run with the same seed and configuration (plain profile, supervisord)."""
+"done" goal, sim frames and control queries; the router must have counted every one of those
+as denied. The episode's metrics.json must equal that of the single-host run with the same
+seed and configuration (plain profile, supervisord)."""
 
 from __future__ import annotations
 
+import fcntl
 import json
 import os
+import re
 import shutil
 import subprocess
 import sys
@@ -33,9 +39,7 @@ from shared import config as cfg
 from shared import supervisor
 
 ARGS = ["--family", "compact", "--seed", "3", "--window", "60"]
-SUBNET = "10.77.0"
-ROUTER_IP = f"{SUBNET}.1"
-PORT = 17447
+PORT = 17447  # inside the router's namespace: every run has its own
 PLACES = {"router": "R", "sim_bridge": "S", "recorder": "S", "perception": "X", "anchors": "X",
           "mapping": "X", "navigator": "X", "scheduler": "X"}
 HOSTS = {"S": 2, "X": 3}
@@ -61,23 +65,38 @@ def _no_namespaces() -> str | None:
 
 
 class Hosts:
-    """Three namespaces and a bridge, made on entry and removed on exit (with their veths)."""
+    """Three namespaces and a bridge on a subnet of their own, made on entry and removed on
+    exit (with their veths)."""
+
+    LOCK = Path("/tmp/doorway-explorer-netns.lock")
 
     def __init__(self) -> None:
         tag = os.getpid() % 10000
         self.ns = {k: f"dw{k}{tag}" for k in ("R", "S", "X")}
         self.host_leg = f"dwh{tag}"
+        self.subnet = ""
+
+    @property
+    def router_ip(self) -> str:
+        return f"{self.subnet}.1"
 
     def __enter__(self) -> Hosts:
+        with self.LOCK.open("w") as lock:  # choosing a subnet and taking it are one step
+            fcntl.flock(lock, fcntl.LOCK_EX)
+            taken = set(re.findall(r"inet (10\.77\.\d+)\.", _ip("-o", "-4", "addr").stdout))
+            self.subnet = next(f"10.77.{n}" for n in range(256) if f"10.77.{n}" not in taken)
+            return self._make()
+
+    def _make(self) -> Hosts:
         try:
             for name in self.ns.values():
                 subprocess.run(["ip", "netns", "add", name], check=True, capture_output=True)
                 _ip("link", "set", "lo", "up", ns=name)
             r = self.ns["R"]
             _ip("link", "add", "br0", "type", "bridge", ns=r)
-            _ip("addr", "add", f"{ROUTER_IP}/24", "dev", "br0", ns=r)
+            _ip("addr", "add", f"{self.router_ip}/24", "dev", "br0", ns=r)
             _ip("link", "set", "br0", "up", ns=r)
-            legs = [(self.ns[k], f"{SUBNET}.{n}") for k, n in HOSTS.items()] + [(None, f"{SUBNET}.9")]
+            legs = [(self.ns[k], f"{self.subnet}.{n}") for k, n in HOSTS.items()] + [(None, f"{self.subnet}.9")]
             for i, (ns, addr) in enumerate(legs):
                 end, peer = (f"dwv{i}", f"dwb{i}") if ns else (self.host_leg, f"{self.host_leg}b")
                 _ip("link", "add", end, "type", "veth", "peer", "name", peer)
@@ -113,6 +132,7 @@ class Rogue:
         self.episode = episode
         self.sent = 0
         self.answered = 0
+        self.by_kind: dict[str, int] = {}  # "Put doorway/tb3/nav/cmd_vel": how many were sent
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, daemon=True)
 
@@ -133,13 +153,19 @@ class Rogue:
                 header=h, pose_xyyaw=np.zeros(3), odom_xyyaw=np.zeros(3), velocity_vw=np.zeros(2),
                 scan_m=np.full(360, np.inf, np.float32))))
             self.sent += 3
+            for topic in ("nav/cmd_vel", "scheduler/goal", "sim/frame"):
+                self._count(f"Put {k}{topic}")
             for key, payload in (("sim/reset", {"episode": "rogue"}), ("sim/stop", {}),
                                  ("recorder/finish", {"end_reason": "done", "wait_s": 100})):
                 self.answered += len(list(self.session.get(
                     k + key, payload=json.dumps(payload).encode(), timeout=0.5)))
                 self.sent += 1
+                self._count(f"Query {k}{key}")
             tick += 1
             time.sleep(0.2)
+
+    def _count(self, kind: str) -> None:
+        self.by_kind[kind] = self.by_kind.get(kind, 0) + 1
 
     def __enter__(self) -> Rogue:
         self._thread.start()
@@ -164,20 +190,21 @@ def test_a_stack_split_over_three_namespaces_over_tls_gives_the_single_host_metr
     assert res.returncode == 0, (res.stdout + res.stderr)[-3000:]
     timings["single_host_s"] = round(time.monotonic() - t0, 1)
 
-    certs_dir = tmp_path / "certs"
-    res = doorway("certs", "--out", str(certs_dir), "--router-address", ROUTER_IP, timeout=60)
-    assert res.returncode == 0, res.stderr
-    run = tmp_path / "run"
-    (run / "logs").mkdir(parents=True)
-    ep = f"tls/{ROUTER_IP}:{PORT}"
-    conf = cfg.load(cfg.CONFIG_DIR / "secure.yaml", sets=[
-        f"bus.security.certs_dir={certs_dir}", f"bus.connect=[{ep}]", f"bus.router_listen=[{ep}]",
-        f"run.out_root={run}"])
-    (run / "config.yaml").write_text(conf.to_yaml())
-    bus = conf["bus"]
     procs: list[subprocess.Popen] = []
-    t1 = time.monotonic()
     with Hosts() as hosts:
+        router_ip = hosts.router_ip
+        certs_dir = tmp_path / "certs"
+        res = doorway("certs", "--out", str(certs_dir), "--router-address", router_ip, timeout=60)
+        assert res.returncode == 0, res.stderr
+        run = tmp_path / "run"
+        (run / "logs").mkdir(parents=True)
+        ep = f"tls/{router_ip}:{PORT}"
+        conf = cfg.load(cfg.CONFIG_DIR / "secure.yaml", sets=[
+            f"bus.security.certs_dir={certs_dir}", f"bus.connect=[{ep}]", f"bus.router_listen=[{ep}]",
+            f"run.out_root={run}"])
+        (run / "config.yaml").write_text(conf.to_yaml())
+        bus = conf["bus"]
+        t1 = time.monotonic()
         try:
             for prog in supervisor.select(supervisor.programs(), None):
                 log = (run / "logs" / f"{prog.name}.log").open("w")
@@ -186,7 +213,7 @@ def test_a_stack_split_over_three_namespaces_over_tls_gives_the_single_host_metr
                      prog.module, "--config", str(run / "config.yaml")],
                     stdout=log, stderr=subprocess.STDOUT, cwd=cfg.REPO_ROOT,
                     env={**os.environ, "PYTHONUNBUFFERED": "1"}))
-            from shared.cli import wait_alive
+            from shared.cli import query, wait_alive
 
             names = [p.service_name for p in supervisor.select(supervisor.programs(), None)]
             missing = wait_alive(bus, names, timeout_s=180)
@@ -194,7 +221,7 @@ def test_a_stack_split_over_three_namespaces_over_tls_gives_the_single_host_metr
             timings["stack_up_s"] = round(time.monotonic() - t1, 1)
 
             # -- rogue checks before the episode: no session without this CA's certificate
-            _no_session_without_a_certificate(bus, tmp_path)
+            _no_session_without_a_certificate(bus, tmp_path, router_ip)
 
             # -- the episode, driven by the runner in dwX, with a rogue forging meanwhile
             out = run / "episode"
@@ -204,9 +231,11 @@ def test_a_stack_split_over_three_namespaces_over_tls_gives_the_single_host_metr
             with Rogue(bus, episode="default-compact3-s3") as rogue:
                 runner = subprocess.run(cmd, capture_output=True, text=True, timeout=900,
                                         cwd=cfg.REPO_ROOT)
-                links = _links(hosts)
+                links = _links(hosts, router_ip)
             timings["episode_s"] = round(time.monotonic() - t2, 1)
             assert runner.returncode == 0, (runner.stdout + runner.stderr)[-3000:]
+            replies = query(bus, "doorway/tb3/router/status", timeout_s=5)
+            denied = replies[0][1]["security"]["denied"] if replies else {}
         finally:
             for p in procs:
                 p.terminate()
@@ -219,22 +248,26 @@ def test_a_stack_split_over_three_namespaces_over_tls_gives_the_single_host_metr
             supervisor.stop(run)
     timings["total_s"] = round(time.monotonic() - t0, 1)
     print(f"\nnamespace test: {json.dumps(timings)}; rogue sent {rogue.sent}, answered "
-          f"{rogue.answered}; router links {json.dumps(links)}")
+          f"{rogue.answered}; router counted {denied.get('total')} denied: "
+          f"{json.dumps(denied.get('by_kind'))}; router links {json.dumps(links)}")
     assert not leftovers
 
     # every service linked to the router only, from its own namespace's address
-    assert links["listening_in_router_ns"] == [f"{ROUTER_IP}:{PORT}"]
-    assert set(links["router_peers"]) >= {f"{SUBNET}.2", f"{SUBNET}.3"}
+    assert links["listening_in_router_ns"] == [f"{router_ip}:{PORT}"]
+    assert set(links["router_peers"]) >= {f"{hosts.subnet}.2", f"{hosts.subnet}.3"}
     for ns in ("S", "X"):  # clients: no listener, no link but to the router
-        assert links[ns] and all(dest == f"{ROUTER_IP}:{PORT}" for dest in links[ns]), links
+        assert links[ns] and all(dest == f"{router_ip}:{PORT}" for dest in links[ns]), links
         assert links[f"listening_in_{ns}"] == [], links
     assert rogue.sent > 20 and rogue.answered == 0  # nothing the rogue asked was answered
+    # and the router counted every one of them as denied, under the certificate that sent it
+    assert denied["by_kind"] == {f"perception {kind}": n for kind, n in rogue.by_kind.items()}
+    assert denied["total"] == rogue.sent
     split, alone = _metrics(out), _metrics(single)
     assert split["normal_termination"] and not split["problems"] and split["degraded_ticks"] == 0
     assert split == alone
 
 
-def _links(hosts: Hosts) -> dict:
+def _links(hosts: Hosts, router_ip: str) -> dict:
     """The TCP sockets of the split stack as ``ss`` sees them in each namespace: what listens
     in the router's, whose links end there, and where every link of dwS and dwX goes."""
     def ss(ns: str) -> list[list[str]]:  # State Recv-Q Send-Q Local Peer
@@ -245,14 +278,14 @@ def _links(hosts: Hosts) -> dict:
     rows = {k: ss(ns) for k, ns in hosts.ns.items()}
     out = {"listening_in_router_ns": sorted({r[3] for r in rows["R"] if r[0] == "LISTEN"}),
            "router_peers": sorted({r[4].rsplit(":", 1)[0] for r in rows["R"]
-                                   if r[0] == "ESTAB" and r[3] == f"{ROUTER_IP}:{PORT}"})}
+                                   if r[0] == "ESTAB" and r[3] == f"{router_ip}:{PORT}"})}
     for k in ("S", "X"):
         out[k] = sorted({r[4] for r in rows[k] if r[0] == "ESTAB"})
         out[f"listening_in_{k}"] = sorted({r[3] for r in rows[k] if r[0] == "LISTEN"})
     return out
 
 
-def _no_session_without_a_certificate(bus, tmp_path: Path) -> None:
+def _no_session_without_a_certificate(bus, tmp_path: Path, router_ip: str) -> None:
     import dataclasses
 
     import zenoh
@@ -261,7 +294,7 @@ def _no_session_without_a_certificate(bus, tmp_path: Path) -> None:
     from shared.bus import zenoh_config
 
     forged = tmp_path / "forged"
-    certs.make_certs(forged, ["navigator", "cli"], [ROUTER_IP])
+    certs.make_certs(forged, ["navigator", "cli"], [router_ip])
     wrong_ca = dataclasses.replace(bus, security=dataclasses.replace(bus.security, certs_dir=str(forged)))
     for conf in (zenoh_config(wrong_ca, identity="navigator"), _without_certificate(bus)):
         conf.insert_json5("connect/timeout_ms", "2000")

@@ -121,8 +121,14 @@ class Inbox:
             return [p for _, p in self.got]
 
 
+def router_denials(cli) -> dict:
+    st = [json.loads(r.ok.payload.to_bytes()) for r in cli.get(f"{K}router/status", timeout=2) if r.ok][0]
+    return st["security"]["denied"]
+
+
 def test_another_services_certificate_cannot_drive_the_robot(secure):
     bus, cli, _root = secure
+    before = router_denials(cli)
     sessions = {i: open_session(bus, identity=i, settle_s=0.2)
                 for i in ("sim", "navigator", "scheduler", "perception")}
     try:
@@ -168,6 +174,19 @@ def test_another_services_certificate_cannot_drive_the_robot(secure):
         assert [r.get("service") for r in replies(cli, f"{K}echo/status")] == ["echo"]
         token.undeclare()
         fake.undeclare()
+        # the router counted each of these, once, under the certificate that sent it
+        expected = {f"perception Put {K}{t}": 1 for t in forged}
+        for who in ("perception", "sim", "navigator"):
+            expected |= {f"{who} Query {K}echo/reset": 1, f"{who} Query {K}echo/configure": 1,
+                         f"{who} Query {K}**": 1}
+        expected |= {f"perception Liveliness Token {K}navigator/alive": 1,
+                     f"perception Declare Queryable {K}echo/status": 1}
+        after = router_denials(cli)
+        grown = {k: n - before["by_kind"].get(k, 0) for k, n in after["by_kind"].items()
+                 if n != before["by_kind"].get(k, 0)}
+        assert grown == expected
+        assert after["total"] - before["total"] == sum(expected.values()) == 16
+        assert after["by_identity"]["perception"] - before["by_identity"].get("perception", 0) == 10
     finally:
         for s in sessions.values():
             s.close()
