@@ -10,6 +10,31 @@ from shared.params import param
 
 
 @dataclass(frozen=True)
+class PipelineParams:
+    """The lockstep's tick schedule: how many ticks old each input of the control loop may be
+    (docs/architecture.md "Lockstep"). With every lag 0 a tick runs its stages in series, sim
+    -> perception -> anchors -> mapping -> scheduler -> navigator -> sim; with lags of 1 the
+    navigator's command for tick k uses tick k's frame but the map and the goal of tick k-1,
+    and the sim steps on when it has that command and the scheduler's decision of tick k-1,
+    so the camera pipeline of tick k runs beside the control of tick k. Either way every
+    output is a function of inputs of stated ticks: the episode stays deterministic."""
+
+    map_to_navigator_ticks: int = param(
+        1, "the navigator plans and controls at tick k on the map of tick k - this", source="issue 16")
+    goal_to_navigator_ticks: int = param(
+        1, "the navigator follows the scheduler's goal of tick k - this at tick k", source="issue 16")
+    goal_to_sim_ticks: int = param(
+        1, "the sim steps past tick k once it has the scheduler's decision of tick k - this (a "
+        "\"done\" there ends the episode at tick k)", source="issue 16")
+
+    def __post_init__(self) -> None:
+        for name in ("map_to_navigator_ticks", "goal_to_navigator_ticks", "goal_to_sim_ticks"):
+            value = getattr(self, name)
+            if not (isinstance(value, int) and not isinstance(value, bool) and 0 <= value <= 8):
+                raise ValueError(f"run.pipeline.{name} must be an integer in 0..8, got {value!r}")
+
+
+@dataclass(frozen=True)
 class RunParams:
     """What episode to run and how the stack steps through it."""
 
@@ -21,6 +46,8 @@ class RunParams:
     window_s: float = param(300.0, "episode length in sim time", source="issue 7")
     lockstep: bool = param(True, "step the sim only after the navigator answered each tick")
     lockstep_timeout_s: float = param(1.0, "wall time the sim waits for a command before a zero command")
+    pipeline: PipelineParams = param(PipelineParams(), "the lockstep's tick schedule: which tick's "
+                                     "map and goal each tick's command uses", source="issue 16")
     realtime_factor: float = param(1.0, "free-run only: sim seconds per wall second")
     sync_timeout_s: float = param(
         0.5, "wall time a service waits for a tick's inputs before a gap; below the lockstep "

@@ -19,6 +19,7 @@ import signal
 import sys
 import threading
 import time
+import uuid
 from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -115,6 +116,9 @@ class Service:
         self.last_tick = -1
         self.timer = LoopTimer()
         self.started_wall = time.time()
+        # Which process this is: a service whose link went and came back (its router restarted,
+        # a network dropped) is the same instance and kept its state; a restarted one is not.
+        self.instance = uuid.uuid4().hex[:16]
         self.session: zenoh.Session | None = None
         self._declared: list[Any] = []
         self._publishers: dict[str, Any] = {}
@@ -226,11 +230,14 @@ class Service:
             self.horizon.admit(topic, msg.header.tick)
         return payload
 
-    def fetch_recorded(self, topic: str, msg_type: type[M], timeout_s: float) -> M:
-        """The recorder's last message of this episode on ``topic`` (``recorder/latest``): what
-        a restarted service rejoining its episode starts from. ``ValueError`` (one line) when
-        there is none: no recorder answered, it answered an error, or not of this episode."""
-        msg = decode(self._ask_recorder("latest", {"topic": topic}, timeout_s), msg_type)
+    def fetch_recorded(self, topic: str, msg_type: type[M], timeout_s: float,
+                       tick: int | None = None) -> M:
+        """The recorder's last message of this episode on ``topic`` (``recorder/latest``), or
+        its message of ``tick``: what a restarted service rejoining its episode starts from.
+        ``ValueError`` (one line) when there is none: no recorder answered, it answered an
+        error, or not of this episode."""
+        request = {"topic": topic} if tick is None else {"topic": topic, "tick": tick}
+        msg = decode(self._ask_recorder("latest", request, timeout_s), msg_type)
         if msg.header.episode != self.episode:
             raise ValueError(f"the recorder's {topic} is of episode {msg.header.episode!r}")
         return msg
@@ -310,6 +317,7 @@ class Service:
             "robot": self.bus.robot,
             "alive": True,
             "uptime_s": round(time.time() - self.started_wall, 3),
+            "instance": self.instance,
             "last_tick": self.last_tick,
             "received": dict(self.received),
             "published": dict(self.published),
@@ -453,6 +461,27 @@ class Service:
                 reply = {**reply, "caught_up": caught}
         return reply
 
+    def episode_pipeline(self, request: dict):
+        """The tick schedule (:class:`shared.run_params.PipelineParams`) of the episode a
+        reset names: its configuration's ``run.pipeline``, else the stack's."""
+        from shared import config as cfg
+
+        tree = request.get("config")
+        if isinstance(tree, dict) and isinstance(tree.get("run"), dict) and "pipeline" in tree["run"]:
+            try:
+                return cfg.section_from_tree("run", {"pipeline": tree["run"]["pipeline"]}).pipeline
+            except cfg.ConfigError as exc:
+                raise ValueError(f"reset config: {exc}") from exc
+        return self.run_params.pipeline
+
+    def set_join_lags(self, lags: dict[str, int]) -> None:
+        """Change the lags of the inputs :meth:`join` joins (between episodes: what is pending
+        is dropped); the topics stay those joined."""
+        assert self._sync is not None and set(lags) <= set(self._sync.topics)
+        topics = {**self._sync.topics, **lags}
+        if topics != self._sync.topics:
+            self._sync = TickSync(topics, self.sync_timeout_s, requires=self._sync.requires)
+
     def _catch_up(self, tick: int) -> list[str]:
         """Feed a service rejoining its episode at ``tick`` the inputs of that tick which were
         published before it was back, as the recorder holds them (``recorder/latest``): the sim
@@ -462,8 +491,11 @@ class Service:
             return []
         fed = []
         for topic, lag in self._sync.topics.items():
+            if tick - lag < 0:
+                continue
             try:
-                msg = self.fetch_recorded(topic, for_topic(topic), self.run_params.rejoin_fetch_timeout_s)
+                msg = self.fetch_recorded(topic, for_topic(topic), self.run_params.rejoin_fetch_timeout_s,
+                                          tick=tick - lag)
             except ValueError:
                 continue
             if msg.header.tick == tick - lag and msg.header.robot == self.bus.robot:

@@ -34,8 +34,9 @@ class Gap:
 
 @dataclass
 class _Pending:
-    first_seen_s: float
+    first_seen_s: float | None  # when the tick's first own input came; None: only lagged ones yet
     msgs: dict[str, Any] = field(default_factory=dict)
+    complete: bool = False  # every input in, held behind an older tick still waiting
 
 
 class TickSync:
@@ -43,8 +44,15 @@ class TickSync:
 
     ``topics`` maps each topic to its lag in ticks (0 for same-tick joins). A message whose
     effective tick (tick + lag) is at or below the last fired tick is stale: dropped and
-    counted. When a later tick completes first, earlier incomplete ticks are reported as
-    ``superseded`` gaps; an incomplete tick older than ``timeout_s`` is a ``timeout`` gap.
+    counted. A tick that completes while an older one is still waiting (within its timeout) is
+    held until that one completes or times out, so ticks fire in order: in the pipelined
+    lockstep (run.pipeline) the sim may publish tick k+1's frame before tick k's large camera
+    image has arrived, and tick k must still be handled. An incomplete tick older than
+    ``timeout_s`` is a ``timeout`` gap; one whose own inputs have not begun to come when a later
+    tick fires is a ``superseded`` gap. A tick's age counts from its first input of lag 0 (of
+    any input, when all are lagged): the lagged inputs of tick k come early by design,
+    typically while the sim still waits for tick k-1, and must not time tick k out before its
+    own inputs exist.
     ``requires(tick, msgs_so_far)`` may narrow which topics a tick needs (a camera image only
     on camera ticks, as the frame that has arrived says).
     """
@@ -61,6 +69,7 @@ class TickSync:
         if any(lag < 0 for lag in topics.values()):
             raise ValueError(f"lags must be >= 0: {dict(topics)}")
         self.topics = dict(topics)
+        self._all_lagged = all(lag > 0 for lag in self.topics.values())
         self.timeout_s = float(timeout_s)
         self.max_pending = int(max_pending)
         self.requires = requires
@@ -90,7 +99,9 @@ class TickSync:
         if self.last_fired is not None and eff <= self.last_fired:
             self.stale += 1
             return [], []
-        pend = self._pending.setdefault(eff, _Pending(now_s))
+        pend = self._pending.setdefault(eff, _Pending(None))
+        if pend.first_seen_s is None and (self.topics[topic] == 0 or self._all_lagged):
+            pend.first_seen_s = now_s
         pend.msgs[topic] = msg
         gaps: list[Gap] = []
         if len(self._pending) > self.max_pending:
@@ -98,12 +109,28 @@ class TickSync:
             gaps.append(self._gap(oldest, "overflow"))
         if not all(t in pend.msgs for t in self._required(eff, pend.msgs)):
             return [], gaps
-        for older in sorted(t for t in self._pending if t < eff):
-            gaps.append(self._gap(older, "superseded"))
-        del self._pending[eff]
-        self.last_fired = eff
-        self.fired += 1
-        return [Joined(eff, pend.msgs)], gaps
+        pend.complete = True
+        fired, superseded = self._flush()
+        return fired, gaps + superseded
+
+    def _flush(self) -> tuple[list[Joined], list[Gap]]:
+        """Fire the complete ticks that no older tick still waiting holds back, in order."""
+        fired: list[Joined] = []
+        gaps: list[Gap] = []
+        while True:
+            done = [t for t, p in self._pending.items() if p.complete]
+            if not done:
+                return fired, gaps
+            tick = min(done)
+            older = sorted(t for t in self._pending if t < tick)
+            if any(self._pending[t].first_seen_s is not None for t in older):
+                return fired, gaps  # held until that one completes or times out
+            for t in older:  # only lagged inputs so far: they cannot catch up now
+                gaps.append(self._gap(t, "superseded"))
+            pend = self._pending.pop(tick)
+            self.last_fired = tick
+            self.fired += 1
+            fired.append(Joined(tick, pend.msgs))
 
     def expire(self, now_s: float, optional: Iterable[str] = ()) -> tuple[list[Joined], list[Gap]]:
         """Give up on incomplete ticks that have waited longer than the timeout.
@@ -115,7 +142,8 @@ class TickSync:
         optional = set(optional)
         fired: list[Joined] = []
         gaps: list[Gap] = []
-        for t in sorted(t for t, p in self._pending.items() if now_s - p.first_seen_s > self.timeout_s):
+        for t in sorted(t for t, p in self._pending.items() if not p.complete
+                        and p.first_seen_s is not None and now_s - p.first_seen_s > self.timeout_s):
             gap = self._gap(t, "timeout")
             if gap.msgs and set(gap.missing) <= optional and (self.last_fired is None or t > self.last_fired):
                 self.gaps -= 1
@@ -124,6 +152,10 @@ class TickSync:
                 fired.append(Joined(t, gap.msgs))
             else:
                 gaps.append(gap)
+        if gaps or fired:  # what those held back goes now
+            more, superseded = self._flush()
+            fired += more
+            gaps += superseded
         return fired, gaps
 
     def _gap(self, tick: int, reason: str) -> Gap:

@@ -57,7 +57,13 @@ class SimBridgeService(Service):
         self.window_s = self.run_params.window_s
         self.cmd: CmdVel | None = None
         self.latest_cmd: CmdVel | None = None
-        self.goal_state: str | None = None  # the scheduler's decision state for the current tick
+        self.goal_state: str | None = None  # free-run: the scheduler's latest decision state
+        # Lockstep: the scheduler's decision states by tick; stepping past tick k takes that of
+        # tick k - goal_lag (run.pipeline.goal_to_sim_ticks), which may come before the sim is
+        # at tick k.
+        self.goal_states: dict[int, str] = {}
+        self.goal_lag = self.run_params.pipeline.goal_to_sim_ticks
+        self.tick_wall_s: list[float] = []  # wall time between successive frames of the episode
         self.end_reason = ""
         self.degraded_ticks = 0
         self.stale_cmds = 0
@@ -65,6 +71,7 @@ class SimBridgeService(Service):
         self.sim_seed = 0
         self.published_wall = 0.0
         self.step_ms = 0.0
+        self.step_ms_total = 0.0  # physics and rendering since the process started
         self.run_wall_start = 0.0
         self.config_digest = ""
         # Services whose token went away mid-episode, and since when: written on Zenoh's
@@ -103,6 +110,7 @@ class SimBridgeService(Service):
         # Checked before the scene changes: a refused reset leaves the last episode as it was.
         window_s = _positive(request, "window_s", rp.window_s, most=MAX_TICK * self.params.tick_s)
         timeout_s = _positive(request, "lockstep_timeout_s", rp.lockstep_timeout_s, most=3600.0)
+        goal_lag = self.episode_pipeline(request).goal_to_sim_ticks
         resume = _resume_state(request.get("resume"))
         if layout_file:
             self.layout = load_layout_arg(path=layout_file)
@@ -124,6 +132,9 @@ class SimBridgeService(Service):
             self.episode = f"{self.layout.name}-{seed}-{self.episodes}"
         self.cmd = self.latest_cmd = None
         self.goal_state = None
+        self.goal_states = dict(resume["goal_states"]) if resume is not None else {}
+        self.tick_wall_s = []
+        self.goal_lag = goal_lag
         self.end_reason = ""
         self.degraded_ticks = self.stale_cmds = 0
         self.away = {}
@@ -156,6 +167,7 @@ class SimBridgeService(Service):
                 self.run_params.realtime_factor, 1e-9)
             if self.resumed:
                 self.degraded_ticks += 1
+            self.published_wall = 0.0  # the first frame starts the tick clock
             self._publish(self.sim.frame, degraded=self.resumed)
         elif held:
             name = request.get("release")
@@ -216,8 +228,10 @@ class SimBridgeService(Service):
     def on_goal(self, msg: SchedulerGoal) -> None:
         if self.state != "running" or msg.header.episode != self.episode:
             return
-        if not self.lockstep or msg.header.tick == self.sim.tick:
+        if not self.lockstep:
             self.goal_state = msg.state
+        elif self.sim.tick - self.goal_lag <= msg.header.tick <= self.sim.tick:
+            self.goal_states[msg.header.tick] = msg.state
 
     # ------------------------------------------------------------------ stepping
     def on_idle(self, now: float) -> None:
@@ -230,8 +244,10 @@ class SimBridgeService(Service):
             self._release(list(away), f"given up (run.rejoin_wait_s "
                                       f"{self.run_params.rejoin_wait_s:g} s): the episode goes on without")
         if self.lockstep:
-            if self.cmd is not None and self.goal_state is not None:
-                if self.goal_state == "done":
+            decided = self.sim.tick - self.goal_lag  # the scheduler's tick this step waits for
+            decision = self.goal_states.get(decided, "" if decided < 0 else None)
+            if self.cmd is not None and decision is not None:
+                if decision == "done":
                     self._end("done")
                 else:
                     self._step(self.cmd.v_mps, self.cmd.w_rps, degraded=False)
@@ -249,13 +265,15 @@ class SimBridgeService(Service):
 
     def _step(self, v: float, w: float, degraded: bool) -> None:
         self.cmd = None
-        if self.lockstep:
-            self.goal_state = None
+        if self.lockstep:  # what the next step waits for is of a later tick
+            oldest = self.sim.tick + 1 - self.goal_lag
+            self.goal_states = {t: g for t, g in self.goal_states.items() if t >= oldest}
         if degraded:
             self.degraded_ticks += 1
         t0 = time.perf_counter()
         frame = self.sim.step(v, w)
         self.step_ms = (time.perf_counter() - t0) * 1e3
+        self.step_ms_total += self.step_ms
         self._publish(frame, degraded)
         if frame.sim_time_s >= self.window_s - 1e-9:
             self._end("window")
@@ -279,7 +297,10 @@ class SimBridgeService(Service):
             scan_angle_increment_rad=lidar.angle_increment_rad, scan_range_min_m=lidar.range_min_m,
             scan_range_max_m=lidar.range_max_m, collided=f.collided, collisions=f.collisions,
             degraded=degraded, camera_tick=f.camera is not None))
-        self.published_wall = time.monotonic()
+        now = time.monotonic()
+        if self.state == "running" and self.published_wall > 0 and len(self.tick_wall_s) < MAX_TICK:
+            self.tick_wall_s.append(now - self.published_wall)  # the loop's period, tick by tick
+        self.published_wall = now
 
     def _announce(self, state: str) -> None:
         lay = self.layout
@@ -301,10 +322,20 @@ class SimBridgeService(Service):
             "held_for": sorted(self.away),
             "degraded_ticks": self.degraded_ticks, "stale_cmds": self.stale_cmds,
             "collisions": self.sim.frame.collisions if self.sim.frame else 0,
-            "step_ms": round(self.step_ms, 3),
+            "step_ms": round(self.step_ms, 3), "step_ms_total": round(self.step_ms_total, 1),
             "real_time_factor": round(sim_t / wall, 3) if wall > 0 else None,
+            "tick_wall_ms": _percentiles_ms(self.tick_wall_s),
         }
 
+
+
+def _percentiles_ms(seconds: list[float]) -> dict | None:
+    """Mean, median and 95th percentile of wall durations, in ms; None for none."""
+    if not seconds:
+        return None
+    a = np.asarray(seconds) * 1e3
+    return {"count": int(a.size), "mean": round(float(a.mean()), 3),
+            "p50": round(float(np.percentile(a, 50)), 3), "p95": round(float(np.percentile(a, 95)), 3)}
 
 
 def _resume_state(value) -> dict | None:
@@ -325,6 +356,13 @@ def _resume_state(value) -> dict | None:
                 or not np.isfinite(v).all()):
             raise ValueError(f"reset: resume {k} must be 3 finite numbers, got {str(v)[:60]!r}")
         out[k] = np.array(v, dtype=np.float64)
+    goals = value.get("goal_states", {})  # the scheduler's decisions the resumed tick waits for
+    if (not isinstance(goals, dict) or len(goals) > 8
+            or not all(isinstance(k, str) and k.isdigit() and isinstance(g, str) and len(g) <= 16
+                       for k, g in goals.items())):
+        raise ValueError(f"reset: resume goal_states must map at most 8 ticks to states, got "
+                         f"{str(goals)[:60]!r}")
+    out["goal_states"] = {int(k): g for k, g in goals.items()}
     return out
 
 

@@ -28,6 +28,10 @@ run:
   window_s: 300.0
   lockstep: true
   lockstep_timeout_s: 1.0
+  pipeline:
+    map_to_navigator_ticks: 1
+    goal_to_navigator_ticks: 1
+    goal_to_sim_ticks: 1
   realtime_factor: 1.0
   sync_timeout_s: 0.5
   tick_horizon_ticks: 64

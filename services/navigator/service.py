@@ -35,13 +35,20 @@ class NavigatorService(Service):
         self.outcomes: Counter[str] = Counter()
         self.last_status: dict = {}
         self._map_stamp: tuple | None = None
-        self.join({"scheduler/goal": 0, "map/occupancy": 0, "sim/frame": 0}, self.on_tick,
+        self.join({"sim/frame": 0, **self._lags(self.run_params.pipeline)}, self.on_tick,
                   optional=("scheduler/goal",))
+
+    @staticmethod
+    def _lags(pipeline) -> dict[str, int]:
+        """Which tick's goal and map the command of tick k uses (run.pipeline)."""
+        return {"scheduler/goal": pipeline.goal_to_navigator_ticks,
+                "map/occupancy": pipeline.map_to_navigator_ticks}
 
     def on_reconfigure(self, changed: list[str]) -> None:
         self.nav = Navigator(self.params, self.extra_params.get("robot"))
 
     def on_reset(self, request: dict) -> dict:
+        self.set_join_lags(self._lags(self.episode_pipeline(request)))
         self.nav.reset()
         self.outcomes.clear()
         self.last_status = {}
@@ -86,8 +93,16 @@ class NavigatorService(Service):
 
     def on_tick(self, tick: int, msgs: dict) -> None:
         goal: SchedulerGoal | None = msgs.get("scheduler/goal")  # absent: keep the current goal
-        occ: MapOccupancy = msgs["map/occupancy"]
+        occ: MapOccupancy | None = msgs.get("map/occupancy")  # absent: a tick below its lag
         frame: SimFrame = msgs["sim/frame"]
+        if occ is None:  # nothing mapped yet to plan on: stand still
+            hdr = self.header(tick, frame.header.sim_time_s)
+            self.publish("nav/cmd_vel", CmdVel(header=hdr, v_mps=0.0, w_rps=0.0, goal_id=-1))
+            self.publish("nav/status", NavStatus(
+                header=hdr, goal_id=-1, state="idle", reason="no map yet", path_xy=np.zeros((0, 2)),
+                distance_remaining_m=-1.0, recoveries=0, succeeded_total=self.outcomes["succeeded"],
+                aborted_total=self.outcomes["aborted"], canceled_total=self.outcomes["canceled"]))
+            return
         if goal is not None and goal.state == "goal":
             self.nav.set_goal(goal.goal_id, goal.point_xy)
         elif goal is not None:

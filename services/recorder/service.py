@@ -70,6 +70,7 @@ from shared.schema import Rejected, decode, for_topic, registered
 from shared.service import LoopTimer, Service, main
 from sim_bridge.sensors import CameraParams, LidarParams, SensorParams
 
+RECENT_TICKS = 4  # messages of each topic kept by tick for recorder/latest {"tick": k}
 log = logging.getLogger(__name__)
 
 OTHER_KEYS = "<other keys>"  # the queue lane of keys no message schema names
@@ -220,6 +221,9 @@ class RecorderService(Service):
         self.queryable("latest", self.on_latest)
         self.queryable("replay", self.on_replay)
         self.latest: dict[str, bytes] = {}
+        # The last few messages of each topic by tick: a service rejoining at tick k with an
+        # input lagged by d (run.pipeline) needs that input of tick k - d, not the newest.
+        self.recent: dict[str, dict[int, bytes]] = {}
 
     def teardown(self) -> None:
         self._raw_sub.undeclare()
@@ -242,6 +246,7 @@ class RecorderService(Service):
         self.state = "resetting"
         self._drain_stale()
         self.latest = {}
+        self.recent = {}
         gt_tree = self._fetch_ground_truth()
         gt = GroundTruth.from_payload(gt_tree)
         sim_episode = str(gt_tree.get("episode", ""))
@@ -342,15 +347,22 @@ class RecorderService(Service):
                          "is the sim bridge up and reset?")
 
     def on_latest(self, request: dict) -> bytes:
-        """The last message of this episode on ``request["topic"]``, as received: what a
-        restarted service re-seeds itself from, and the inputs of the tick it rejoins at."""
-        topic = request.get("topic")
+        """The last message of this episode on ``request["topic"]``, as received (or, given
+        ``request["tick"]``, that tick's, among the last RECENT_TICKS): what a restarted service
+        re-seeds itself from, and the inputs of the tick it rejoins at."""
+        topic, tick = request.get("topic"), request.get("tick")
         if not isinstance(topic, str):
             raise ValueError(f"latest needs a topic, got {str(topic)[:60]!r}")
+        if tick is not None and (not isinstance(tick, int) or isinstance(tick, bool)):
+            raise ValueError(f"latest: tick must be an integer, got {str(tick)[:60]!r}")
         self._process_pending(budget_s=1.0)  # what came before the question counts
         if topic not in self.latest:
             raise ValueError(f"no {topic} recorded in episode {self.episode!r} yet")
-        return self.latest[topic]
+        if tick is None:
+            return self.latest[topic]
+        if tick not in self.recent.get(topic, {}):
+            raise ValueError(f"no {topic} of tick {tick} among the last {RECENT_TICKS} recorded")
+        return self.recent[topic][tick]
 
     def on_replay(self, request: dict) -> bytes:
         """msgpack ``[[topic, payload], ...]``: every message of this episode on
@@ -573,6 +585,10 @@ class RecorderService(Service):
         tick = msg.header.tick
         self.last_ticks[topic] = max(self.last_ticks.get(topic, -1), tick)
         self.latest[topic] = payload
+        recent = self.recent.setdefault(topic, {})
+        recent[tick] = payload
+        if len(recent) > RECENT_TICKS:
+            del recent[min(recent)]
         if topic == "sim/episode" and msg.state == "ended":
             self.sim_ended = True
         t_ns = sim_time_ns(msg.header.sim_time_s)

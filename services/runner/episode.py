@@ -317,11 +317,13 @@ def _drive(bus: Bus, conf: cfg.Config, out_dir: Path, progress: bool, wall_timeo
     common = {**info, "episode": eid, "out_dir": str(out_dir), "meta": meta, "config": tree}
     for name in RESET_ORDER:
         bus.ask(name, "reset", common)
+    instances = {name: _instance(bus, name) for name in ("router", *RESET_ORDER)}
     if conf["recorder"].live.enabled:
         from shared.cli import live_view
 
         print(f"live view: {live_view(bus.params)}", file=sys.stderr)
     watch = _Liveliness(bus)
+    back: set[str] = set()  # services whose token went and came back, not yet seen to
     bus.ask("sim", "start", {})
     t_wall = time.monotonic()
     bar = _progress(run.window_s) if progress else None
@@ -333,12 +335,24 @@ def _drive(bus: Bus, conf: cfg.Config, out_dir: Path, progress: bool, wall_timeo
             except EpisodeError:  # gone, or late: _resume_sim tells which
                 sim = {"state": "gone"}
             if sim["state"] not in ("running", "ended"):  # gone, or restarted without an episode
-                sim = _resume_sim(bus, request, last_tick, run.rejoin_wait_s, out_dir)
+                sim = _resume_sim(bus, request, last_tick, run.rejoin_wait_s, out_dir, run.pipeline)
             last_tick = sim["tick"]
-            for name in watch.returned():
-                if name == "sim":  # resumed above, when its status said so
+            # Back: a token that came back, or one the sim holds for (when the router restarts,
+            # the runner's own link goes with everyone's and it may see no token go or come).
+            back.update(watch.returned())
+            back.update(sim.get("held_for", ()))
+            back.discard("sim")  # resumed above, when its status said so
+            for name in sorted(back):
+                now = _instance(bus, name, timeout_s=1.0)
+                if now is None:  # not answering yet: next time round
                     continue
-                _rejoin(bus, name, common, sim)
+                back.discard(name)
+                if now is not None and now == instances.get(name):
+                    log.warning("%s is back at tick %s, the same process: only its link went, "
+                                "and it kept its state", name, sim.get("tick"))
+                else:
+                    _rejoin(bus, name, common, sim)
+                    instances[name] = _instance(bus, name)
                 if name in run.hold_for:  # the sim held the episode meanwhile
                     bus.ask("sim", "start", {"release": name})
             if bar is not None:
@@ -401,7 +415,8 @@ class _Liveliness:
         self._sub.undeclare()
 
 
-def _resume_sim(bus: Bus, request: dict, last_tick: int, wait_s: float, out_dir: Path) -> dict:
+def _resume_sim(bus: Bus, request: dict, last_tick: int, wait_s: float, out_dir: Path,
+                pipeline) -> dict:
     """A killed sim, restarted by supervisord, goes on with the episode: reset with ``resume``
     at the tick after the recorder's last frame (its pose, odometry, collisions, and the
     degraded ticks the recorder counted), then started. Returns its status. Waits at most
@@ -430,7 +445,8 @@ def _resume_sim(bus: Bus, request: dict, last_tick: int, wait_s: float, out_dir:
         live = (bus.ask("recorder", "status", timeout_s=10.0).get("live") or {})
         resume = {"tick": frame.header.tick + 1, "pose_xyyaw": frame.pose_xyyaw.tolist(),
                   "odom_xyyaw": frame.odom_xyyaw.tolist(), "collisions": int(frame.collisions),
-                  "degraded_ticks": int(live.get("degraded_ticks", 0))}
+                  "degraded_ticks": int(live.get("degraded_ticks", 0)),
+                  "goal_states": _recorded_goals(bus, frame.header.tick + 1, pipeline)}
         bus.ask("sim", "reset", {**request, "resume": resume}, timeout_s=120.0)
         started = bus.ask("sim", "start", {})
     except (EpisodeError, ValueError) as exc:
@@ -441,6 +457,32 @@ def _resume_sim(bus: Bus, request: dict, last_tick: int, wait_s: float, out_dir:
     log.warning("sim restarted; resumed the episode at tick %d from the recorder's last frame",
                 started["tick"])
     return bus.ask("sim", "status", timeout_s=10.0)
+
+
+def _recorded_goals(bus: Bus, tick: int, pipeline) -> dict[str, str]:
+    """The scheduler's decisions of the ticks before ``tick`` that the sim, resumed at
+    ``tick``, waits for (run.pipeline.goal_to_sim_ticks), as the recorder holds them."""
+    from shared.messages import SchedulerGoal
+    from shared.schema import decode
+
+    out = {}
+    for t in range(max(0, tick - pipeline.goal_to_sim_ticks), tick):
+        try:
+            raw = bus.ask("recorder", "latest", {"topic": "scheduler/goal", "tick": t}, timeout_s=5.0)
+            out[str(t)] = decode(raw, SchedulerGoal).state
+        except (EpisodeError, ValueError):
+            continue  # the sim waits for it, and steps degraded after its timeout
+    return out
+
+
+def _instance(bus: Bus, name: str, timeout_s: float = 5.0) -> str | None:
+    """Which process serves ``name`` now (its status's ``instance``), or None when it does not
+    answer."""
+    try:
+        st = bus.ask(name, "status", timeout_s=timeout_s)
+    except EpisodeError:
+        return None
+    return st.get("instance") if isinstance(st, dict) else None
 
 
 def _rejoin(bus: Bus, name: str, common: dict, sim: dict) -> None:

@@ -12,7 +12,7 @@ from conftest import Collector
 
 from shared import codec
 from shared.messages import CmdVel, Header, SchedulerGoal, SimEpisode, SimFrame, SimRgbd
-from shared.run_params import RunParams
+from shared.run_params import PipelineParams, RunParams
 from shared.schema import encode
 from sim_bridge.service import SimBridgeService
 from sim_bridge.simulator import SimParams
@@ -28,8 +28,11 @@ def answer(client, tick, v=0.2, w=0.0, state="goal"):
     client.put("doorway/tb3/nav/cmd_vel", encode(CmdVel(header=hdr, v_mps=v, w_rps=w, goal_id=1)))
 
 
+STRICT = PipelineParams(map_to_navigator_ticks=0, goal_to_navigator_ticks=0, goal_to_sim_ticks=0)
+
+
 def test_lockstep_degraded_ticks_queryables_and_reset(loopback):
-    run = RunParams(lockstep_timeout_s=0.3)
+    run = RunParams(lockstep_timeout_s=0.3, pipeline=STRICT)
     sim = loopback.add(SimBridgeService(SimParams(), loopback.bus, run=run))
     client = loopback.connect()
     frames = Collector(client, "doorway/tb3/sim/frame", SimFrame)
@@ -99,6 +102,54 @@ def test_lockstep_degraded_ticks_queryables_and_reset(loopback):
     for c in (frames, rgbd, episodes):
         c.close()
     assert sim.handler_errors == 6  # the refused resets
+
+
+def test_pipelined_lockstep_steps_on_the_decision_of_the_tick_before(loopback):
+    """run.pipeline.goal_to_sim_ticks 1: stepping past tick k takes tick k's command and the
+    scheduler's decision of tick k-1 (none for tick 0), which may come early; a "done" of tick
+    k-1 ends the episode at tick k."""
+    sim = loopback.add(SimBridgeService(SimParams(), loopback.bus, run=RunParams(lockstep_timeout_s=0.3)))
+    client = loopback.connect()
+    frames = Collector(client, "doorway/tb3/sim/frame", SimFrame)
+    loopback.query("doorway/tb3/sim/reset", {"episode": EP, "family": "compact", "layout_seed": 2,
+                                             "seed": 3, "window_s": 5.0}, timeout=90.0)
+    loopback.query("doorway/tb3/sim/start", {})
+
+    def cmd(tick):
+        client.put("doorway/tb3/nav/cmd_vel", encode(CmdVel(
+            header=Header(tick=tick, sim_time_s=tick * 0.1, episode=EP), v_mps=0.2, w_rps=0.0, goal_id=1)))
+
+    def goal(tick, state="goal"):
+        client.put("doorway/tb3/scheduler/goal", encode(SchedulerGoal(
+            header=Header(tick=tick, sim_time_s=tick * 0.1, episode=EP), state=state, goal_id=1,
+            point_xy=(0.0, 0.0), frontier_id=0, info=0.0, cost=0.0, anchor=0.0, utility=0.0,
+            reference_utility=0.0, reason="test", strategy="test")))
+
+    frames.wait(1)
+    cmd(0)  # tick 0: no decision before it to wait for
+    assert not frames.wait(2)[1].degraded
+    goal(0)
+    cmd(1)
+    assert not frames.wait(3)[2].degraded
+    cmd(2)  # decision 1 missing: the sim waits, then steps degraded
+    f3 = frames.wait(4, timeout=5.0)[3]
+    assert f3.degraded
+    goal(3)  # tick 3's decision before tick 3's command, and tick 2's never: tick 3 waits for it
+    cmd(3)
+    f4 = frames.wait(5, timeout=5.0)[4]
+    assert f4.degraded
+    cmd(4)  # tick 4 takes tick 3's decision, which came early
+    assert not frames.wait(6)[5].degraded
+    goal(4, state="done")
+    cmd(5)
+    deadline = time.monotonic() + 5
+    while loopback.query("doorway/tb3/sim/status")["state"] != "ended" and time.monotonic() < deadline:
+        time.sleep(0.05)
+    st = loopback.query("doorway/tb3/sim/status")
+    assert (st["state"], st["end_reason"], st["tick"], st["degraded_ticks"]) == ("ended", "done", 5, 2)
+    assert st["tick_wall_ms"]["count"] == 5  # the periods between frames 0..5
+    frames.close()
+    assert sim.handler_errors == 0
 
 
 def test_killed_services_hold_the_episode_and_a_reset_resumes_it(loopback):

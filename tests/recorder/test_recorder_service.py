@@ -281,3 +281,29 @@ def test_finish_arguments_are_checked_and_its_wait_is_capped(loopback, tmp_path)
     out = loopback.query("doorway/tb3/recorder/finish",
                          {"end_reason": "window", "final_tick": 5, "wait_s": 1e9}, timeout=20)
     assert time.monotonic() - t0 < 5.0 and out["missing"]
+
+
+def test_latest_names_the_newest_message_or_one_of_the_last_ticks(loopback, tmp_path):
+    """A service rejoining at tick k with an input lagged by d (run.pipeline) asks for that
+    input of tick k - d, which need not be the newest."""
+    from services.recorder.service import RECENT_TICKS
+
+    client = start_recording(loopback, tmp_path, RecorderParams())
+    send_ticks(client)
+
+    def latest(request):
+        replies = list(client.get("doorway/tb3/recorder/latest", payload=json.dumps(request).encode(),
+                                  timeout=5.0))
+        if replies[0].ok is None:
+            return replies[0].err.payload.to_bytes().decode()
+        return decode(replies[0].ok.payload.to_bytes(), SimFrame).header.tick
+
+    deadline = time.monotonic() + 10
+    while latest({"topic": "sim/frame"}) != TICKS - 1 and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert latest({"topic": "sim/frame"}) == TICKS - 1
+    assert [latest({"topic": "sim/frame", "tick": t}) for t in range(TICKS - RECENT_TICKS, TICKS)] == list(
+        range(TICKS - RECENT_TICKS, TICKS))
+    too_old = TICKS - RECENT_TICKS - 1
+    assert f"no sim/frame of tick {too_old} among the last {RECENT_TICKS}" in latest({"topic": "sim/frame", "tick": too_old})
+    assert "tick must be an integer" in latest({"topic": "sim/frame", "tick": "3"})

@@ -1,0 +1,107 @@
+"""The loop benchmark (issue 16): one fixed episode, stepped with the default (pipelined)
+schedule and with the strict one (every ``run.pipeline`` lag 0), on one stack started once.
+
+Prints a line per schedule and, as its last line, JSON: per schedule the real-time factor, the
+wall time per tick (mean, median, 95th percentile: the sim's period from frame to frame),
+each stage's share of the episode's wall time (the time its handlers took during the episode,
+and the sim's stepping, over the wall time: shares over 1 in sum mean stages ran side by side),
+and the machine's idle CPU while the episode ran (from ``/proc/stat``). Run as ``python -m services.runner.bench [--window S]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+from services.runner.episode import run_episode, start_stack
+from shared import config as cfg
+from shared import supervisor
+
+STRICT = ["run.pipeline.map_to_navigator_ticks=0", "run.pipeline.goal_to_navigator_ticks=0",
+          "run.pipeline.goal_to_sim_ticks=0"]
+SCHEDULES = {"pipelined": [], "strict": STRICT}
+STAGES = ("sim", "perception", "anchors", "mapping", "scheduler", "navigator", "recorder", "router")
+
+
+def cpu_times() -> tuple[float, float]:
+    """``(idle, total)`` jiffies of all CPUs since boot (``/proc/stat``'s ``cpu`` line)."""
+    with open("/proc/stat") as f:
+        fields = [float(x) for x in f.readline().split()[1:]]
+    return fields[3] + fields[4], sum(fields[:8])  # idle + iowait; user .. steal
+
+
+def busy_ms(statuses: dict) -> dict[str, float]:
+    """Each stage's work so far, in ms, from its status: its handlers' total time, and for the
+    sim its stepping (physics and rendering) as well."""
+    out = {}
+    for name in STAGES:
+        st = statuses.get(name) or {}
+        loop = st.get("loop") or {}
+        out[name] = loop.get("count", 0) * loop.get("mean_ms", 0.0) + st.get("step_ms_total", 0.0)
+    return out
+
+
+def statuses(bus) -> dict:
+    from shared import keys
+    from shared.cli import query
+
+    out = {}
+    for name in STAGES:
+        replies = query(bus, keys.service_key(name, "status", bus.robot, bus.prefix), timeout_s=5.0)
+        out[name] = replies[0][1] if replies and isinstance(replies[0][1], dict) else {}
+    return out
+
+
+def summarise(runtime: dict, before: dict[str, float], idle_fraction: float) -> dict:
+    """The benchmark's figures of one episode from its ``runtime.json`` and each stage's work
+    before it (:func:`busy_ms`)."""
+    wall_s = float(runtime["wall_s"])
+    sim = runtime["services"].get("sim", {})
+    after = busy_ms(runtime["services"])
+    shares = {name: round(max(after[name] - before.get(name, 0.0), 0.0) / 1e3 / wall_s, 3) for name in STAGES}
+    return {"real_time_factor": runtime.get("real_time_factor"),
+            "ms_per_tick": sim.get("tick_wall_ms"), "stage_share_of_wall": shares,
+            "idle_cpu": round(idle_fraction, 3), "wall_s": wall_s}
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m services.runner.bench", description=__doc__)
+    parser.add_argument("--family", default="house")
+    parser.add_argument("--seed", type=int, default=1)
+    parser.add_argument("--window", type=float, default=120.0, help="sim seconds")
+    parser.add_argument("--out", help="folder for the runs (default: a temporary one)")
+    args = parser.parse_args(argv)
+    root = Path(args.out or tempfile.mkdtemp(prefix="doorway-bench-")).resolve()
+    common = [f"run.family={args.family}", f"run.layout_seed={args.seed}", f"run.seed={args.seed}",
+              f"run.window_s={args.window}", "recorder.mcap.exclude_topics=[sim/rgbd]"]
+    stack_dir = root / "stack"
+    conf = start_stack(cfg.load(None, sets=common), stack_dir)
+    results = {}
+    try:
+        for name, sets in SCHEDULES.items():
+            episode_conf = cfg.load(None, sets=[*common, *sets])
+            before = busy_ms(statuses(conf["bus"]))
+            idle0, total0 = cpu_times()
+            t0 = time.monotonic()
+            ep = run_episode(episode_conf, stack_dir / name, attach=stack_dir, progress=False)
+            idle1, total1 = cpu_times()
+            runtime = json.loads((ep.out_dir / "runtime.json").read_text())
+            results[name] = summarise(runtime, before, (idle1 - idle0) / max(total1 - total0, 1.0))
+            r = results[name]
+            print(f"{name:<10} real-time factor {r['real_time_factor']}, ms per tick "
+                  f"{(r['ms_per_tick'] or {}).get('mean')} (p95 {(r['ms_per_tick'] or {}).get('p95')}), "
+                  f"idle CPU {r['idle_cpu']:.0%}, episode {time.monotonic() - t0:.1f} s; coverage "
+                  f"{ep.metrics.get('coverage_final', 0):.3f}", file=sys.stderr)
+    finally:
+        supervisor.stop(stack_dir)
+    print(json.dumps({"layout": f"{args.family}{args.seed}", "window_s": args.window,
+                      "bus": conf["bus"].router_listen, "schedules": results}))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
