@@ -7,6 +7,7 @@ import argparse
 import json
 import logging
 import sys
+import time
 from pathlib import Path
 
 log = logging.getLogger(__name__)
@@ -95,6 +96,18 @@ def cmd_run(args: argparse.Namespace) -> int:
     return rc
 
 
+def beyond_stepping_s(out_dir: Path, episode_wall_s: float) -> float | None:
+    """An episode's wall time beyond the sim's stepping (reset, start, finish, the metrics and
+    the report): ``episode_wall_s`` less its sim time over its real-time factor, from its
+    ``runtime.json``; None when that is missing."""
+    try:
+        runtime = json.loads((out_dir / "runtime.json").read_text())
+        stepping = runtime["services"]["sim"]["sim_time_s"] / runtime["real_time_factor"]
+    except (OSError, ValueError, KeyError, TypeError, ZeroDivisionError):
+        return None
+    return episode_wall_s - stepping
+
+
 def cmd_experiment(args: argparse.Namespace) -> int:
     from services.experiment import experiment as ex
     from services.runner.episode import (
@@ -136,6 +149,7 @@ def cmd_experiment(args: argparse.Namespace) -> int:
 
     bar = progress(len(plan), "episodes")
     failed = []
+    overheads: list[float | None] = []  # each episode's wall time beyond the sim's stepping
     for variant in variants:
         todo = [e for e in plan if e.variant == variant]
         if all(ex.is_finished(ex.episode_dir(root, e.variant, e.layout, e.seed)) for e in todo):
@@ -153,7 +167,9 @@ def cmd_experiment(args: argparse.Namespace) -> int:
                 sets = [*layout_sets(ep.layout), f"run.seed={ep.seed}"]
                 if args.window:
                     sets.append(f"run.window_s={args.window}")
-                run_episode(_conf(args, variant, sets), folder, attach=stack_dir, progress=False)
+                t0 = time.monotonic()
+                done = run_episode(_conf(args, variant, sets), folder, attach=stack_dir, progress=False)
+                overheads.append(beyond_stepping_s(done.out_dir, time.monotonic() - t0))
 
             report = ex.run_plan(todo, root, one, progress=lambda i, k, e, outcome: bar.update(1))
             failed += report.failed
@@ -162,6 +178,12 @@ def cmd_experiment(args: argparse.Namespace) -> int:
     bar.close()
     for ep, err in failed:
         print(f"failed: {ep}: {err}", file=sys.stderr)
+    known = [o for o in overheads if o is not None]
+    if known:
+        later = known[1:] or known
+        print(f"time beyond stepping per episode: {known[0]:.1f} s the first, then mean "
+              f"{sum(later) / len(later):.1f} s, at most {max(later):.1f} s ({len(known)} episodes)",
+              file=sys.stderr)
     window = args.window or _conf(args, None, [])["run"].window_s
     if len(variants) == 2 and not args.runs:
         written = ex.summarise(root, (variants[0], variants[1]), window_s=window)
