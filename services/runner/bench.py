@@ -5,13 +5,15 @@ Prints a line per schedule and, as its last line, JSON: per schedule the real-ti
 wall time per tick (mean, median, 95th percentile: the sim's period from frame to frame),
 each stage's share of the episode's wall time (the time its handlers took during the episode,
 and the sim's stepping, over the wall time: shares over 1 in sum mean stages ran side by side),
-and the machine's idle CPU while the episode ran (from ``/proc/stat``). Run as ``python -m services.runner.bench [--window S]``.
+the machine's idle CPU while the episode ran (from ``/proc/stat``), and each process's CPU
+time per tick (``/proc/<pid>/stat``; the whole episode, its reset and finish included). Run as ``python -m services.runner.bench [--window S]``.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import tempfile
 import time
@@ -32,6 +34,21 @@ def cpu_times() -> tuple[float, float]:
     with open("/proc/stat") as f:
         fields = [float(x) for x in f.readline().split()[1:]]
     return fields[3] + fields[4], sum(fields[:8])  # idle + iowait; user .. steal
+
+
+def process_cpu_s(stack_dir: Path) -> dict[str, float]:
+    """CPU seconds (user + system) each program of the stack has used so far, from
+    ``/proc/<pid>/stat``."""
+    tick = os.sysconf("SC_CLK_TCK")
+    out = {}
+    for p in supervisor.processes(stack_dir):
+        try:
+            with open(f"/proc/{p['pid']}/stat") as f:
+                fields = f.read().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        out[p["name"]] = (float(fields[11]) + float(fields[12])) / tick  # utime, stime
+    return out
 
 
 def busy_ms(statuses: dict) -> dict[str, float]:
@@ -56,16 +73,19 @@ def statuses(bus) -> dict:
     return out
 
 
-def summarise(runtime: dict, before: dict[str, float], idle_fraction: float) -> dict:
-    """The benchmark's figures of one episode from its ``runtime.json`` and each stage's work
-    before it (:func:`busy_ms`)."""
+def summarise(runtime: dict, before: dict[str, float], idle_fraction: float,
+              cpu_s: dict[str, float]) -> dict:
+    """The benchmark's figures of one episode from its ``runtime.json``, each stage's work
+    before it (:func:`busy_ms`) and each process's CPU seconds during it."""
     wall_s = float(runtime["wall_s"])
     sim = runtime["services"].get("sim", {})
     after = busy_ms(runtime["services"])
+    ticks = max(int((sim.get("tick_wall_ms") or {}).get("count", 0)), 1)
     shares = {name: round(max(after[name] - before.get(name, 0.0), 0.0) / 1e3 / wall_s, 3) for name in STAGES}
     return {"real_time_factor": runtime.get("real_time_factor"),
             "ms_per_tick": sim.get("tick_wall_ms"), "stage_share_of_wall": shares,
-            "idle_cpu": round(idle_fraction, 3), "wall_s": wall_s}
+            "idle_cpu": round(idle_fraction, 3), "wall_s": wall_s,
+            "cpu_ms_per_tick": {name: round(1e3 * s / ticks, 2) for name, s in sorted(cpu_s.items())}}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -85,12 +105,15 @@ def main(argv: list[str] | None = None) -> int:
         for name, sets in SCHEDULES.items():
             episode_conf = cfg.load(None, sets=[*common, *sets])
             before = busy_ms(statuses(conf["bus"]))
+            cpu0 = process_cpu_s(stack_dir)
             idle0, total0 = cpu_times()
             t0 = time.monotonic()
             ep = run_episode(episode_conf, stack_dir / name, attach=stack_dir, progress=False)
             idle1, total1 = cpu_times()
+            cpu1 = process_cpu_s(stack_dir)
+            cpu = {n: cpu1[n] - cpu0[n] for n in cpu1 if n in cpu0}
             runtime = json.loads((ep.out_dir / "runtime.json").read_text())
-            results[name] = summarise(runtime, before, (idle1 - idle0) / max(total1 - total0, 1.0))
+            results[name] = summarise(runtime, before, (idle1 - idle0) / max(total1 - total0, 1.0), cpu)
             r = results[name]
             print(f"{name:<10} real-time factor {r['real_time_factor']}, ms per tick "
                   f"{(r['ms_per_tick'] or {}).get('mean')} (p95 {(r['ms_per_tick'] or {}).get('p95')}), "
