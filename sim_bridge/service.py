@@ -2,11 +2,13 @@
 
 Publishes ``sim/frame`` every tick and ``sim/rgbd`` on camera ticks; takes ``nav/cmd_vel``.
 Lockstep (the default): after publishing tick k the sim waits for the command stamped k and
-for the scheduler's decision of tick k, then steps; a command that has not come within
+for the scheduler's decision of tick k - ``run.pipeline.goal_to_sim_ticks`` (1: the decision of
+the tick before, so the camera chain of tick k runs beside the control of tick k+1; 0: of tick
+k, every stage of a tick in series), then steps; a command that has not come within
 ``run.lockstep_timeout_s`` of wall time becomes a zero command and the tick is counted as
 degraded, so the loop never deadlocks. The episode ends when the window is over or when the
-decision of a tick says exploration is done; joining that decision by tick makes the final
-tick the same in every run. Free-run: the sim steps at ``run.realtime_factor`` times
+decision the sim waits for says exploration is done; joining that decision by tick makes the
+final tick the same in every run. Free-run: the sim steps at ``run.realtime_factor`` times
 wall-clock speed with the latest command.
 
 Queryables besides the common ones: ``start`` (begin ticking the episode prepared by

@@ -347,7 +347,7 @@ def _drive(bus: Bus, conf: cfg.Config, out_dir: Path, progress: bool, wall_timeo
                 if now is None:  # not answering yet: next time round
                     continue
                 back.discard(name)
-                if now is not None and now == instances.get(name):
+                if now == instances.get(name):
                     log.warning("%s is back at tick %s, the same process: only its link went, "
                                 "and it kept its state", name, sim.get("tick"))
                 else:
