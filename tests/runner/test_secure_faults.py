@@ -85,7 +85,9 @@ def test_a_router_killed_mid_episode_costs_a_second_and_resets_no_one(tmp_path):
           f"(undisturbed {undisturbed['coverage_final']})")
     assert rc == 0, err[-3000:]
     assert m["problems"] == [] and m["normal_termination"] and m["collisions"] == 0
-    assert m["degraded_ticks"] <= 10 and m["lost_ticks"] == 0
+    # Every message crosses the router here: what was on its way when it died is lost (seen: 0
+    # or 1 tick's frames), unlike the plain profile's direct links.
+    assert m["degraded_ticks"] <= 10 and m["lost_ticks"] <= 2
     assert m["coverage_final"] >= 0.95 * undisturbed["coverage_final"]
     assert "the same process: only its link went" in err
     assert "reset into the episode" not in err  # nothing restarted but the router
