@@ -51,20 +51,20 @@ def trace_acl_decisions(on_line) -> None:
                     os.write(out_fd, raw)
 
     threading.Thread(target=pump, name="zenoh-log", daemon=True).start()
-    zenoh.init_log_from_env_or("warn")
+    zenoh.try_init_log_from_env()  # RUST_LOG, as set above
 
 
 class RouterService(Service):
     NAME = "router"
     SECTION = "bus"
     SESSION_AS_ROUTER = True
-    _denials: DenialCounter | None = None
-    _denials_lock = threading.Lock()
+    _denials: DenialCounter | None = None  # the secure profile's, when it counts denials
 
     def run(self) -> int:
         sec = self.bus.security
         if sec.enabled and sec.count_denials:
             self._denials = DenialCounter()
+            self._denials_lock = threading.Lock()  # the log's thread feeds, status reads
             trace_acl_decisions(self._on_zenoh_line)
         return super().run()
 

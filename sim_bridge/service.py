@@ -30,6 +30,7 @@ import hashlib
 import json
 import logging
 import time
+from collections import deque
 
 import numpy as np
 
@@ -40,6 +41,8 @@ from shared.service import Service, main
 from sim_bridge.simulator import Frame, SimParams, Simulator
 
 log = logging.getLogger(__name__)
+
+TICK_WALL_KEPT = 20_000  # tick periods summarised in status (33 min at 10 Hz); older ones drop
 
 
 class SimBridgeService(Service):
@@ -65,7 +68,9 @@ class SimBridgeService(Service):
         # at tick k.
         self.goal_states: dict[int, str] = {}
         self.goal_lag = self.run_params.pipeline.goal_to_sim_ticks
-        self.tick_wall_s: list[float] = []  # wall time between successive frames of the episode
+        # Wall time between successive frames of the episode, the last TICK_WALL_KEPT of them:
+        # status summarises them on every query, on Zenoh's thread.
+        self.tick_wall_s: deque[float] = deque(maxlen=TICK_WALL_KEPT)
         self.end_reason = ""
         self.degraded_ticks = 0
         self.stale_cmds = 0
@@ -135,7 +140,7 @@ class SimBridgeService(Service):
         self.cmd = self.latest_cmd = None
         self.goal_state = None
         self.goal_states = dict(resume["goal_states"]) if resume is not None else {}
-        self.tick_wall_s = []
+        self.tick_wall_s.clear()
         self.goal_lag = goal_lag
         self.end_reason = ""
         self.degraded_ticks = self.stale_cmds = 0
@@ -300,7 +305,7 @@ class SimBridgeService(Service):
             scan_range_max_m=lidar.range_max_m, collided=f.collided, collisions=f.collisions,
             degraded=degraded, camera_tick=f.camera is not None))
         now = time.monotonic()
-        if self.state == "running" and self.published_wall > 0 and len(self.tick_wall_s) < MAX_TICK:
+        if self.state == "running" and self.published_wall > 0:
             self.tick_wall_s.append(now - self.published_wall)  # the loop's period, tick by tick
         self.published_wall = now
 
@@ -331,7 +336,7 @@ class SimBridgeService(Service):
 
 
 
-def _percentiles_ms(seconds: list[float]) -> dict | None:
+def _percentiles_ms(seconds) -> dict | None:
     """Mean, median and 95th percentile of wall durations, in ms; None for none."""
     if not seconds:
         return None

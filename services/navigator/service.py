@@ -96,12 +96,7 @@ class NavigatorService(Service):
         occ: MapOccupancy | None = msgs.get("map/occupancy")  # absent: a tick below its lag
         frame: SimFrame = msgs["sim/frame"]
         if occ is None:  # nothing mapped yet to plan on: stand still
-            hdr = self.header(tick, frame.header.sim_time_s)
-            self.publish("nav/cmd_vel", CmdVel(header=hdr, v_mps=0.0, w_rps=0.0, goal_id=-1))
-            self.publish("nav/status", NavStatus(
-                header=hdr, goal_id=-1, state="idle", reason="no map yet", path_xy=np.zeros((0, 2)),
-                distance_remaining_m=-1.0, recoveries=0, succeeded_total=self.outcomes["succeeded"],
-                aborted_total=self.outcomes["aborted"], canceled_total=self.outcomes["canceled"]))
+            self._publish(tick, frame, 0.0, 0.0, {"state": "idle", "goal_id": "", "reason": "no map yet"})
             return
         if goal is not None and goal.state == "goal":
             self.nav.set_goal(goal.goal_id, goal.point_xy)
@@ -117,15 +112,17 @@ class NavigatorService(Service):
                 was != st["state"] or self.last_status.get("goal_id") != st["goal_id"]):
             self.outcomes[st["state"]] += 1
         self.last_status = st
+        self._publish(tick, frame, float(out.cmd_v), float(out.cmd_w), st)
+
+    def _publish(self, tick: int, frame: SimFrame, v_mps: float, w_rps: float, st: dict) -> None:
+        """Tick ``tick``'s command and ``nav/status`` (``st``: the core's status dict)."""
         hdr = self.header(tick, frame.header.sim_time_s)
         gid = int(st["goal_id"]) if st.get("goal_id") not in (None, "") else -1
-        self.publish("nav/cmd_vel", CmdVel(header=hdr, v_mps=float(out.cmd_v), w_rps=float(out.cmd_w),
-                                           goal_id=gid))
+        self.publish("nav/cmd_vel", CmdVel(header=hdr, v_mps=v_mps, w_rps=w_rps, goal_id=gid))
         path = np.asarray(st.get("path_xy", np.zeros((0, 2))), np.float64).reshape(-1, 2)
         self.publish("nav/status", NavStatus(
-            header=self.header(tick, frame.header.sim_time_s), goal_id=gid, state=st["state"],
-            reason=str(st.get("reason") or ""), path_xy=path,
-            distance_remaining_m=_finite_or(st.get("distance_remaining_m"), -1.0),
+            header=hdr, goal_id=gid, state=st["state"], reason=str(st.get("reason") or ""),
+            path_xy=path, distance_remaining_m=_finite_or(st.get("distance_remaining_m"), -1.0),
             recoveries=int(st.get("recoveries") or 0),
             succeeded_total=self.outcomes["succeeded"], aborted_total=self.outcomes["aborted"],
             canceled_total=self.outcomes["canceled"]))

@@ -80,7 +80,7 @@ def summarise(runtime: dict, before: dict[str, float], idle_fraction: float,
     wall_s = float(runtime["wall_s"])
     sim = runtime["services"].get("sim", {})
     after = busy_ms(runtime["services"])
-    ticks = max(int((sim.get("tick_wall_ms") or {}).get("count", 0)), 1)
+    ticks = max(int(sim.get("tick", 0)), 1)  # the frames stepped: tick 0 is the start
     shares = {name: round(max(after[name] - before.get(name, 0.0), 0.0) / 1e3 / wall_s, 3) for name in STAGES}
     return {"real_time_factor": runtime.get("real_time_factor"),
             "ms_per_tick": sim.get("tick_wall_ms"), "stage_share_of_wall": shares,

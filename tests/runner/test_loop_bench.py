@@ -7,7 +7,7 @@ from services.runner.bench import busy_ms, summarise
 
 def test_shares_are_the_episodes_own_work_over_its_wall_time():
     runtime = {"wall_s": 10.0, "real_time_factor": 6.0, "services": {
-        "sim": {"loop": {"count": 10, "mean_ms": 100.0}, "step_ms_total": 2000.0,
+        "sim": {"loop": {"count": 10, "mean_ms": 100.0}, "step_ms_total": 2000.0, "tick": 100,
                 "tick_wall_ms": {"count": 100, "mean": 100.0, "p50": 90.0, "p95": 180.0}},
         "perception": {"loop": {"count": 50, "mean_ms": 40.0}}}}
     before = {"sim": 1000.0, "perception": 0.0}  # the stack's work before this episode
