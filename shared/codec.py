@@ -7,6 +7,8 @@ header ``[dtype.str, shape]`` followed by the raw C-order bytes. Decoding return
 
 from __future__ import annotations
 
+import math
+
 import msgpack
 import numpy as np
 
@@ -55,7 +57,7 @@ def _ext_hook(code: int, data: bytes):
         raise CodecError(f"bad array shape {shape!r}")
     offset = unpacker.tell()
     dtype = np.dtype(dtype_str)
-    count = int(np.prod(shape, dtype=np.int64)) if shape else 1
+    count = math.prod(shape)
     if len(data) - offset != count * dtype.itemsize:
         raise CodecError(
             f"array body has {len(data) - offset} bytes, shape {shape} of {dtype_str} needs "

@@ -81,3 +81,27 @@ class GridSpec:
     @classmethod
     def from_dict(cls, d: dict) -> GridSpec:
         return cls(tuple(map(float, d["origin_xy_m"])), float(d["resolution_m"]), tuple(map(int, d["shape"])))
+
+
+def distance_cells(free: np.ndarray) -> np.ndarray:
+    """``(rows, cols)`` float64 Euclidean distance, in cells, from each cell centre of the bool
+    mask ``free`` to the nearest centre of a cell outside it (0 on those; every cell is ``free``:
+    ``inf``).
+
+    OpenCV's precise mask is the exact Euclidean transform (as scipy's distance_transform_edt)
+    at a tenth of the time on map-sized grids, but its float32 result is not a function of its
+    input alone: the same mask transformed twice in one process differs in the last bit of some
+    cells (OpenCV 5.1, with one thread or several). Cell-centre distances are square roots of
+    whole numbers, so the squares are rounded back to them and the root taken again, which makes
+    the result exact and repeatable.
+    """
+    import cv2  # here: a process that only reads grid specs (a CLI) need not load OpenCV
+
+    free = np.ascontiguousarray(free, dtype=bool)
+    if free.all():
+        return np.full(free.shape, np.inf)
+    cells = cv2.distanceTransform(free.view(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+    sq = cells.astype(np.float64)
+    np.square(sq, out=sq)
+    np.rint(sq, out=sq)
+    return np.sqrt(sq, out=sq)

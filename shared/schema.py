@@ -9,9 +9,11 @@ counts the reason and drops the message, so bad input never reaches an algorithm
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import types
 import typing
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, ClassVar, TypeVar
 
@@ -63,11 +65,17 @@ class ArraySpec:
     shape: tuple[int | None, ...]
     finite: bool = True
     max_elements: int = 8_000_000
+    # The dtypes as numpy objects: a dtype's ``.name`` is computed on each access, and this
+    # check runs on every array of every message received.
+    _allowed: frozenset[np.dtype] = dataclasses.field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "_allowed", frozenset(np.dtype(d) for d in self.dtypes))
 
     def check(self, name: str, value: Any) -> np.ndarray:
         if not isinstance(value, np.ndarray):
             raise Rejected("wrong_type", f"{name} must be an array, got {type(value).__name__}")
-        if value.dtype.name not in self.dtypes:
+        if value.dtype not in self._allowed:
             raise Rejected("bad_dtype", f"{name} has dtype {value.dtype.name}, allowed {self.dtypes}")
         if value.ndim != len(self.shape) or any(
             want is not None and got != want for got, want in zip(value.shape, self.shape)
@@ -104,6 +112,8 @@ class Header:
     frame_id: str = "map"
     episode: str = ""
 
+
+_HEADER_FIELDS = tuple(f.name for f in dataclasses.fields(Header))
 
 M = TypeVar("M", bound="Message")
 
@@ -162,8 +172,8 @@ def registered() -> dict[str, type[Message]]:
 def encode(msg: Message) -> bytes:
     """Serialise a message; the header's schema is set from the type."""
     msg.header.schema = type(msg).SCHEMA
-    tree = {f.name: getattr(msg, f.name) for f in dataclasses.fields(msg)}
-    tree["header"] = dataclasses.asdict(msg.header)
+    tree = {name: getattr(msg, name) for name in _plan(type(msg))[0]}
+    tree["header"] = {name: getattr(msg.header, name) for name in _HEADER_FIELDS}
     return codec.pack(tree)
 
 
@@ -202,86 +212,141 @@ def _check_header(h: Header) -> None:
 
 
 def _build(cls: type, tree: dict, path: str):
-    hints = _hints(cls)
-    fields = {f.name: f for f in dataclasses.fields(cls)}
-    extra = set(tree) - set(fields)
+    fields, required = _plan(cls)
+    extra = tree.keys() - fields.keys()
     if extra:
         raise Rejected("unknown_field", f"{path or cls.__name__} has unknown fields {sorted(extra)}")
     values = {}
-    for name, f in fields.items():
-        where = f"{path}{name}"
-        if name not in tree:
-            if f.default is not dataclasses.MISSING or f.default_factory is not dataclasses.MISSING:
-                continue
-            raise Rejected("missing_field", f"{where} is required")
-        spec = f.metadata.get("array")
-        if spec is not None:
-            values[name] = spec.check(where, tree[name])
-        else:
-            values[name] = _check(where, hints[name], tree[name])
+    for name, check in fields.items():
+        if name in tree:
+            values[name] = check(f"{path}{name}", tree[name])
+        elif name in required:
+            raise Rejected("missing_field", f"{path}{name} is required")
     return cls(**values)
 
 
+# Checkers are built once per message type and field type: decode runs for every message a
+# service receives (tens per tick across the stack), and walking the type hints each time
+# cost about as much as unpacking the payload.
+_PLANS: dict[type, tuple[dict[str, Callable[[str, Any], Any]], frozenset[str]]] = {}
+
+
+def _plan(cls: type) -> tuple[dict[str, Callable[[str, Any], Any]], frozenset[str]]:
+    """``cls``'s fields in order, each with its checker ``(where, value) -> value``, and the
+    names of those without a default (a payload must carry them)."""
+    plan = _PLANS.get(cls)
+    if plan is None:
+        hints = _hints(cls)
+        checks, required = {}, set()
+        for f in dataclasses.fields(cls):
+            spec = f.metadata.get("array")
+            checks[f.name] = spec.check if spec is not None else _checker(hints[f.name])
+            if f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING:
+                required.add(f.name)
+        plan = _PLANS[cls] = (checks, frozenset(required))
+    return plan
+
+
 def _check(where: str, hint: Any, value: Any):
+    """``value`` checked against the type ``hint`` (``where`` names it in a rejection)."""
+    return _checker(hint)(where, value)
+
+
+@functools.cache
+def _checker(hint: Any) -> Callable[[str, Any], Any]:
+    """The check of one field type, as a function ``(where, value) -> value``."""
     origin = typing.get_origin(hint)
     args = typing.get_args(hint)
     if origin in (typing.Union, types.UnionType):
-        if value is None and type(None) in args:
-            return None
-        inner = [a for a in args if a is not type(None)]
-        if len(inner) == 1:
-            return _check(where, inner[0], value)
-        for a in inner:
-            try:
-                return _check(where, a, value)
-            except Rejected:
-                continue
-        raise Rejected("wrong_type", f"{where} matches none of {inner}")
+        optional = type(None) in args
+        inner = [_checker(a) for a in args if a is not type(None)]
+        names = [a for a in args if a is not type(None)]
+
+        def check_union(where: str, value: Any):
+            if value is None and optional:
+                return None
+            if len(inner) == 1:
+                return inner[0](where, value)
+            for c in inner:
+                try:
+                    return c(where, value)
+                except Rejected:
+                    continue
+            raise Rejected("wrong_type", f"{where} matches none of {names}")
+        return check_union
     if hint is Any:
-        return value
+        return lambda where, value: value
     if dataclasses.is_dataclass(hint):
-        if not isinstance(value, dict):
-            raise Rejected("wrong_type", f"{where} must be a map")
-        return _build(hint, value, where + ".")
+        def check_map(where: str, value: Any):
+            if not isinstance(value, dict):
+                raise Rejected("wrong_type", f"{where} must be a map")
+            return _build(hint, value, where + ".")
+        return check_map
     if origin is list:
-        if not isinstance(value, list):
-            raise Rejected("wrong_type", f"{where} must be a list, got {type(value).__name__}")
-        if len(value) > MAX_LIST_ITEMS:
-            raise Rejected("too_long", f"{where} has {len(value)} items, limit {MAX_LIST_ITEMS}")
-        return [_check(f"{where}[{i}]", args[0], v) for i, v in enumerate(value)] if args else value
+        item = _checker(args[0]) if args else None
+
+        def check_list(where: str, value: Any):
+            if not isinstance(value, list):
+                raise Rejected("wrong_type", f"{where} must be a list, got {type(value).__name__}")
+            if len(value) > MAX_LIST_ITEMS:
+                raise Rejected("too_long", f"{where} has {len(value)} items, limit {MAX_LIST_ITEMS}")
+            return [item(f"{where}[{i}]", v) for i, v in enumerate(value)] if item else value
+        return check_list
     if origin is tuple:
-        if not isinstance(value, list) or (args and len(value) != len(args)):
-            raise Rejected("wrong_type", f"{where} must be a list of {len(args)}")
-        return tuple(_check(f"{where}[{i}]", a, v) for i, (a, v) in enumerate(zip(args, value)))
+        items = [_checker(a) for a in args]
+
+        def check_tuple(where: str, value: Any):
+            if not isinstance(value, list) or (items and len(value) != len(items)):
+                raise Rejected("wrong_type", f"{where} must be a list of {len(items)}")
+            return tuple(c(f"{where}[{i}]", v) for i, (c, v) in enumerate(zip(items, value)))
+        return check_tuple
     if origin is dict or hint is dict:
-        if not isinstance(value, dict):
-            raise Rejected("wrong_type", f"{where} must be a map")
-        return value
-    if hint is bool:
-        if not isinstance(value, bool):
-            raise Rejected("wrong_type", f"{where} must be a bool")
-        return value
-    if hint is int:
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise Rejected("wrong_type", f"{where} must be an int, got {type(value).__name__}")
-        return value
-    if hint is float:
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise Rejected("wrong_type", f"{where} must be a number, got {type(value).__name__}")
-        if not math.isfinite(value):
-            raise Rejected("non_finite", f"{where} is {value}")
-        return float(value)
-    if hint is str:
-        if not isinstance(value, str):
-            raise Rejected("wrong_type", f"{where} must be a string")
-        if len(value) > MAX_STRING_CHARS:
-            raise Rejected("too_long", f"{where} has {len(value)} characters, limit {MAX_STRING_CHARS}")
-        return value
-    if hint is bytes:
-        if not isinstance(value, bytes):
-            raise Rejected("wrong_type", f"{where} must be bytes")
-        return value
-    raise TypeError(f"schema field {where} has unsupported type {hint!r}")
+        def check_dict(where: str, value: Any):
+            if not isinstance(value, dict):
+                raise Rejected("wrong_type", f"{where} must be a map")
+            return value
+        return check_dict
+    if hint in _SCALARS:
+        return _SCALARS[hint]
+    raise TypeError(f"schema field has unsupported type {hint!r}")
+
+
+def _check_bool(where: str, value: Any):
+    if not isinstance(value, bool):
+        raise Rejected("wrong_type", f"{where} must be a bool")
+    return value
+
+
+def _check_int(where: str, value: Any):
+    if isinstance(value, bool) or not isinstance(value, int):
+        raise Rejected("wrong_type", f"{where} must be an int, got {type(value).__name__}")
+    return value
+
+
+def _check_float(where: str, value: Any):
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise Rejected("wrong_type", f"{where} must be a number, got {type(value).__name__}")
+    if not math.isfinite(value):
+        raise Rejected("non_finite", f"{where} is {value}")
+    return float(value)
+
+
+def _check_str(where: str, value: Any):
+    if not isinstance(value, str):
+        raise Rejected("wrong_type", f"{where} must be a string")
+    if len(value) > MAX_STRING_CHARS:
+        raise Rejected("too_long", f"{where} has {len(value)} characters, limit {MAX_STRING_CHARS}")
+    return value
+
+
+def _check_bytes(where: str, value: Any):
+    if not isinstance(value, bytes):
+        raise Rejected("wrong_type", f"{where} must be bytes")
+    return value
+
+
+_SCALARS: dict[type, Callable[[str, Any], Any]] = {
+    bool: _check_bool, int: _check_int, float: _check_float, str: _check_str, bytes: _check_bytes}
 
 
 _HINTS: dict[type, dict[str, Any]] = {}

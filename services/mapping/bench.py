@@ -4,7 +4,10 @@ Times one occupancy update (360 beams, 3.5 m range) on a 400 x 400 grid, the ROS
 grid, one semantic-support cycle (eq. 15 observations, eq. 16 decay, conflict reset), one
 depth-camera obstacle layer update (a 320 x 240 depth image with the sim's noise model of a
 floor, a 3 cm plate and a wall, every 4th pixel) and the merge of both layers into
-``map/occupancy``. Prints a table, then one JSON line of medians in milliseconds.
+``map/occupancy``; then whole ticks as the service runs them (:func:`house_ticks`): a robot
+driving through a house on the same grid, its scan every tick, on every second tick a depth
+image and a semantic cycle, and both published grids every tick. Prints a table, then one JSON
+line of medians in milliseconds.
 """
 
 from __future__ import annotations
@@ -18,7 +21,12 @@ import numpy as np
 from shared.bench import measure_ms
 from shared.grid import GridSpec
 
-from .depth_obstacles import DepthObstacleLayer, DepthObstacleParams, camera_to_odom, combine
+from .depth_obstacles import (
+    DepthObstacleLayer,
+    DepthObstacleParams,
+    camera_to_odom,
+    combine_indices,
+)
 from .occupancy import OccupancyGrid, OccupancyParams
 from .quantise import quantise_semantic
 from .semantic import SemanticLayer, SemanticParams
@@ -94,7 +102,10 @@ def main(argv: list[str] | None = None) -> dict:
     for _ in range(len(views)):
         depth_update()
     depth_ms = _time_ms(depth_update, args.repeats)
-    combine_ms = _time_ms(lambda: combine(grid.to_ros(), depth_layer.occupied()), args.repeats // 4 or 1)
+    combine_ms = _time_ms(lambda: combine_indices(grid.to_ros(), depth_layer.occupied_indices()),
+                          args.repeats // 4 or 1)
+    tick, n_ticks = house_ticks(spec, K, cam, rng)
+    tick_ms = _time_ms(tick, n_ticks)
 
     rows = [
         ("occupancy update (360 beams, 3.5 m)", update_ms),
@@ -103,6 +114,7 @@ def main(argv: list[str] | None = None) -> dict:
         ("semantic quantise to uint8", quantise_ms),
         ("depth layer update (320x240, every 4th px)", depth_ms),
         ("map/occupancy: to_ros + depth layer merge", combine_ms),
+        ("whole tick in a house (service's sequence)", tick_ms),
     ]
     print(f"mapping bench on a {spec.rows} x {spec.cols} grid, median of {args.repeats} runs")
     # Timings on a shared machine depend on its load: print it beside them.
@@ -117,9 +129,83 @@ def main(argv: list[str] | None = None) -> dict:
         "semantic_quantise_ms": round(quantise_ms[0], 3),
         "depth_update_ms": round(depth_ms[0], 3),
         "map_combined_ms": round(combine_ms[0], 3),
+        "map_tick_ms": round(tick_ms[0], 3),
     }
     print(json.dumps(figures))
     return figures
+
+
+# A 10 x 10 m house of four rooms: outer walls and two inner ones, each with a 1 m doorway.
+# Axis-aligned segments (x0, y0, x1, y1), metres.
+HOUSE_WALLS = np.array([
+    (-5.0, -5.0, 5.0, -5.0), (-5.0, 5.0, 5.0, 5.0), (-5.0, -5.0, -5.0, 5.0), (5.0, -5.0, 5.0, 5.0),
+    (0.0, -5.0, 0.0, -3.0), (0.0, -2.0, 0.0, 2.0), (0.0, 3.0, 0.0, 5.0),
+    (-5.0, 0.0, -3.0, 0.0), (-2.0, 0.0, 2.0, 0.0), (3.0, 0.0, 5.0, 0.0),
+])
+# Through all four rooms and their doorways.
+HOUSE_PATH = np.array([(-2.5, -2.5), (-2.5, 2.5), (2.5, 2.5), (2.5, -2.5), (-2.5, -2.5)])
+
+
+def house_scan(pose: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """``(BEAMS,)`` float32 ranges (m) from ``pose`` ``(x, y, yaw)`` to :data:`HOUSE_WALLS`
+    with 1 cm noise; +inf beyond ``RANGE_MAX_M`` (no return)."""
+    ang = pose[2] - np.pi + 2 * np.pi / BEAMS * np.arange(BEAMS)
+    c, s = np.cos(ang)[:, None], np.sin(ang)[:, None]
+    x0, y0, x1, y1 = HOUSE_WALLS.T
+    vertical = x0 == x1
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = np.where(vertical, (x0 - pose[0]) / c, (y0 - pose[1]) / s)
+        along = np.where(vertical, pose[1] + t * s, pose[0] + t * c)
+    lo, hi = np.where(vertical, np.minimum(y0, y1), x0), np.where(vertical, np.maximum(y0, y1), x1)
+    t = np.where((t > 0) & (along >= lo) & (along <= hi), t, np.inf).min(axis=1)
+    r = t + rng.normal(0.0, 0.01, BEAMS)
+    return np.where(r < RANGE_MAX_M, r, np.inf).astype(np.float32)
+
+
+def house_ticks(spec: GridSpec, K: np.ndarray, cam, rng: np.random.Generator):
+    """``(tick, n)``: a function running the service's work of one tick at each call, and the
+    number of ticks in its drive (scans, depth images and doorway sightings made beforehand)."""
+    from sim_bridge.sensors import apply_depth_noise
+
+    legs = np.diff(HOUSE_PATH, axis=0)
+    steps = np.ceil(np.hypot(*legs.T) / 0.05).astype(int)  # 0.5 m/s at 10 Hz
+    xy = np.concatenate([a + np.linspace(0.0, 1.0, n, endpoint=False)[:, None] * d
+                         for a, d, n in zip(HOUSE_PATH[:-1], legs, steps)])
+    yaw = np.repeat(np.arctan2(legs[:, 1], legs[:, 0]), steps)
+    walls = [(min(a, c) - 0.05, min(b, d) - 0.05, 0.0, max(a, c) + 0.05, max(b, d) + 0.05, 2.5)
+             for a, b, c, d in HOUSE_WALLS]
+    plates = [(x - 0.25, y - 0.25, 0.0, x + 0.25, y + 0.25, 0.03) for x, y in ((-2, 2), (5, -5))]
+    ticks = []
+    for i, (p, heading) in enumerate(zip(xy, yaw)):
+        pose = np.array([*p, heading])
+        view = None
+        if i % 2 == 0:
+            T = camera_pose(*pose, cam.height_m)
+            near = [b for b in walls + plates
+                    if min(abs(b[0] - p[0]), abs(b[3] - p[0])) < 4 or min(abs(b[1] - p[1]), abs(b[4] - p[1])) < 4]
+            depth = apply_depth_noise(render_depth(K, T, (cam.height_px, cam.width_px), near), cam, rng)
+            doorways = np.array([(0.0, -2.5), (0.0, 2.5), (-2.5, 0.0), (2.5, 0.0)])
+            seen = doorways[np.hypot(*(doorways - p).T) < 3.0]
+            view = (depth, T, seen)
+        ticks.append((pose, house_scan(pose, rng), view))
+    grid = OccupancyGrid(spec, OccupancyParams())
+    depth_layer = DepthObstacleLayer(spec, DepthObstacleParams())
+    semantic = SemanticLayer(spec, SemanticParams())
+    wire: list = []
+    k = iter(range(10**9))
+
+    def tick():
+        pose, ranges, view = ticks[next(k) % len(ticks)]
+        grid.update(pose, ranges, -np.pi, 2 * np.pi / BEAMS, RANGE_MIN_M, RANGE_MAX_M)
+        if view is not None:
+            depth, T, seen = view
+            depth_layer.update(depth, K, T)
+            semantic.step(seen, grid.probability())
+            wire[:] = [quantise_semantic(semantic.support, SemanticParams().active_threshold),
+                       semantic.active_cells()]
+        combine_indices(grid.to_ros(), depth_layer.occupied_indices())
+
+    return tick, len(ticks)
 
 
 if __name__ == "__main__":

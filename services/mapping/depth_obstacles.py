@@ -155,6 +155,10 @@ def _check_depth(depth_m: np.ndarray) -> np.ndarray:
         raise ValueError(f"depth_m must be an (H, W) image, got shape {d.shape}")
     if not np.issubdtype(d.dtype, np.floating):
         raise ValueError(f"depth_m must hold floating-point metres, got dtype {d.dtype}")
+    # Two reductions decide a good image (min is NaN if any pixel is); only a bad one pays for
+    # finding which check it fails.
+    if d.min() >= 0.0 and d.max() < np.inf:
+        return d
     if not np.all(np.isfinite(d)):
         raise ValueError("depth_m holds NaN or infinite values: invalid pixels must read 0")
     if d.min() < 0.0:
@@ -182,8 +186,10 @@ class _Projector:
         self._key: tuple | None = None
         self._rays: tuple[np.ndarray, np.ndarray] = (np.zeros(0), np.zeros(0))
 
-    def points(self, depth: np.ndarray, K: np.ndarray, T: np.ndarray, stride: int,
-               max_range_m: float, with_depth: bool = False):
+    def rays(self, depth: np.ndarray, K: np.ndarray, stride: int,
+             max_range_m: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(rx, ry, d)`` ``(N,)`` float64 each: the normalised ray ``(rx, ry, 1)`` and the depth
+        (m) of every used pixel with ``0 < depth <= max_range_m``, in row-major pixel order."""
         h, w = depth.shape
         off = stride // 2
         key = (h, w, stride, K.tobytes())
@@ -195,11 +201,21 @@ class _Projector:
         rx, ry = self._rays
         d = depth[off::stride, off::stride].ravel().astype(np.float64)
         keep = (d > 0.0) & (d <= max_range_m)
-        d, rx, ry = d[keep], rx[keep], ry[keep]
-        R, t = T[:3, :3], T[:3, 3]
-        # p_world = R (rx d, ry d, d) + t, one row of R at a time.
-        pts = np.stack([(R[i, 0] * rx + R[i, 1] * ry + R[i, 2]) * d + t[i] for i in range(3)], axis=1)
+        return rx[keep], ry[keep], d[keep]
+
+    def points(self, depth: np.ndarray, K: np.ndarray, T: np.ndarray, stride: int,
+               max_range_m: float, with_depth: bool = False):
+        rx, ry, d = self.rays(depth, K, stride, max_range_m)
+        pts = np.stack([world_axis(T, i, rx, ry, d) for i in range(3)], axis=1)
         return (pts, d) if with_depth else pts
+
+
+def world_axis(T: np.ndarray, i: int, rx: np.ndarray, ry: np.ndarray, d: np.ndarray) -> np.ndarray:
+    """World coordinate ``i`` (0 x, 1 y, 2 z; m) of the points ``d (rx, ry, 1)`` of the camera
+    frame (``(N,)`` float64 each) under camera-to-world ``T`` ``(4, 4)``: row i of ``R p + t``,
+    elementwise, so a subset of the points gets the values it has in the whole."""
+    R, t = T[:3, :3], T[:3, 3]
+    return (R[i, 0] * rx + R[i, 1] * ry + R[i, 2]) * d + t[i]
 
 
 class DepthObstacleLayer:
@@ -220,6 +236,11 @@ class DepthObstacleLayer:
                 raise ValueError(f"grid shape must be positive, got {spec.shape}")
             self.spec = spec
         self.logodds = np.zeros(self.spec.shape, dtype=np.float32)
+        # logodds >= logit(occupied_threshold), kept by update() in the window it changed (and
+        # its flat indices, found again when asked after a change). Code that writes logodds
+        # itself must reset these: _occupied[...] = logodds >= _l_occ; _occupied_idx = None.
+        self._occupied = self.logodds >= self._l_occ
+        self._occupied_idx: np.ndarray | None = None
         self.frames = 0
         self.hit_cells_last = 0
         self.free_cells_last = 0
@@ -230,59 +251,87 @@ class DepthObstacleLayer:
         """Integrate one depth image (shapes and units as :func:`depth_points`, ``T_world_cam``
         into this grid's frame). Returns the number of cells marked as obstacle hits."""
         p, spec = self.params, self.spec
+        depth_m, K = _check_depth(depth_m), _check_K(K)
+        T = _check_transform(T_world_cam)
         # Every valid pixel: wall-band points beyond max_range_m still mark their cells as a
         # wall's, or the noisy points of a wall just past the range, the nearer ones, would be hits.
-        pts, depth = self._projector.points(_check_depth(depth_m), _check_K(K),
-                                            _check_transform(T_world_cam), p.pixel_stride, np.inf,
-                                            with_depth=True)
-        z = pts[:, 2]
+        rx, ry, depth = self._projector.rays(depth_m, K, p.pixel_stride, np.inf)
+        # Heights first: many points (upper walls, ceiling) fall in no class, and only the
+        # others need their x and y.
+        z = world_axis(T, 2, rx, ry, depth)
         in_range = depth <= p.max_range_m
         hit = (z >= p.z_min_m) & (z <= p.z_max_m) & in_range
         floor = (z < p.z_min_m) & in_range
         wall = (z > p.z_max_m) & (z <= p.z_max_m + p.wall_band_m)
         use = hit | floor | wall
+        rx, ry, d = rx[use], ry[use], depth[use]
         res = spec.resolution_m
-        col = np.floor((pts[use, 0] - spec.origin_xy_m[0]) / res).astype(np.int64)
-        row = np.floor((pts[use, 1] - spec.origin_xy_m[1]) / res).astype(np.int64)
+        col = np.floor((world_axis(T, 0, rx, ry, d) - spec.origin_xy_m[0]) / res).astype(np.int64)
+        row = np.floor((world_axis(T, 1, rx, ry, d) - spec.origin_xy_m[1]) / res).astype(np.int64)
         inside = (row >= 0) & (row < spec.rows) & (col >= 0) & (col < spec.cols)
         row, col = row[inside], col[inside]
-        flat = row * spec.cols + col
         kind = np.where(hit[use], 1, np.where(wall[use], 2, 0))[inside]
-        hit_cells = np.unique(flat[kind == 1])
-        free_cells = np.setdiff1d(np.unique(flat[kind == 0]), hit_cells, assume_unique=True)
-        if np.any(kind == 2):
-            tall = self._with_neighbours(row[kind == 2], col[kind == 2])
-            hit_cells = np.setdiff1d(hit_cells, tall, assume_unique=True)
-            free_cells = np.setdiff1d(free_cells, tall, assume_unique=True)
-            self.wall_cells_last = int(tall.size)
-        else:
-            self.wall_cells_last = 0
-        lo = self.logodds.reshape(-1)
+        self.frames += 1
+        self.points_last = int(depth.size)
+        self.hit_cells_last = self.free_cells_last = self.wall_cells_last = 0
+        if row.size == 0:
+            return 0
+        # The cells on the window the points span, one cell wider each side for a wall's
+        # neighbours (clipped to the grid, as the neighbours are), as boolean masks: sorted
+        # cell lists (np.unique, setdiff1d) cost several times more.
+        r0, c0 = max(int(row.min()) - 1, 0), max(int(col.min()) - 1, 0)
+        r1, c1 = min(int(row.max()) + 2, spec.rows), min(int(col.max()) + 2, spec.cols)
+        shape = (r1 - r0, c1 - c0)
+        local = (row - r0) * shape[1] + (col - c0)
+        hits, floors = _mask(local[kind == 1], shape), _mask(local[kind == 0], shape)
+        tall = _dilate3x3(_mask(local[kind == 2], shape))
+        hit_cells = hits & ~tall
+        free_cells = floors & ~hits & ~tall
+        lo = self.logodds[r0:r1, c0:c1]
         lo[free_cells] = np.maximum(lo[free_cells] + self._l_miss, p.clamp_min_logodds)
         lo[hit_cells] = np.minimum(lo[hit_cells] + self._l_hit, p.clamp_max_logodds)
-        self.frames += 1
-        self.points_last = int(pts.shape[0])
-        self.hit_cells_last = int(hit_cells.size)
-        self.free_cells_last = int(free_cells.size)
+        # No cell outside the window changed, so neither did its occupancy.
+        self._occupied[r0:r1, c0:c1] = lo >= self._l_occ
+        self._occupied_idx = None
+        self.wall_cells_last = int(np.count_nonzero(tall))
+        self.hit_cells_last = int(np.count_nonzero(hit_cells))
+        self.free_cells_last = int(np.count_nonzero(free_cells))
         return self.hit_cells_last
 
-    def _with_neighbours(self, row: np.ndarray, col: np.ndarray) -> np.ndarray:
-        """Sorted unique flat indices of cells ``(row, col)`` and their 8 neighbours in the grid."""
-        rows, cols = self.spec.shape
-        cells = np.unique(row * cols + col)
-        r, c = np.divmod(cells, cols)
-        dr, dc = np.divmod(np.arange(9), 3)
-        rr = r[:, None] + (dr - 1)[None, :]
-        cc = c[:, None] + (dc - 1)[None, :]
-        ok = (rr >= 0) & (rr < rows) & (cc >= 0) & (cc < cols)
-        return np.unique(rr[ok] * cols + cc[ok])
+    def occupied_indices(self) -> np.ndarray:
+        """Sorted flat (row-major) indices, int64, read-only, of the cells :meth:`occupied`
+        gives: a few hundred, where that mask has 10^5 cells (for :func:`combine_indices`).
+        Valid until the next update or reset."""
+        if self._occupied_idx is None:
+            self._occupied_idx = np.flatnonzero(self._occupied)
+            self._occupied_idx.flags.writeable = False
+        return self._occupied_idx
 
     def occupied(self) -> np.ndarray:
         """``(rows, cols)`` bool: cells this layer says are occupied."""
-        return self.logodds >= self._l_occ
+        return self._occupied.copy()
 
     def occupied_cells(self) -> int:
-        return int(np.count_nonzero(self.occupied()))
+        return int(np.count_nonzero(self._occupied))
+
+
+def _mask(flat: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+    """``shape`` bool, True at the row-major indices ``flat``."""
+    out = np.zeros(shape[0] * shape[1], dtype=bool)
+    out[flat] = True
+    return out.reshape(shape)
+
+
+def _dilate3x3(mask: np.ndarray) -> np.ndarray:
+    """``mask`` ``(rows, cols)`` bool grown by one cell in all 8 directions (nothing from
+    beyond its edges), as rows then columns."""
+    out = mask.copy()
+    out[1:] |= mask[:-1]
+    out[:-1] |= mask[1:]
+    grown = out.copy()
+    out[:, 1:] |= grown[:, :-1]
+    out[:, :-1] |= grown[:, 1:]
+    return out
 
 
 def combine(lidar_ros: np.ndarray, camera_occupied: np.ndarray | None) -> np.ndarray:
@@ -295,4 +344,13 @@ def combine(lidar_ros: np.ndarray, camera_occupied: np.ndarray | None) -> np.nda
         raise ValueError(f"layer shapes differ: {camera_occupied.shape} vs {lidar_ros.shape}")
     out = lidar_ros.copy()
     out[camera_occupied] = OCCUPIED
+    return out
+
+
+def combine_indices(lidar_ros: np.ndarray, camera_occupied: np.ndarray) -> np.ndarray:
+    """:func:`combine` with the camera's occupied cells given as flat row-major indices
+    (:meth:`DepthObstacleLayer.occupied_indices`): the same array, without a pass over a
+    whole-grid mask. ``lidar_ros`` is left unchanged."""
+    out = lidar_ros.copy()
+    out.reshape(-1)[camera_occupied] = OCCUPIED
     return out

@@ -4,8 +4,13 @@ Each scan updates every cell it touches once (as OctoMap does per scan): cells h
 end point get ``logit(p_hit)``, cells its rays passed through before their end point get
 ``logit(p_miss)``; a cell that is both in one scan counts as a hit. Log-odds are clamped so the
 map can change its mind. Rays are sampled at sub-cell steps for all beams at once with numpy (no
-loop over beams or cells); samples are scattered into boolean masks of the scan's window, which
-also removes duplicates.
+loop over beams or cells); samples are scattered into the scan's window as log-odds changes,
+which also removes duplicates.
+
+The probability and ROS exports (:meth:`OccupancyGrid.probability`, :meth:`OccupancyGrid.to_ros`)
+are kept as arrays and recomputed, per cell and with the same float32 operations, only where a
+scan changed a cell: once a room is mapped its free cells sit at the lower clamp, and a scan
+changes about 1 % of its window, so the exports cost a copy instead of a whole-grid ``exp``.
 
 Beams follow ROS REP-117: ``range < range_min``, NaN and ``-inf`` are invalid and ignored; a
 beam at or over ``range_max`` (or ``+inf``) saw nothing within range, so it clears free space up
@@ -15,6 +20,7 @@ to ``range_max`` and marks no obstacle.
 from __future__ import annotations
 
 import logging
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -28,6 +34,67 @@ log = logging.getLogger(__name__)
 def logit(p: float) -> float:
     """Log-odds of a probability in (0, 1)."""
     return float(np.log(p / (1.0 - p)))
+
+
+def probability_of(logodds: np.ndarray) -> np.ndarray:
+    """Occupancy probability of log-odds: float32 of the shape of ``logodds`` (float32)."""
+    return (1.0 / (1.0 + np.exp(-logodds))).astype(np.float32)
+
+
+def ros_of(probability: np.ndarray, observed: np.ndarray) -> np.ndarray:
+    """ROS OccupancyGrid values: int8 percent of ``probability`` (float32), -1 where not
+    ``observed`` (bool, same shape)."""
+    out = np.rint(probability * 100.0).astype(np.int8)
+    out[~observed] = UNKNOWN
+    return out
+
+
+def _scan_deltas(lx: float, ly: float, cos: np.ndarray, sin: np.ndarray, t: np.ndarray,
+                 free_cells: np.ndarray, hit_cells: np.ndarray, hit: np.ndarray,
+                 corner: tuple[int, int], shape: tuple[int, int], l_miss: float,
+                 l_hit: float) -> np.ndarray:
+    """One scan's log-odds change on its unclipped window: ``shape`` ``(rows, cols)`` float32,
+    ``l_hit`` in the cells a beam ended in, ``l_miss`` in the other cells rays passed through
+    (each cell once however many samples fell in it), 0 elsewhere.
+
+    Lengths in cells. The lidar is at ``(lx, ly)`` from the clipped window's corner, which lies
+    at ``corner`` ``(row, col)`` in the unclipped one; beam i points along ``(cos[i], sin[i])``
+    (``(B,)`` float64), is sampled at ``t`` ``(T,)`` float64 (ascending) where ``t <
+    free_cells[i]`` and, where ``hit[i]`` (``(B,)`` bool), ends at ``hit_cells``
+    (``(hit.sum(),)`` float64). Every sample and end point lies less than range_max from the
+    lidar, so inside the unclipped window (one cell of margin): no bounds test is needed, and
+    the caller crops what fell beyond the grid.
+    """
+    # Only the samples short of each beam's free length, which are the first n[i] of t: the
+    # coordinates lx + t * cos of the dense (beams x samples) form, computed only where used
+    # (about half of it); the same float64 operations, so the same cells. In place, as each
+    # array is a few hundred kB: fresh temporaries cost more than the arithmetic on them.
+    n = np.searchsorted(t, free_cells, side="left")
+    j = np.arange(int(n.sum()))
+    j -= np.repeat(np.cumsum(n) - n, n)
+    tj = t[j]
+    # Floor first, then the flat index in the unclipped window: integer arithmetic, exact in
+    # float64.
+    offset = corner[0] * shape[1] + corner[1]
+    flat = np.repeat(sin, n)
+    flat *= tj
+    flat += ly
+    np.floor(flat, out=flat)
+    flat *= shape[1]
+    x = np.repeat(cos, n)
+    x *= tj
+    x += lx
+    np.floor(x, out=x)
+    flat += x
+    flat += offset
+    end = np.floor(ly + hit_cells * sin[hit])
+    end *= shape[1]
+    end += np.floor(lx + hit_cells * cos[hit])
+    end += offset
+    delta = np.zeros(shape[0] * shape[1], dtype=np.float32)
+    delta[flat.astype(np.intp)] = l_miss
+    delta[end.astype(np.intp)] = l_hit  # after the free cells: a cell both is a hit
+    return delta.reshape(shape)
 
 
 @dataclass(frozen=True)
@@ -100,6 +167,12 @@ class OccupancyGrid:
             self.spec = spec
         self.logodds = np.zeros(self.spec.shape, dtype=np.float32)
         self.observed = np.zeros(self.spec.shape, dtype=bool)
+        # probability() and to_ros() of every cell, kept current by update() at the cells a
+        # scan changed (module docstring). They follow logodds and observed as this class
+        # changes them: code that writes those arrays itself must call _refresh() after.
+        self._prob = np.empty(self.spec.shape, dtype=np.float32)
+        self._ros = np.empty(self.spec.shape, dtype=np.int8)
+        self._refresh()
         self.scans = 0
         self.cells_touched_last = 0
         self.rejected_beams_last = 0
@@ -125,9 +198,9 @@ class OccupancyGrid:
         r = np.asarray(ranges, dtype=np.float64)
         if r.ndim != 1:
             raise ValueError(f"ranges must be 1-D, got shape {r.shape}")
-        if not (np.isfinite(angle_min_rad) and np.isfinite(angle_increment_rad)):
+        if not (math.isfinite(angle_min_rad) and math.isfinite(angle_increment_rad)):
             raise ValueError("angle_min_rad and angle_increment_rad must be finite")
-        if not (np.isfinite(range_max_m) and 0.0 <= range_min_m < range_max_m):
+        if not (math.isfinite(range_max_m) and 0.0 <= range_min_m < range_max_m):
             raise ValueError(
                 f"need 0 <= range_min_m < range_max_m (finite), got {range_min_m}, {range_max_m}"
             )
@@ -142,62 +215,60 @@ class OccupancyGrid:
         free_len[~valid] = 0.0
         self.rejected_beams_last = int((~valid).sum())
 
-        # All geometry in cell units relative to the scan window's corner.
+        # All geometry in cell units relative to the scan window's corner (c0, r0): every cell
+        # within range_max of the lidar plus one cell each side, clipped to the grid.
         step = p.ray_step_fraction
         rng_cells = range_max_m / res
         sx = (pose[0] - spec.origin_xy_m[0]) / res
         sy = (pose[1] - spec.origin_xy_m[1]) / res
-        c0 = max(int(np.floor(sx - rng_cells)) - 1, 0)
-        r0 = max(int(np.floor(sy - rng_cells)) - 1, 0)
-        c1 = min(int(np.floor(sx + rng_cells)) + 2, spec.cols)
-        r1 = min(int(np.floor(sy + rng_cells)) + 2, spec.rows)
+        c0u, r0u = math.floor(sx - rng_cells) - 1, math.floor(sy - rng_cells) - 1
+        c1u, r1u = math.floor(sx + rng_cells) + 2, math.floor(sy + rng_cells) + 2
+        c0, r0 = max(c0u, 0), max(r0u, 0)
+        c1, r1 = min(c1u, spec.cols), min(r1u, spec.rows)
         if c1 <= c0 or r1 <= r0:
             self.cells_touched_last = 0
             self.scans += 1
             return 0
-        wr, wc = r1 - r0, c1 - c0
         lx, ly = sx - c0, sy - r0
-
         ang = pose[2] + angle_min_rad + angle_increment_rad * np.arange(r.size)
         cos, sin = np.cos(ang), np.sin(ang)
         t = np.arange(int(np.ceil(rng_cells / step)) + 1) * step
-        along = t[None, :] < (free_len / res)[:, None]
-        xs = lx + t[None, :] * cos[:, None]
-        ys = ly + t[None, :] * sin[:, None]
-        cols = np.floor(xs[along]).astype(np.int64)
-        rows = np.floor(ys[along]).astype(np.int64)
-        inside = (rows >= 0) & (rows < wr) & (cols >= 0) & (cols < wc)
-        free_mask = np.zeros(wr * wc, dtype=bool)
-        free_mask[rows[inside] * wc + cols[inside]] = True
-
-        hx = np.floor(lx + (r[hit] / res) * cos[hit]).astype(np.int64)
-        hy = np.floor(ly + (r[hit] / res) * sin[hit]).astype(np.int64)
-        h_in = (hy >= 0) & (hy < wr) & (hx >= 0) & (hx < wc)
-        hit_mask = np.zeros(wr * wc, dtype=bool)
-        hit_mask[hy[h_in] * wc + hx[h_in]] = True
-        free_mask &= ~hit_mask
-
-        free_mask = free_mask.reshape(wr, wc)
-        hit_mask = hit_mask.reshape(wr, wc)
+        delta = _scan_deltas(lx, ly, cos, sin, t, free_len / res, r[hit] / res, hit,
+                             (r0 - r0u, c0 - c0u), (r1u - r0u, c1u - c0u), self._l_miss, self._l_hit)
+        # Crop the unclipped window to the grid: what lay beyond the grid's edge goes.
+        delta = delta[r0 - r0u:r1 - r0u, c0 - c0u:c1 - c0u]
         window = self.logodds[r0:r1, c0:c1]
-        window[free_mask] += self._l_miss
-        window[hit_mask] += self._l_hit
-        np.clip(window, p.clamp_min_logodds, p.clamp_max_logodds, out=window)
-        touched = free_mask | hit_mask
-        self.observed[r0:r1, c0:c1] |= touched
+        updated = window + delta  # + 0 leaves an untouched cell as it was
+        np.clip(updated, p.clamp_min_logodds, p.clamp_max_logodds, out=updated)
+        touched = delta != 0.0
+        seen = self.observed[r0:r1, c0:c1]
+        # Only cells whose log-odds changed need their exports recomputed, and those seen for
+        # the first time (their ROS value leaves -1).
+        changed = (updated != window) | (touched & ~seen)
+        window[...] = updated
+        seen |= touched
+        rows, cols = np.divmod(np.flatnonzero(changed), c1 - c0)  # (np.nonzero is slower)
+        self._refresh(rows + r0, cols + c0)
         self.cells_touched_last = int(np.count_nonzero(touched))
         self.scans += 1
         return self.cells_touched_last
 
+    def _refresh(self, rows: np.ndarray | slice = slice(None),
+                 cols: np.ndarray | slice = slice(None)) -> None:
+        """Recompute the probability and ROS caches at ``[rows, cols]`` from the log-odds and
+        the observed mask (the whole grid by default): index arrays of the cells a scan
+        changed, elementwise as a whole-grid recomputation, so with the same values."""
+        prob = probability_of(self.logodds[rows, cols])
+        self._prob[rows, cols] = prob
+        self._ros[rows, cols] = ros_of(prob, self.observed[rows, cols])
+
     def probability(self) -> np.ndarray:
         """``(rows, cols)`` float32 occupancy probability (0.5 where never observed)."""
-        return (1.0 / (1.0 + np.exp(-self.logodds))).astype(np.float32)
+        return self._prob.copy()
 
     def to_ros(self) -> np.ndarray:
         """``(rows, cols)`` int8 ROS OccupancyGrid data: -1 never observed, else 0..100 percent."""
-        out = np.rint(self.probability() * 100.0).astype(np.int8)
-        out[~self.observed] = UNKNOWN
-        return out
+        return self._ros.copy()
 
     def seed_from_ros(self, values: np.ndarray) -> int:
         """Start from a published map instead of nothing (a restarted mapping rejoining its
@@ -214,6 +285,7 @@ class OccupancyGrid:
         lo, hi = self.params.clamp_min_logodds, self.params.clamp_max_logodds
         self.logodds[known] = np.clip(seeded[known], lo, hi)
         self.observed[:] = known
+        self._refresh()
         return int(np.count_nonzero(known))
 
     def known_cells(self) -> int:

@@ -19,6 +19,21 @@ def quantise_semantic(m: np.ndarray, active_threshold: float | None = None) -> n
     """Support ``(rows, cols)`` float in [0, 1] -> uint8 levels (values outside are clipped;
     NaN is an error)."""
     a = np.asarray(m, dtype=np.float32)
+    if active_threshold is not None and not active_threshold >= 0.0:
+        return _quantise_dense(a, active_threshold)  # zero support would be raised to level 1
+    # Support is zero but near a few doorways: quantise only the non-zero cells (NaN among
+    # them), elementwise as the whole grid would be; a zero cell reads level 0 either way.
+    nz = np.flatnonzero(a != 0.0)  # (np.flatnonzero of a float array is 10x slower)
+    if nz.size > a.size // 16:  # gathering most of the grid costs more than the whole
+        return _quantise_dense(a, active_threshold)
+    q = np.zeros(a.shape, dtype=np.uint8)
+    if nz.size:
+        q.reshape(-1)[nz] = _quantise_dense(a.reshape(-1)[nz], active_threshold)
+    return q
+
+
+def _quantise_dense(a: np.ndarray, active_threshold: float | None) -> np.ndarray:
+    """:func:`quantise_semantic` of every cell of ``a`` (float32, any shape)."""
     if np.isnan(a).any():
         raise ValueError("semantic support contains NaN")
     q = np.rint(np.clip(a, 0.0, 1.0) * SEMANTIC_LEVELS).astype(np.uint8)

@@ -79,19 +79,30 @@ def support_update(m: np.ndarray, k: np.ndarray, rho: float) -> np.ndarray:
     ).astype(np.float32)
 
 
-def support_decay(m: np.ndarray, delta: float) -> np.ndarray:
-    """eq. 16, M(u) <- delta M(u), for every cell each cycle. Returns float32 support."""
-    return (np.asarray(m, dtype=np.float32) * np.float32(delta)).astype(np.float32)
+def support_decay(m: np.ndarray, delta: float, out: np.ndarray | None = None) -> np.ndarray:
+    """eq. 16, M(u) <- delta M(u), for every cell each cycle. Returns float32 support (in
+    ``out``, float32 of ``m``'s shape, when given: ``m`` itself decays in place)."""
+    return np.multiply(np.asarray(m, dtype=np.float32), np.float32(delta), out=out)
 
 
 def conflict_reset(
-    m: np.ndarray, occupancy_probability: np.ndarray, conflict_occupancy: float, reset_value: float
+    m: np.ndarray, occupancy_probability: np.ndarray, conflict_occupancy: float, reset_value: float,
+    out: np.ndarray | None = None,
 ) -> tuple[np.ndarray, int]:
     """Conflict rule: where occupancy > ``conflict_occupancy`` and support exceeds
     ``reset_value``, support becomes ``reset_value`` (see the module docstring for this reading).
-    Returns (new float32 support, number of cells reset)."""
-    conflicted = (np.asarray(occupancy_probability) > conflict_occupancy) & (m > reset_value)
-    out = np.asarray(m, dtype=np.float32).copy()
+    Returns (new float32 support, number of cells reset); the support is written to ``out``
+    when given (float32 of ``m``'s shape, ``m`` itself to reset in place)."""
+    # Support above the reset value is rare (a doorway seen several times in a row): look at
+    # the occupancy only when there is some.
+    conflicted = np.asarray(m) > reset_value
+    if out is None:
+        out = np.asarray(m, dtype=np.float32).copy()
+    elif out is not m:
+        out[...] = m
+    if not conflicted.any():
+        return out, 0
+    conflicted = conflicted & (np.asarray(occupancy_probability) > conflict_occupancy)
     out[conflicted] = reset_value
     return out, int(np.count_nonzero(conflicted))
 
@@ -161,8 +172,8 @@ class SemanticLayer:
         return n
 
     def decay(self) -> None:
-        """Apply eq. 16 to every cell."""
-        self.support = support_decay(self.support, self.params.delta)
+        """Apply eq. 16 to every cell (in place)."""
+        support_decay(self.support, self.params.delta, out=self.support)
 
     def resolve_conflicts(self, occupancy_probability: np.ndarray) -> int:
         """Apply the conflict reset against ``occupancy_probability`` ``(rows, cols)`` in [0, 1]
@@ -173,9 +184,8 @@ class SemanticLayer:
                 f"occupancy_probability shape {occ.shape} does not match the layer "
                 f"{self.support.shape}"
             )
-        self.support, n = conflict_reset(
-            self.support, occ, self.params.conflict_occupancy, self.params.conflict_reset_value
-        )
+        _, n = conflict_reset(self.support, occ, self.params.conflict_occupancy,
+                              self.params.conflict_reset_value, out=self.support)
         return n
 
     def active_cells(self) -> int:

@@ -8,7 +8,9 @@ over), and the verified observations run one semantic cycle (eq. 15, then the de
 then the conflict reset against the lidar's occupancy prior): a "cycle" of the paper is a
 processed camera frame, as for the anchors. ``map/occupancy`` is the lidar grid with every cell
 the depth layer says is occupied set to 100 (:func:`depth_obstacles.combine`). Queryable ``map``
-returns the latest ``map/occupancy`` message (for ``doorway map export``).
+returns the latest ``map/occupancy`` message (for ``doorway map export``). Both grids go out
+every tick; the semantic one changes only with a semantic cycle, so its wire form is kept
+between cycles (and the layers keep their own exports current where a frame changed them).
 
 The join needs ``sim/rgbd`` only on the ticks ``sim/frame`` announces as camera ticks (as
 perception's does), and only while the camera is live: from the episode's first image on (the
@@ -32,7 +34,7 @@ from services.mapping.depth_obstacles import (
     DepthObstacleLayer,
     DepthObstacleParams,
     camera_to_odom,
-    combine,
+    combine_indices,
 )
 from services.mapping.occupancy import OccupancyGrid, OccupancyParams
 from services.mapping.quantise import SEMANTIC_LEVELS, quantise_semantic
@@ -72,6 +74,7 @@ class MappingService(Service):
         self.depth: DepthObstacleLayer | None = None
         self.cycles = 0
         self.updates_last = 0
+        self._semantic_wire: tuple[np.ndarray, int] | None = None  # (grid, active cells)
         self._reset_depth_counters()
         self.depth_timer = LoopTimer()
         if self.params.depth.enabled:
@@ -116,6 +119,7 @@ class MappingService(Service):
         self.semantic = SemanticLayer(spec, self.params.semantic)
         self.depth = DepthObstacleLayer(spec, self.params.depth) if self.params.depth.enabled else None
         self.last_occupancy = None
+        self._semantic_wire = None
         self.cycles = self.updates_last = 0
         self._reset_depth_counters()
         reply = {"grid": spec.to_dict()}
@@ -174,19 +178,36 @@ class MappingService(Service):
         if self.depth is not None:
             self._update_depth(frame, msgs.get("sim/rgbd"))
         self._integrate(frame, msgs.get("perception/observations"))
-        active = self.semantic.active_cells()
         spec = self.spec
         hdr = self.header(tick, frame.header.sim_time_s)
+        grid = self.grid.to_ros()
+        if self.depth is not None:
+            grid = combine_indices(grid, self.depth.occupied_indices())
         occ = MapOccupancy(header=hdr, origin_xy_m=spec.origin_xy_m, resolution_m=spec.resolution_m,
-                           grid=combine(self.grid.to_ros(),
-                                        self.depth.occupied() if self.depth is not None else None))
+                           grid=grid)
         self.last_occupancy = occ
         self.publish("map/occupancy", occ)
+        semantic, active = self._semantic_out()
         self.publish("map/semantic", MapSemantic(
             header=self.header(tick, frame.header.sim_time_s), origin_xy_m=spec.origin_xy_m,
             resolution_m=spec.resolution_m, scale=1.0 / SEMANTIC_LEVELS, active_cells=active,
-            updates=self.updates_last,
-            grid=quantise_semantic(self.semantic.support, self.params.semantic.active_threshold)))
+            updates=self.updates_last, grid=semantic))
+
+    def _semantic_out(self) -> tuple[np.ndarray, int]:
+        """``map/semantic``'s grid (uint8 levels, read-only) and active-cell count: made by the
+        last semantic cycle (only a cycle changes the layer, and half the ticks have none), or
+        here for a layer no cycle has changed since its reset."""
+        assert self.semantic is not None
+        if self._semantic_wire is None:
+            self._set_semantic_wire(self.semantic.active_cells())
+        assert self._semantic_wire is not None
+        return self._semantic_wire
+
+    def _set_semantic_wire(self, active_cells: int) -> None:
+        assert self.semantic is not None
+        grid = quantise_semantic(self.semantic.support, self.params.semantic.active_threshold)
+        grid.flags.writeable = False  # sent again on later ticks
+        self._semantic_wire = (grid, active_cells)
 
     def _integrate(self, frame: SimFrame, obs: Observations | None) -> None:
         """One tick's scan into the occupancy grid, then its verified observations (camera
@@ -197,6 +218,7 @@ class MappingService(Service):
         self.updates_last = 0
         if obs is not None and obs.camera_tick and self.params.semantic_enabled:
             result = self.semantic.step(np.asarray(obs.points_xy), self.grid.probability())
+            self._set_semantic_wire(result.active_cells)  # the layer's count after the cycle
             self.updates_last = result.updates
             self.cycles += 1
 

@@ -9,7 +9,7 @@ Two views of one inflation formula:
   ``neutral + factor * cost`` weighting normalised so that free space far from obstacles costs
   exactly 1.0 per cell, ``np.inf`` where the robot cannot be.
 
-Distances are Euclidean between cell centres (OpenCV's exact ``DIST_MASK_PRECISE`` transform)
+Distances are Euclidean between cell centres (:func:`shared.grid.distance_cells`)
 times the resolution, as Nav2's inflation layer measures them.
 """
 
@@ -22,7 +22,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from shared.grid import GridSpec
+from shared.grid import GridSpec, distance_cells
 from shared.params import param
 from shared.robot import RobotParams
 
@@ -176,13 +176,82 @@ class CostmapLayers:
     unknown: np.ndarray
 
 
+class DistanceCache:
+    """The distance transform :func:`build_layers` computed last, by the lethal cells it came
+    from, and its update for the next map.
+
+    A map changes every tick, but its lethal cells (the only input of the transform, the
+    costmap's largest cost) change on few ticks and then only in the window the scan reached.
+    With ``cap_m`` set, distances are held only up to ``cap_m`` (a cell farther from every
+    obstacle reads ``cap_m``): such a distance depends only on the obstacles within ``cap_m``,
+    so a change of lethal cells is redone in the window around the changed cells, ``cap_m``
+    wide, from the obstacles within ``cap_m`` of it, with the same values as the whole grid's
+    transform capped. Without ``cap_m``, only a map with the same lethal cells is reused.
+    """
+
+    def __init__(self, cap_m: float | None = None) -> None:
+        if cap_m is not None and not (math.isfinite(cap_m) and cap_m > 0.0):
+            raise ValueError(f"distance cap must be a positive number of metres, got {cap_m}")
+        self.cap_m = cap_m
+        self.lethal: np.ndarray | None = None
+        self.key: tuple[float, int] | None = None
+        self.value: tuple[np.ndarray, np.ndarray] | None = None
+        self.hits = 0  # the same lethal cells as the map before
+        self.windows = 0  # a window redone
+        self.misses = 0  # the whole grid transformed
+
+    def distances(self, lethal: np.ndarray, resolution_m: float, n: int) -> tuple[np.ndarray, np.ndarray]:
+        """:func:`_distances` of ``lethal`` (capped at :attr:`cap_m` when set), from the
+        transform before where it can."""
+        key = (float(resolution_m), int(n))
+        cap = self._cap_cells(resolution_m)
+        if cap is not None and cap * cap < n:  # the Nav2 costs would read the cap
+            raise ValueError(f"distance cap {self.cap_m} m is within the inflation radius "
+                             f"({math.sqrt(n) * resolution_m:.3f} m)")
+        prev = self.lethal
+        if self.value is None or self.key != key or prev is None or prev.shape != lethal.shape:
+            return self._store(lethal, key, _distances(lethal, resolution_m, n, cap), "misses")
+        changed = lethal != prev
+        if not changed.any():
+            self.hits += 1
+            return self.value
+        if self.cap_m is None:
+            return self._store(lethal, key, _distances(lethal, resolution_m, n), "misses")
+        k = int(math.ceil(cap)) + 1  # cells: farther from every change than the cap
+        rows, cols = np.flatnonzero(changed.any(axis=1)), np.flatnonzero(changed.any(axis=0))
+        rr, cc = lethal.shape
+        w0, w1 = max(rows[0] - k, 0), min(rows[-1] + k + 1, rr)
+        v0, v1 = max(cols[0] - k, 0), min(cols[-1] + k + 1, cc)
+        s0, s1 = max(w0 - k, 0), min(w1 + k, rr)
+        u0, u1 = max(v0 - k, 0), min(v1 + k, cc)
+        d_win, sq_win = _distances(lethal[s0:s1, u0:u1], resolution_m, n, cap)
+        distance, sq = (a.copy() for a in self.value)
+        distance[w0:w1, v0:v1] = d_win[w0 - s0:w1 - s0, v0 - u0:v1 - u0]
+        sq[w0:w1, v0:v1] = sq_win[w0 - s0:w1 - s0, v0 - u0:v1 - u0]
+        for a in (distance, sq):
+            a.setflags(write=False)
+        return self._store(lethal, key, (distance, sq), "windows")
+
+    def _cap_cells(self, resolution_m: float) -> float | None:
+        return None if self.cap_m is None else self.cap_m / resolution_m
+
+    def _store(self, lethal: np.ndarray, key: tuple[float, int], value: tuple[np.ndarray, np.ndarray],
+               counter: str) -> tuple[np.ndarray, np.ndarray]:
+        self.lethal, self.key, self.value = lethal, key, value
+        setattr(self, counter, getattr(self, counter) + 1)
+        return value
+
+
 def build_layers(
     occupancy: np.ndarray,
     resolution_m: float,
     params: CostmapParams,
     inscribed_radius_m: float = DEFAULT_INSCRIBED_M,
+    cache: DistanceCache | None = None,
 ) -> CostmapLayers:
-    """All costmap views of ``occupancy`` from a single distance transform.
+    """All costmap views of ``occupancy`` from a single distance transform (through
+    ``cache`` when given: :class:`DistanceCache`; with its cap, ``distance_m`` reads the cap
+    where an obstacle is farther, and every other layer is the same either way).
 
     Cell-centre distances are square roots of integers (in cells), so the Nav2 cost of every
     cell is a table look-up by squared distance and unknown flag, and its traversal cost one by
@@ -198,23 +267,38 @@ def build_layers(
     if not lethal.any():
         distance = np.full(occ.shape, np.inf)
         nav2 = np.where(unknown, nav2_lut[1, -1], nav2_lut[0, -1]).astype(np.uint8)
+        return CostmapLayers(distance, nav2, cv2.LUT(nav2, cost_lut), unknown)
+    n = nav2_lut.shape[1] - 1  # squared distances at or beyond this index cost nothing
+    if cache is None:
+        distance, sq = _distances(lethal, float(resolution_m), n)
     else:
-        # OpenCV's precise mask is the exact Euclidean transform (as scipy's
-        # distance_transform_edt) at a tenth of the time on map-sized grids.
-        cells = cv2.distanceTransform((~lethal).view(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
-        distance = cells.astype(np.float64) * resolution_m
-        n = nav2_lut.shape[1] - 1  # squared distances at or beyond this index cost nothing
-        sq = cv2.multiply(cells, cells)
-        np.minimum(sq, n, out=sq)
-        sq += 0.5  # the float-to-integer conversions below truncate
-        if byte_lut is not None:
-            # One byte holds the index and the unknown flag: OpenCV's table look-up, several
-            # times faster than numpy's fancy indexing.
-            index = sq.astype(np.uint8) | (unknown.view(np.uint8) << 7)
-            nav2 = cv2.LUT(index, byte_lut)
-        else:
-            nav2 = nav2_lut[unknown.view(np.uint8), sq.astype(np.intp)]
+        distance, sq = cache.distances(lethal, float(resolution_m), n)
+    if byte_lut is not None:
+        # One byte holds the index and the unknown flag: OpenCV's table look-up, several
+        # times faster than numpy's fancy indexing.
+        index = sq.astype(np.uint8) | (unknown.view(np.uint8) << 7)
+        nav2 = cv2.LUT(index, byte_lut)
+    else:
+        nav2 = nav2_lut[unknown.view(np.uint8), sq.astype(np.intp)]
     return CostmapLayers(distance, nav2, cv2.LUT(nav2, cost_lut), unknown)
+
+
+def _distances(lethal: np.ndarray, resolution_m: float, n: int,
+               cap_cells: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """``(rows, cols)`` float64 distance (m) from each cell centre to the nearest ``lethal``
+    one (:func:`shared.grid.distance_cells`, at most ``cap_cells`` cells when given; read-only),
+    and float32 squared cell distances capped at ``n``, plus 0.5 (read-only): the
+    float-to-integer conversions of the table look-ups truncate."""
+    cells = distance_cells(~lethal)
+    if cap_cells is not None:
+        np.minimum(cells, cap_cells, out=cells)
+    distance = cells * resolution_m
+    sq = np.square(cells, dtype=np.float32)  # whole numbers: float32 holds them exactly below 2**24
+    np.minimum(sq, n, out=sq)
+    sq += 0.5
+    distance.setflags(write=False)
+    sq.setflags(write=False)
+    return distance, sq
 
 
 _HALF_BYTE = 128

@@ -34,6 +34,7 @@ from shared.robot import RobotParams
 from .costmap import (
     CostmapLayers,
     CostmapParams,
+    DistanceCache,
     ObstacleMemory,
     build_layers,
     obstacle_distance_at,
@@ -42,6 +43,8 @@ from .planner import PlannerParams, PlanResult, path_blocked, plan
 from .pure_pursuit import RegulatedPurePursuit, RppParams
 
 log = logging.getLogger(__name__)
+
+DISTANCE_CAP_MARGIN_M = 0.5  # beyond the cell or two the distance checks add, at any resolution up to 0.25 m
 
 NAV_STATES = ("idle", "accepted", "active", "succeeded", "aborted", "canceled")
 TERMINAL_STATES = ("succeeded", "aborted", "canceled")
@@ -226,6 +229,12 @@ class Navigator:
         self.layers: CostmapLayers | None = None
         self.spec: GridSpec | None = None
         self._occupancy: np.ndarray | None = None
+        # The controller, the recoveries and the Nav2 costs compare obstacle distances only
+        # with these (pure_pursuit, backup recovery, inflation), each plus a cell or two:
+        # farther distances need not be kept (DistanceCache).
+        c = self.params.costmap
+        self.distances = DistanceCache(max(c.inflation_radius_m, self.params.rpp.cost_scaling_dist_m,
+                                           self.robot.footprint_radius_m) + DISTANCE_CAP_MARGIN_M)
         self.memory = ObstacleMemory(
             self.params.obstacle_memory_s, self.params.costmap.occupied_threshold
         )
@@ -325,7 +334,7 @@ class Navigator:
         ):
             return
         self.layers = build_layers(
-            occ, spec.resolution_m, self.params.costmap, self.robot.passage_radius_m
+            occ, spec.resolution_m, self.params.costmap, self.robot.passage_radius_m, self.distances
         )
         self.spec = spec
         self._occupancy = occ.copy()

@@ -129,7 +129,9 @@ class NavigatorService(Service):
 
     def status_extra(self) -> dict:
         st = {k: v for k, v in self.last_status.items() if k != "path_xy"}
-        return {"goal": st, "outcomes": dict(self.outcomes)}
+        d = self.nav.distances
+        return {"goal": st, "outcomes": dict(self.outcomes),
+                "distance_transform": {"whole_grid": d.misses, "windows": d.windows, "reused": d.hits}}
 
 
 if __name__ == "__main__":

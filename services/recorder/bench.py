@@ -3,8 +3,10 @@
 Times what the recorder does per message on a 400 x 400 map with about 60 000 reachable
 cells, so that its cost per tick can be compared with the tick (it must keep up on average):
 decoding, the metrics update, the raw MCAP write and the Foxglove views (the camera's views
-with a depth image every time, the worst case). Prints a table, then
-one JSON line of medians in milliseconds.
+with a depth image every time, the worst case), then the views of every tick one by one (a
+360-beam scan with its transforms, frontiers, a trajectory of 1000 points, each with its JSON)
+and the semantic layer's recount. Prints a table, then one JSON line of medians in
+milliseconds.
 """
 
 from __future__ import annotations
@@ -17,12 +19,21 @@ from pathlib import Path
 
 import numpy as np
 
+from services.recorder import foxglove as fx
 from services.recorder.foxglove import FoxgloveParams, FoxgloveViews
 from services.recorder.mcap_log import McapLog, sim_time_ns
 from services.recorder.metrics import EpisodeMetrics, GroundTruth
 from shared.bench import measure_ms
 from shared.grid import GridSpec
-from shared.messages import AnchorsState, Header, MapOccupancy, SimFrame, SimRgbd
+from shared.messages import (
+    AnchorsState,
+    Header,
+    MapOccupancy,
+    MapSemantic,
+    SchedulerFrontiers,
+    SimFrame,
+    SimRgbd,
+)
 from shared.schema import decode, encode
 
 SPEC = GridSpec((-10.0, -10.0), 0.05, (400, 400))
@@ -69,6 +80,41 @@ def main(argv: list[str] | None = None) -> dict:
         live = FoxgloveViews(FoxgloveParams())
         t_s = iter(np.arange(1, 10**6) * 0.1)
 
+        # A lidar's scan as the sim sends it: 0.2 .. 3.5 m, every seventh beam without a return.
+        scan = rng.uniform(0.2, 3.5, 360).astype(np.float32)
+        scan[::7] = np.inf
+        frame_360 = decode(encode(SimFrame(
+            header=h, pose_xyyaw=np.zeros(3), odom_xyyaw=np.array([1.0, 2.0, 0.3]),
+            velocity_vw=np.zeros(2), scan_m=scan, scan_angle_min_rad=-np.pi,
+            scan_angle_increment_rad=2 * np.pi / 360)), SimFrame)
+        frame_views = FoxgloveViews(FoxgloveParams(trajectory_period_s=1e9))
+        frame_views.on_message("sim/frame", frame_360, 0)  # the trajectory's first snapshot
+
+        # The trajectory view of a robot 1000 points (50 m) into its path; each timed call adds
+        # a point and draws the whole trajectory.
+        walk = FoxgloveViews(FoxgloveParams(trajectory_period_s=0.0))
+        path = iter(np.arange(10**6) * 0.06)
+        along = decode(encode(SimFrame(header=h, pose_xyyaw=np.zeros(3), odom_xyyaw=np.zeros(3),
+                                       velocity_vw=np.zeros(2), scan_m=scan[:8])), SimFrame)
+
+        def trajectory_view():
+            along.pose_xyyaw = np.array([next(path), 0.0, 0.0])
+            return [fx.to_json(o) for t, s, o in walk.on_message("sim/frame", along, 0)
+                    if t == fx.TRAJECTORY]
+
+        for _ in range(1000):
+            trajectory_view()
+        c = 12
+        frontiers = decode(encode(SchedulerFrontiers(
+            header=h, ids=np.arange(c), centroids_xy=rng.uniform(-8, 8, (c, 2)),
+            goals_xy=rng.uniform(-8, 8, (c, 2)), size_m=np.ones(c), info=np.ones(c),
+            cost=np.ones(c), anchor=np.zeros(c), utility=np.ones(c))), SchedulerFrontiers)
+        semantic = np.zeros(map_spec.shape, np.uint8)
+        semantic[100:140, 200:260] = rng.integers(0, 255, (40, 60))
+        semantic_msg = decode(encode(MapSemantic(
+            header=h, origin_xy_m=map_spec.origin_xy_m, resolution_m=map_spec.resolution_m,
+            scale=1 / 255, active_cells=100, updates=3, grid=semantic)), MapSemantic)
+
         def one_second():
             # What the recorder does with one second of sim traffic, as in its loop.
             for i in range(10):
@@ -105,6 +151,16 @@ def main(argv: list[str] | None = None) -> dict:
             ("one sim second (10 ticks, 5 rgbd): all + flush",
              _time_ms(one_second, max(args.repeats // 10, 3))),
             ("metrics: final() after the ticks above", _time_ms(metrics.final, 10)),
+            ("foxglove: scan (360 beams), tf, pose + JSON", _time_ms(
+                lambda: [fx.to_json(o) for _, _, o in frame_views.on_message(
+                    "sim/frame", frame_360, 0)], args.repeats)),
+            ("foxglove: trajectory of 1000 points + JSON", _time_ms(trajectory_view,
+                                                                     args.repeats)),
+            ("foxglove: 12 frontiers + JSON", _time_ms(
+                lambda: [fx.to_json(o) for _, _, o in FoxgloveViews().on_message(
+                    "scheduler/frontiers", frontiers, 0)], args.repeats)),
+            ("metrics: semantic recount (410 x 405)", _time_ms(
+                lambda: metrics.update("map/semantic", semantic_msg), args.repeats)),
         ]
         log.close()
     print(f"recorder bench, {gt.reachable_cells} reachable cells, median of {args.repeats} runs")
@@ -113,7 +169,8 @@ def main(argv: list[str] | None = None) -> dict:
     for name, ms in rows:
         print(f"{name:<50} {ms:9.3f}")
     keys = ["decode_frame_ms", "decode_map_ms", "decode_rgbd_ms", "coverage_ms", "anchors_ms",
-            "fox_map_ms", "fox_camera_ms", "sim_second_ms", "final_ms"]
+            "fox_map_ms", "fox_camera_ms", "sim_second_ms", "final_ms", "fox_scan_ms",
+            "fox_trajectory_ms", "fox_frontiers_ms", "semantic_ms"]
     out = {k: round(ms, 3) for k, (_, ms) in zip(keys, rows)}
     print(json.dumps(out))
     return out

@@ -97,9 +97,174 @@ def schema(name: str) -> dict:
     return CUSTOM_SCHEMAS[name] if name in CUSTOM_SCHEMAS else foxglove_schemas()[name]
 
 
+# ---------------------------------------------------------------------------- JSON
+# Most views are small and go through json.dumps as they are. A few values are costly to
+# write that way and cheap to know as JSON text: a grid's megabyte of base64 (json.dumps scans
+# it for characters to escape), a scan's 360 readings, a trajectory that only grows, spheres
+# that differ only in position. Those values carry their text (Base64Text, EncodedList), and
+# the dicts and lists above them are marked (Composite, CompositeList) so that to_json knows
+# where to look; every other value is still written by json.dumps, so the bytes are the same.
+_SEPARATORS = (",", ":")
+# What json.dumps(value, separators=_SEPARATORS, allow_nan=False) builds for every call, built
+# once: a view's JSON is a few microseconds, and making the encoder was one of them.
+_dumps = json.JSONEncoder(separators=_SEPARATORS, allow_nan=False).encode
+
+
+class Base64Text(str):
+    """A str of base64 characters only (``A-Z a-z 0-9 + / =``), made by :func:`base64_text`:
+    its JSON is the string between quotes, nothing to escape. ``ascii`` holds the same
+    characters as bytes, which to_json copies straight into its output (a megabyte for a map:
+    each temporary copy of that size cost more than the copy itself, in fresh pages)."""
+
+    ascii: bytes
+
+
+def base64_text(data: bytes | memoryview | np.ndarray) -> Base64Text:
+    """Base64 of the bytes of ``data`` (a C-contiguous array is read in place, not copied)."""
+    raw = base64.b64encode(data)
+    text = Base64Text(raw.decode("ascii"))
+    text.ascii = raw
+    return text
+
+
+class EncodedList(list):
+    """A list that carries ``json``, exactly what ``json.dumps`` writes for it. Views are not
+    changed once made, so the text does not go stale."""
+
+    __slots__ = ("json",)
+
+    def __init__(self, items: list, text: str):
+        super().__init__(items)
+        self.json = text
+
+
+class Composite(dict):
+    """A view dict with a value, here or deeper, that carries its JSON text."""
+
+    __slots__ = ()
+
+
+class CompositeList(list):
+    """A list with an item, here or deeper, that carries its JSON text."""
+
+    __slots__ = ()
+
+
+_CARRIERS = frozenset({Base64Text, EncodedList, Composite, CompositeList})
+
+
+def composite(d: dict) -> dict:
+    """``d`` marked :class:`Composite` when one of its values carries JSON text, else ``d``."""
+    return Composite(d) if not _CARRIERS.isdisjoint(map(type, d.values())) else d
+
+
+def composite_list(items: list) -> list:
+    """``items`` marked :class:`CompositeList` when one carries JSON text, else ``items``."""
+    return CompositeList(items) if not _CARRIERS.isdisjoint(map(type, items)) else items
+
+
+def _key(k: Any) -> bytes:
+    if not isinstance(k, str):  # json.dumps would write 1 for the key 1; views have none
+        raise TypeError(f"view keys must be strings, got {k!r}")
+    return json.dumps(k).encode() + b":"
+
+
+def _write(value: Any, out: list[bytes]) -> None:
+    """Append the JSON of ``value`` (as ``json.dumps`` with compact separators writes it) to
+    ``out`` in pieces, joined once at the end: no temporary copy of a large value.
+
+    In a marked dict or list, each run of plain values goes through one ``json.dumps`` (of a
+    dict or list of that run, its brackets cut off): a call per value cost more than the
+    splicing saved.
+    """
+    t = type(value)
+    if t is Base64Text:
+        out += (b'"', getattr(value, "ascii", None) or value.encode("ascii"), b'"')
+    elif t is EncodedList:
+        out.append(value.json.encode())
+    elif t is Composite:
+        out.append(b"{")
+        first, run = len(out), {}
+        for k, v in value.items():
+            if type(v) in _CARRIERS:
+                if run:
+                    _item(out, first, _dumps(run)[1:-1].encode())
+                    run = {}
+                _item(out, first, _key(k))
+                _write(v, out)
+            else:
+                run[k] = v
+        if run:
+            _item(out, first, _dumps(run)[1:-1].encode())
+        out.append(b"}")
+    elif t is CompositeList:
+        out.append(b"[")
+        first, run = len(out), []
+        for v in value:
+            if type(v) in _CARRIERS:
+                if run:
+                    _item(out, first, _dumps(run)[1:-1].encode())
+                    run = []
+                _item(out, first, b"")
+                _write(v, out)
+            else:
+                run.append(v)
+        if run:
+            _item(out, first, _dumps(run)[1:-1].encode())
+        out.append(b"]")
+    else:
+        out.append(_dumps(value).encode())
+
+
+def _item(out: list[bytes], first: int, piece: bytes) -> None:
+    """Start the next item of the container whose first item is at ``out[first]``."""
+    if len(out) > first:
+        out.append(b",")
+    out.append(piece)
+
+
 def to_json(obj: dict) -> bytes:
-    """A view message as written to the MCAP file and sent live (compact JSON)."""
-    return json.dumps(obj, separators=(",", ":"), allow_nan=False).encode()
+    """A view message as written to the MCAP file and sent live: compact JSON, byte for byte
+    ``json.dumps(obj, separators=(",", ":"), allow_nan=False)``, with the values that carry
+    their JSON text spliced in."""
+    if type(obj) is not Composite:
+        return _dumps(obj).encode()
+    out: list[bytes] = []
+    _write(obj, out)
+    return b"".join(out)
+
+
+# _MM_TEXT[k] is the JSON of k / 1000 (float64 division, as np.round(x, 3) divides): a reading
+# rounded to millimetres is looked up, not formatted. Grown on demand up to _MM_TEXT_MAX;
+# anything beyond, or negative, is left to json.
+_MM_TEXT_MAX = 1_000_000  # 1 km in millimetres
+_MM_TEXT = np.array([repr(v) for v in (np.arange(4096) / 1000.0).tolist()], dtype=object)
+
+
+def _mm_text(n: int) -> np.ndarray:
+    """The JSON texts of ``k / 1000`` for ``k`` in ``0 .. n - 1`` (object array, ``n`` at
+    most ``_MM_TEXT_MAX``; it may hold more)."""
+    global _MM_TEXT
+    if n > len(_MM_TEXT):
+        size = min(max(n, 2 * len(_MM_TEXT)), _MM_TEXT_MAX)
+        _MM_TEXT = np.array([repr(v) for v in (np.arange(size) / 1000.0).tolist()], dtype=object)
+    return _MM_TEXT
+
+
+def millimetre_floats(v: np.ndarray) -> list[float]:
+    """``v`` ``(n,)`` float64 as a list of floats: an :class:`EncodedList` when every value is
+    ``k / 1000`` for an integer ``0 <= k < 10**6`` (as ``np.round(x, 3)`` gives; checked bit
+    for bit), a plain list otherwise."""
+    values = v.tolist()
+    if v.ndim != 1 or v.dtype != np.float64 or not v.size:
+        return values
+    # + 0.0 turns rint's -0.0 into 0.0, so a value -0.0 (written "-0.0") fails the check.
+    k = np.rint(v * 1000.0) + 0.0
+    if not (k.min() >= 0 and k.max() < _MM_TEXT_MAX
+            and ((k / 1000.0).view(np.int64) == v.view(np.int64)).all()):
+        return values
+    ki = k.astype(np.intp)
+    return EncodedList(values, "[" + ",".join(_mm_text(int(ki.max()) + 1)[ki].tolist()) + "]")
 
 
 UINT8 = 1  # foxglove.NumericType
@@ -204,12 +369,12 @@ def grid(values: np.ndarray, spec: GridSpec, t_ns: int, field: str | tuple[str, 
         raise ValueError(f"grid values must be uint8 {want}, got {v.dtype} {v.shape}")
     ox, oy = spec.origin_xy_m
     k = len(names)
-    return {"timestamp": stamp(t_ns), "frame_id": frame_id, "pose": pose(ox, oy),
-            "column_count": spec.cols,
-            "cell_size": {"x": spec.resolution_m, "y": spec.resolution_m},
-            "row_stride": spec.cols * k, "cell_stride": k,
-            "fields": [{"name": n, "offset": i, "type": UINT8} for i, n in enumerate(names)],
-            "data": base64.b64encode(v.tobytes()).decode("ascii")}
+    return composite({
+        "timestamp": stamp(t_ns), "frame_id": frame_id, "pose": pose(ox, oy),
+        "column_count": spec.cols, "cell_size": {"x": spec.resolution_m, "y": spec.resolution_m},
+        "row_stride": spec.cols * k, "cell_stride": k,
+        "fields": [{"name": n, "offset": i, "type": UINT8} for i, n in enumerate(names)],
+        "data": base64_text(v)})
 
 
 # RViz's "map" colour scheme for a ROS occupancy value: 0 (free) white to 100 (occupied)
@@ -222,13 +387,18 @@ _MAP_LUT[101:] = (255, 0, 255, 255)  # not a ROS occupancy value: loud
 _MAP_LUT[255] = (112, 137, 134, 255)  # -1 as uint8
 _MAP_LUT[:101, 3] = 255
 OCCUPANCY_FIELDS = ("occupancy", "red", "green", "blue", "alpha")
+# The five bytes of a cell (value, red, green, blue, alpha) of each uint8 value, as one 5-byte
+# record: one gather of records is a tenth of the time of gathering the colours as (n, 4) rows
+# and joining the value to them.
+_CELL_LUT = np.ascontiguousarray(np.concatenate(
+    [np.arange(256, dtype=np.uint8)[:, None], _MAP_LUT], axis=1)).view("V5").reshape(256)
 
 
 def occupancy_cells(occ_int8: np.ndarray) -> np.ndarray:
     """``(rows, cols, 5)`` uint8 of an int8 ROS occupancy grid ``(rows, cols)``: the value (as
     uint8, -1 = 255) and its RViz map colour as red, green, blue, alpha."""
     v = np.ascontiguousarray(occ_int8).view(np.uint8)
-    return np.concatenate([v[..., None], _MAP_LUT[v]], axis=-1)
+    return _CELL_LUT.take(v).view(np.uint8).reshape(*v.shape, 5)
 
 
 def compressed_image(rgb: np.ndarray, t_ns: int, quality: int,
@@ -238,8 +408,8 @@ def compressed_image(rgb: np.ndarray, t_ns: int, quality: int,
                            [cv2.IMWRITE_JPEG_QUALITY, int(quality)])
     if not ok:
         raise ValueError("JPEG encoding of the camera image failed")
-    return {"timestamp": stamp(t_ns), "frame_id": frame_id, "format": "jpeg",
-            "data": base64.b64encode(buf.tobytes()).decode("ascii")}
+    return composite({"timestamp": stamp(t_ns), "frame_id": frame_id, "format": "jpeg",
+                      "data": base64_text(buf)})
 
 
 def depth_image(depth_m: np.ndarray, t_ns: int, stride: int = 1,
@@ -250,9 +420,8 @@ def depth_image(depth_m: np.ndarray, t_ns: int, stride: int = 1,
     mm = np.where(np.isfinite(d) & (d > 0), np.clip(np.round(d * 1000.0), 0, 65535), 0)
     img = np.ascontiguousarray(mm.astype("<u2"))
     h, w = img.shape
-    return {"timestamp": stamp(t_ns), "frame_id": frame_id, "width": w, "height": h,
-            "encoding": "16UC1", "step": 2 * w,
-            "data": base64.b64encode(img.tobytes()).decode("ascii")}
+    return composite({"timestamp": stamp(t_ns), "frame_id": frame_id, "width": w, "height": h,
+                      "encoding": "16UC1", "step": 2 * w, "data": base64_text(img)})
 
 
 def camera_calibration(K: np.ndarray, width: int, height: int, t_ns: int,
@@ -274,10 +443,10 @@ def laser_scan(ranges_m: np.ndarray, angle_min_rad: float, increment_rad: float,
     r = np.asarray(ranges_m, dtype=np.float64).reshape(-1)
     r = np.where(np.isfinite(r), np.round(r, MM), 0.0)
     n = len(r)
-    return {"timestamp": stamp(t_ns), "frame_id": frame_id, "pose": pose(0.0, 0.0),
-            "start_angle": float(angle_min_rad),
-            "end_angle": float(angle_min_rad + max(n - 1, 0) * increment_rad),
-            "ranges": r.tolist(), "intensities": []}
+    return composite({"timestamp": stamp(t_ns), "frame_id": frame_id, "pose": pose(0.0, 0.0),
+                      "start_angle": float(angle_min_rad),
+                      "end_angle": float(angle_min_rad + max(n - 1, 0) * increment_rad),
+                      "ranges": millimetre_floats(r), "intensities": []})
 
 
 def pose_in_frame(pose_xyyaw: np.ndarray, t_ns: int, frame_id: str = MAP_FRAME) -> dict:
@@ -295,15 +464,17 @@ def entity(entity_id: str, t_ns: int, *, spheres: list | None = None, cubes: lis
            lines: list | None = None, texts: list | None = None, metadata: dict | None = None,
            frame_id: str = MAP_FRAME) -> dict:
     """foxglove.SceneEntity (replaces any earlier entity of the same id on its topic)."""
-    return {"timestamp": stamp(t_ns), "frame_id": frame_id, "id": entity_id,
-            "lifetime": {"sec": 0, "nsec": 0}, "frame_locked": False,
-            "metadata": [{"key": k, "value": str(v)} for k, v in (metadata or {}).items()],
-            "arrows": [], "cubes": cubes or [], "spheres": spheres or [], "cylinders": [],
-            "lines": lines or [], "triangles": [], "texts": texts or [], "models": []}
+    return composite({
+        "timestamp": stamp(t_ns), "frame_id": frame_id, "id": entity_id,
+        "lifetime": {"sec": 0, "nsec": 0}, "frame_locked": False,
+        "metadata": [{"key": k, "value": str(v)} for k, v in (metadata or {}).items()],
+        "arrows": [], "cubes": cubes or [], "spheres": spheres or [], "cylinders": [],
+        "lines": composite_list(lines or []), "triangles": [], "texts": texts or [],
+        "models": []})
 
 
 def scene_update(entities: list[dict], deletions: list[dict] | None = None) -> dict:
-    return {"deletions": deletions or [], "entities": entities}
+    return composite({"deletions": deletions or [], "entities": composite_list(entities)})
 
 
 def delete(entity_id: str, t_ns: int) -> dict:
@@ -315,12 +486,69 @@ def sphere(x: float, y: float, diameter_m: float, c: dict, z: float = 0.0) -> di
     return {"pose": pose(x, y, 0.0, z), "size": {"x": d, "y": d, "z": d}, "color": c}
 
 
-def line_strip(xy: np.ndarray, thickness_m: float, c: dict, z: float = 0.0) -> dict:
+_AT_X, _AT_Y = "\x00x\x00", "\x00y\x00"  # stand-ins no view string holds (json writes \u0000)
+
+
+def spheres(xy: np.ndarray, diameter_m: float, c: dict, z: float = 0.0) -> list[dict]:
+    """:func:`sphere` at each row of ``xy`` ``(n, 2)`` (metres), all of one size and colour.
+
+    The JSON of such spheres differs only in the two position numbers, so it is written from
+    one template, the JSON of a sphere whose x and y are stand-ins, cut at them (an
+    :class:`EncodedList`); the numbers are the rounded floats :func:`sphere` holds, written
+    as json writes floats. With a non-finite position the plain list is returned (json then
+    refuses it, as it always did).
+    """
+    items = [sphere(x, y, diameter_m, c, z)
+             for x, y in np.asarray(xy, dtype=np.float64).reshape(-1, 2).tolist()]
+    if not items:
+        return items
+    head, mid, tail = _sphere_template(diameter_m, c, z)
+    texts = []
+    for item in items:
+        p = item["pose"]["position"]
+        px, py = p["x"], p["y"]
+        if not (math.isfinite(px) and math.isfinite(py)):
+            return items
+        texts.append(head + float.__repr__(px) + mid + float.__repr__(py) + tail)
+    return EncodedList(items, "[" + ",".join(texts) + "]")
+
+
+# Templates by what their JSON depends on: frontiers come every tick in one size and colour.
+_SPHERE_TEMPLATES: dict[tuple, tuple[str, str, str]] = {}
+
+
+def _sphere_template(diameter_m: float, c: dict, z: float) -> tuple[str, str, str]:
+    """The JSON of ``sphere(x, y, diameter_m, c, z)`` cut where x and y go."""
+    # Keyed by type and repr, not value: 0.0 == -0.0 and 1 == 1.0, but json writes them apart.
+    key = (type(diameter_m), repr(diameter_m), type(z), repr(z), repr(c),
+           tuple(map(type, c.values())))
+    parts = _SPHERE_TEMPLATES.get(key)
+    if parts is None:
+        model = sphere(0.0, 0.0, diameter_m, c, z)
+        model["pose"]["position"].update(x=_AT_X, y=_AT_Y)
+        head, rest = _dumps(model).split(json.dumps(_AT_X))
+        mid, tail = rest.split(json.dumps(_AT_Y))
+        if len(_SPHERE_TEMPLATES) >= 64:  # bounded, whatever callers pass
+            _SPHERE_TEMPLATES.clear()
+        parts = _SPHERE_TEMPLATES[key] = (head, mid, tail)
+    return parts
+
+
+def strip_points(xy: np.ndarray, z: float = 0.0) -> list[dict]:
+    """The points of a line strip through ``xy`` ``(n, 2)`` metres (rounded to millimetres)."""
     pts = np.round(np.asarray(xy, dtype=np.float64).reshape(-1, 2), MM)
-    return {"type": 0, "pose": pose(0.0, 0.0), "thickness": float(thickness_m),
-            "scale_invariant": False,
-            "points": [{"x": px, "y": py, "z": z} for px, py in pts.tolist()],
-            "color": c, "colors": [], "indices": []}
+    return [{"x": px, "y": py, "z": z} for px, py in pts.tolist()]
+
+
+def line_strip(xy: np.ndarray, thickness_m: float, c: dict, z: float = 0.0) -> dict:
+    return line_strip_of(strip_points(xy, z), thickness_m, c)
+
+
+def line_strip_of(points: list[dict], thickness_m: float, c: dict) -> dict:
+    """foxglove.LinePrimitive, a line strip through ``points`` (:func:`strip_points`)."""
+    return composite({"type": 0, "pose": pose(0.0, 0.0), "thickness": float(thickness_m),
+                      "scale_invariant": False, "points": points, "color": c, "colors": [],
+                      "indices": []})
 
 
 def confidence_color(q: float, alpha: float = 1.0) -> dict:
@@ -388,9 +616,13 @@ class FoxgloveViews:
         self.camera = camera
         self._map, self._semantic = _Every(p.map_period_s), _Every(p.map_period_s)
         self._traj, self._depth = _Every(p.trajectory_period_s), _Every(p.depth_period_s)
-        self._last_grid: dict[str, bytes] = {}
+        self._last_grid: dict[str, tuple[str, bytes]] = {}
         self.latched: dict[str, View] = {}  # the last grid drawn of each grid topic
         self._trajectory: list[tuple[float, float]] = []
+        # The trajectory's line-strip points and their JSON, each made once as it is added:
+        # the trajectory only grows, and drawing all of it anew cost O(length) per snapshot.
+        self._trajectory_points: list[dict] = []
+        self._trajectory_json: list[str] = []
         self._last_plan: bytes | None = None
         self._had_goal = False
         self.anchors = (0, 0, 0.0)  # the last anchors/state: anchors, active, highest q
@@ -399,12 +631,12 @@ class FoxgloveViews:
                      t_ns: int = 0) -> list[View]:
         """The static views of an episode: the reachable area and the true doorways."""
         doors = np.asarray(doorways_xy, dtype=np.float64).reshape(-1, 2)
-        spheres = [sphere(x, y, 0.3, color(0.2, 0.4, 1.0, 0.6)) for x, y in doors]
+        marks = spheres(doors, 0.3, color(0.2, 0.4, 1.0, 0.6))
         return [
             (REACHABLE, TOPICS[REACHABLE],
              grid(np.asarray(reachable).astype(np.uint8) * 100, spec, t_ns, "reachable")),
             (DOORWAYS, TOPICS[DOORWAYS],
-             scene_update([entity("doorways", t_ns, spheres=spheres,
+             scene_update([entity("doorways", t_ns, spheres=marks,
                                   metadata={"count": len(doors)})])),
         ]
 
@@ -439,11 +671,14 @@ class FoxgloveViews:
         x, y = float(msg.pose_xyyaw[0]), float(msg.pose_xyyaw[1])
         if not self._trajectory or math.dist(self._trajectory[-1], (x, y)) >= TRAJECTORY_SPACING_M:
             self._trajectory.append((x, y))
+            point = strip_points(np.array([(x, y)]))[0]
+            self._trajectory_points.append(point)
+            self._trajectory_json.append(_dumps(point))
         if self._traj.due(t):
             self._traj.done(t)
+            points = EncodedList(self._trajectory_points, "[" + ",".join(self._trajectory_json) + "]")
             out.append((TRAJECTORY, TOPICS[TRAJECTORY], scene_update([entity(
-                "trajectory", t_ns, lines=[line_strip(np.array(self._trajectory), 0.03,
-                                                      color(0.1, 0.6, 1.0))])])))
+                "trajectory", t_ns, lines=[line_strip_of(points, 0.03, color(0.1, 0.6, 1.0))])])))
         return out
 
     def _sim_rgbd(self, msg: Any, t_ns: int) -> list[View]:
@@ -467,8 +702,10 @@ class FoxgloveViews:
         t = msg.header.sim_time_s
         if not every.due(t):
             return False
-        key = np.ascontiguousarray(msg.grid).tobytes() + repr(
-            (tuple(msg.origin_xy_m), msg.resolution_m, msg.grid.shape)).encode()
+        # Placement first: equal placements compare the cells (bytes, compared in C), and
+        # nothing is joined into one key (a copy of the grid per look).
+        key = (repr((tuple(msg.origin_xy_m), msg.resolution_m, msg.grid.shape)),
+               np.ascontiguousarray(msg.grid).tobytes())
         if self._last_grid.get(topic) == key:
             return False
         self._last_grid[topic] = key
@@ -528,7 +765,6 @@ class FoxgloveViews:
             metadata={"goal_id": msg.goal_id, "utility": msg.utility, "anchor": msg.anchor})]))]
 
     def _scheduler_frontiers(self, msg: Any, t_ns: int) -> list[View]:
-        c = np.asarray(msg.centroids_xy, dtype=np.float64).reshape(-1, 2)
-        spheres = [sphere(x, y, 0.15, color(1.0, 0.9, 0.0, 0.8)) for x, y in c]
+        marks = spheres(msg.centroids_xy, 0.15, color(1.0, 0.9, 0.0, 0.8))
         return [(FRONTIERS, TOPICS[FRONTIERS],
-                 scene_update([entity("frontiers", t_ns, spheres=spheres)]))]
+                 scene_update([entity("frontiers", t_ns, spheres=marks)]))]

@@ -120,6 +120,30 @@ def _json_type(hint: Any) -> dict:
             str: {"type": "string"}, bytes: {"type": "string"}}.get(hint, {})
 
 
+class _CountedFile:
+    """A binary file written from its start that counts the bytes written, so that ``tell``
+    needs no system call: ``BufferedWriter.tell`` asks the OS every time, and the log's cap
+    is looked at for every message. What the MCAP writer uses of a stream, nothing more."""
+
+    def __init__(self, path: Path):
+        self._f = open(path, "wb")
+        self._n = 0
+
+    def write(self, data: bytes | bytearray | memoryview) -> int:
+        n = self._f.write(data)
+        self._n += n
+        return n
+
+    def tell(self) -> int:
+        return self._n
+
+    def flush(self) -> None:
+        self._f.flush()
+
+    def close(self) -> None:
+        self._f.close()
+
+
 class McapLog:
     """Writes one episode's MCAP file; call :meth:`close` at the end (a crash keeps what the
     last flush wrote)."""
@@ -128,7 +152,7 @@ class McapLog:
         self.params = params if params is not None else McapParams()
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._file = open(self.path, "wb")
+        self._file = _CountedFile(self.path)
         self._writer = Writer(self._file, chunk_size=self.params.chunk_size_bytes,
                               compression=_COMPRESSION[self.params.compression])
         self._writer.start(profile="", library=LIBRARY)

@@ -181,8 +181,44 @@ def reachable_lookup(gt: GroundTruth, map_spec: GridSpec) -> np.ndarray:
 def covered_cells(occupancy: np.ndarray, lookup: np.ndarray, free_threshold: int) -> int:
     """Reachable cells whose map cell is known free: ``occupancy`` int8 ``(rows, cols)`` ROS values,
     ``lookup`` from :func:`reachable_lookup` for this map's spec."""
-    vals = np.asarray(occupancy).ravel()[lookup[lookup >= 0]]
+    return count_free(occupancy, inside_cells(lookup), free_threshold)
+
+
+def inside_cells(lookup: np.ndarray) -> np.ndarray:
+    """The flat map indices of a :func:`reachable_lookup` that lie inside the map, ascending
+    ``(m,)`` intp: what :func:`count_free` gathers (in memory order, the cheapest)."""
+    return np.sort(lookup[lookup >= 0]).astype(np.intp)
+
+
+def count_free(occupancy: np.ndarray, cells: np.ndarray, free_threshold: int) -> int:
+    """How many of the flat map indices ``cells`` (:func:`inside_cells`) hold a known-free
+    value ``0 .. free_threshold`` in ``occupancy`` ``(rows, cols)`` (int8 ROS values)."""
+    vals = np.asarray(occupancy).reshape(-1).take(cells)
+    if vals.dtype == np.int8 and 0 <= free_threshold < 128:
+        # As uint8 the negative values (unknown: -1) are 128 and up, above any threshold: one
+        # comparison instead of two and their conjunction.
+        return int(np.count_nonzero(vals.view(np.uint8) <= free_threshold))
     return int(np.count_nonzero((vals >= 0) & (vals <= free_threshold)))
+
+
+def wire_active_cells(grid: np.ndarray, scale: float, epsilon: float) -> int:
+    """Cells of a semantic wire grid ``(rows, cols)`` of levels whose support ``level * scale``
+    (float64) exceeds ``epsilon``.
+
+    For a uint8 grid the test is made once per level (256 of them, the same float64 products
+    as per cell, so the same answers), and the cells are counted by level: as those at or
+    above the first active level when every level from it up is active (any positive scale),
+    by a histogram of the levels otherwise. One comparison per cell instead of a conversion, a
+    product and a comparison.
+    """
+    g = np.asarray(grid)
+    if g.dtype != np.uint8:
+        return int(np.count_nonzero(g.astype(np.float64) * scale > epsilon))
+    active = np.arange(256, dtype=np.float64) * scale > epsilon  # (256,) bool per level
+    first = int(np.argmax(active)) if active.any() else 256
+    if active[first:].all():
+        return int(np.count_nonzero(g >= first)) if first < 256 else 0
+    return int(np.bincount(g.reshape(-1), minlength=256)[active].sum())
 
 
 def time_to_coverage(t_s: np.ndarray, coverage: np.ndarray, threshold: float) -> float | None:
@@ -293,7 +329,10 @@ class EpisodeMetrics:
         self.gt = ground_truth
         self.params = params if params is not None else MetricsParams()
         self._lookup_spec: GridSpec | None = None
-        self._lookup = np.zeros(0, np.int64)
+        self._cells = np.zeros(0, np.intp)  # inside_cells of the last map spec
+        # Counted once: the ground truth does not change in an episode, and running() asks for
+        # it on every map.
+        self._reachable_cells = ground_truth.reachable_cells
         self.messages: Counter[str] = Counter()
         self.stale: Counter[str] = Counter()
         self._frames = _Series()  # (t, x, y, collisions, degraded)
@@ -350,9 +389,9 @@ class EpisodeMetrics:
             raise ValueError(f"occupancy grid has shape {g.shape}, "
                              f"its spec says {tuple(spec.shape)}")
         if spec != self._lookup_spec:
-            self._lookup = reachable_lookup(self.gt, spec)
+            self._cells = inside_cells(reachable_lookup(self.gt, spec))
             self._lookup_spec = spec
-        covered = covered_cells(g, self._lookup, self.params.free_threshold)
+        covered = count_free(g, self._cells, self.params.free_threshold)
         return self._coverage.add(tick, (float(sim_time_s), covered))
 
     def on_semantic(self, tick: int, active_cells: int, updates: int, grid: np.ndarray,
@@ -361,7 +400,7 @@ class EpisodeMetrics:
         uint8 ``(rows, cols)`` wire grid of support levels (support = level * scale)."""
         g = np.asarray(grid)
         cells = int(g.size)
-        wire = int(np.count_nonzero(g.astype(np.float64) * scale > self.params.active_epsilon))
+        wire = wire_active_cells(g, scale, self.params.active_epsilon)
         ratio = active_cells / cells if cells else 0.0
         return self._semantic.add(tick, (ratio, wire / cells if cells else 0.0, int(active_cells),
                                          cells, int(updates)))
@@ -400,7 +439,7 @@ class EpisodeMetrics:
     def curve(self, final_tick: int | None = None) -> tuple[np.ndarray, np.ndarray]:
         """The coverage curve: sim time ``(n,)`` s and coverage ``(n,)`` in [0, 1], float64."""
         rows = self._coverage.upto(final_tick)
-        n = self.gt.reachable_cells
+        n = self._reachable_cells
         t = np.array([r[0] for r in rows], dtype=np.float64)
         c = np.array([r[1] for r in rows], dtype=np.float64) / n if n else np.zeros(len(rows))
         return t, c
@@ -429,7 +468,7 @@ class EpisodeMetrics:
                 if why:
                     switches[why] += 1
         cell_area = self.gt.spec.resolution_m**2
-        n_reach = self.gt.reachable_cells
+        n_reach = self._reachable_cells
         best = max(sem, key=lambda r: r[0]) if sem else None
         xy = np.array([(f[1], f[2]) for f in frames], dtype=np.float64).reshape(-1, 2)
         out: dict[str, Any] = {
@@ -484,7 +523,7 @@ class EpisodeMetrics:
         for f0, f1 in zip(frames[self._path_n - 1:], frames[self._path_n:]):
             self._path_m += math.hypot(f1[1] - f0[1], f1[2] - f0[2])
         self._path_n = max(len(frames), 1)
-        n = self.gt.reachable_cells
+        n = self._reachable_cells
         cov, sem, nav, anc = (s.rows[-1] if s.rows else None for s in
                               (self._coverage, self._semantic, self._nav, self._anchors))
         return {

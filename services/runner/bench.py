@@ -6,13 +6,21 @@ wall time per tick (mean, median, 95th percentile: the sim's period from frame t
 each stage's share of the episode's wall time (the time its handlers took during the episode,
 and the sim's stepping, over the wall time: shares over 1 in sum mean stages ran side by side),
 the machine's idle CPU while the episode ran (from ``/proc/stat``), and each process's CPU
-time per tick (``/proc/<pid>/stat``; the whole episode, its reset and finish included). Run as ``python -m services.runner.bench [--window S]``.
+time per tick (``/proc/<pid>/stat``; the whole episode, its reset and finish included).
+
+Then the cost-growth row: the same episode (default schedule) in the same family and seed
+generated at 1x, 2x and 4x the outer area (``house_size_m`` and its kin scaled by the square
+root of the factor on each axis: more and larger rooms), with the map's cells and the cells
+known at the end beside the ms per tick. Run as ``python -m services.runner.bench [--window S]
+[--areas 1,2,4]``.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
+import math
 import os
 import sys
 import tempfile
@@ -22,6 +30,7 @@ from pathlib import Path
 from services.runner.episode import run_episode, start_stack
 from shared import config as cfg
 from shared import supervisor
+from sim_bridge.layouts.families import FamilyParams, generate
 
 STRICT = ["run.pipeline.map_to_navigator_ticks=0", "run.pipeline.goal_to_navigator_ticks=0",
           "run.pipeline.goal_to_sim_ticks=0"]
@@ -88,19 +97,54 @@ def summarise(runtime: dict, before: dict[str, float], idle_fraction: float,
             "cpu_ms_per_tick": {name: round(1e3 * s / ticks, 2) for name, s in sorted(cpu_s.items())}}
 
 
+def scaled_layout(family: str, seed: int, factor: float, path: Path) -> Path:
+    """Write to ``path`` the layout of ``family`` and ``seed`` generated with its outer size
+    ranges scaled by ``sqrt(factor)`` on each axis (``factor`` times the area); returns ``path``."""
+    p = FamilyParams()
+    s = math.sqrt(float(factor))
+    field = f"{family}_size_m"
+    sizes = getattr(p, field)
+    lay = generate(family, seed, dataclasses.replace(p, **{field: tuple((lo * s, hi * s) for lo, hi in sizes)}))
+    path.parent.mkdir(parents=True, exist_ok=True)
+    lay.save(path)
+    return path
+
+
+def area_row(runtime: dict, factor: float, layout_path: Path, ep_metrics: dict) -> dict:
+    """One entry of the cost-growth row from an episode's ``runtime.json``."""
+    sim = runtime["services"].get("sim", {})
+    mapping = runtime["services"].get("mapping", {})
+    grid = mapping.get("grid") or {}
+    shape = grid.get("shape") or [0, 0]
+    res = float(grid.get("resolution_m") or 0.05)
+    known = float(mapping.get("known_area_m2") or 0.0)
+    return {"area_factor": factor, "layout": layout_path.name, "grid_cells": int(shape[0]) * int(shape[1]),
+            "known_cells": round(known / (res * res)), "real_time_factor": runtime.get("real_time_factor"),
+            "ms_per_tick": sim.get("tick_wall_ms"), "coverage": round(float(ep_metrics.get("coverage_final", 0.0)), 3)}
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m services.runner.bench", description=__doc__)
     parser.add_argument("--family", default="house")
     parser.add_argument("--seed", type=int, default=1)
     parser.add_argument("--window", type=float, default=120.0, help="sim seconds")
     parser.add_argument("--out", help="folder for the runs (default: a temporary one)")
+    parser.add_argument("--areas", default="1,2,4",
+                        help="area factors of the cost-growth row, comma-separated ('' for none)")
     args = parser.parse_args(argv)
+    try:
+        areas = [float(a) for a in args.areas.split(",") if a.strip()]
+        if any(not (math.isfinite(a) and a > 0) for a in areas):
+            raise ValueError
+    except ValueError:
+        parser.error(f"--areas must be positive numbers separated by commas, got {args.areas!r}")
     root = Path(args.out or tempfile.mkdtemp(prefix="doorway-bench-")).resolve()
     common = [f"run.family={args.family}", f"run.layout_seed={args.seed}", f"run.seed={args.seed}",
               f"run.window_s={args.window}", "recorder.mcap.exclude_topics=[sim/rgbd]"]
     stack_dir = root / "stack"
     conf = start_stack(cfg.load(None, sets=common), stack_dir)
-    results = {}
+    results: dict[str, dict] = {}
+    growth: list[dict] = []
     try:
         for name, sets in SCHEDULES.items():
             episode_conf = cfg.load(None, sets=[*common, *sets])
@@ -119,10 +163,19 @@ def main(argv: list[str] | None = None) -> int:
                   f"{(r['ms_per_tick'] or {}).get('mean')} (p95 {(r['ms_per_tick'] or {}).get('p95')}), "
                   f"idle CPU {r['idle_cpu']:.0%}, episode {time.monotonic() - t0:.1f} s; coverage "
                   f"{ep.metrics.get('coverage_final', 0):.3f}", file=sys.stderr)
+        for factor in areas:
+            path = scaled_layout(args.family, args.seed, factor, stack_dir / "layouts" / f"area{factor:g}.json")
+            ep = run_episode(cfg.load(None, sets=[*common, f"run.layout_file={path}"]),
+                             stack_dir / f"area{factor:g}", attach=stack_dir, progress=False)
+            row = area_row(json.loads((ep.out_dir / "runtime.json").read_text()), factor, path, ep.metrics)
+            growth.append(row)
+            print(f"area x{factor:g}: {row['grid_cells']} cells, {row['known_cells']} known at the end, "
+                  f"ms per tick {(row['ms_per_tick'] or {}).get('mean')} (p95 "
+                  f"{(row['ms_per_tick'] or {}).get('p95')})", file=sys.stderr)
     finally:
         supervisor.stop(stack_dir)
     print(json.dumps({"layout": f"{args.family}{args.seed}", "window_s": args.window,
-                      "bus": conf["bus"].router_listen, "schedules": results}))
+                      "bus": conf["bus"].router_listen, "schedules": results, "area_growth": growth}))
     return 0
 
 

@@ -19,11 +19,10 @@ import logging
 import math
 from dataclasses import dataclass, replace
 
-import cv2
 import numpy as np
 from scipy import ndimage
 
-from shared.grid import GridSpec
+from shared.grid import GridSpec, distance_cells
 from shared.params import param
 from shared.robot import RobotParams
 from sim_bridge.layouts.model import Box, Doorway, Layout
@@ -208,9 +207,7 @@ def clearance_m(occupied: np.ndarray, resolution_m: float) -> np.ndarray:
     occupied = np.asarray(occupied, dtype=bool)
     if not occupied.any():
         return np.full(occupied.shape, np.inf)
-    # OpenCV's precise mask is the exact Euclidean transform, as scipy's, at a fraction of the cost.
-    free = np.ascontiguousarray(~occupied, dtype=np.uint8)
-    d = cv2.distanceTransform(free, cv2.DIST_L2, cv2.DIST_MASK_PRECISE).astype(np.float64) * resolution_m
+    d = distance_cells(~occupied) * resolution_m
     return np.where(occupied, 0.0, d - 0.5 * resolution_m)
 
 

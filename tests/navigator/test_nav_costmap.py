@@ -11,6 +11,7 @@ from services.navigator.costmap import (
     LETHAL,
     NO_INFORMATION,
     CostmapParams,
+    DistanceCache,
     build_costmap,
     build_layers,
     costs_from_nav2,
@@ -145,3 +146,61 @@ def test_obstacle_distance_is_exact_near_obstacles_and_the_layer_beyond():
     np.testing.assert_allclose(d[exact], brute[exact], atol=1e-9)
     np.testing.assert_allclose(d[~exact], layer[~exact])
     assert np.isneginf(obstacle_distance_at(layers, spec, np.array([[-1.0, 1.0]]), 0.3)).all()
+
+
+def _map_sequence(rng, params, steps=40, shape=(60, 80)):
+    """Maps whose free and unknown cells change every step and whose walls change every
+    fifth step (one cell added or cleared); yields ``(step, occupancy, walls_changed)``."""
+    occ = np.full(shape, -1, np.int8)
+    occ[10:50, 10:70] = 0
+    occ[30, 10:50] = 100
+    for step in range(steps):
+        occ = occ.copy()
+        cells = rng.integers(0, occ.size, 50)
+        occ.flat[cells] = np.where(occ.flat[cells] >= params.occupied_threshold, 100,
+                                   rng.integers(-1, params.occupied_threshold, 50))
+        walls = step % 5 == 4
+        if walls:
+            r, c = rng.integers(10, 50), rng.integers(10, 70)
+            occ[r, c] = 0 if occ[r, c] >= params.occupied_threshold else 100
+        yield step, occ, walls
+
+
+def test_distance_cache_reuses_the_transform_only_for_the_same_lethal_cells():
+    """Uncapped: the cached layers equal the uncached ones at every step, and the transform
+    is recomputed exactly when the lethal cells changed."""
+    params = CostmapParams()
+    cache = DistanceCache()
+    wall_changes = 0
+    for step, occ, walls in _map_sequence(np.random.default_rng(3), params):
+        wall_changes += walls
+        cached = build_layers(occ, 0.05, params, cache=cache)
+        fresh = build_layers(occ, 0.05, params)
+        for name in ("distance_m", "nav2", "cost", "unknown"):
+            np.testing.assert_array_equal(getattr(cached, name), getattr(fresh, name), err_msg=f"{name} at {step}")
+    assert cache.misses == 1 + wall_changes
+    assert cache.hits == 40 - cache.misses and cache.windows == 0
+
+
+def test_capped_distance_cache_redoes_windows_with_the_whole_grids_values():
+    """Capped at 0.6 m (12 cells): the distance layer is the whole grid's transform capped,
+    at every step, though after the first only windows around the changed walls are redone;
+    the other layers are the uncapped ones."""
+    params = CostmapParams()
+    cache = DistanceCache(cap_m=0.6)
+    wall_changes = 0
+    for step, occ, walls in _map_sequence(np.random.default_rng(5), params, shape=(90, 120)):
+        wall_changes += walls
+        cached = build_layers(occ, 0.05, params, cache=cache)
+        fresh = build_layers(occ, 0.05, params)
+        np.testing.assert_array_equal(cached.distance_m, np.minimum(fresh.distance_m, 0.6), err_msg=f"step {step}")
+        for name in ("nav2", "cost", "unknown"):
+            np.testing.assert_array_equal(getattr(cached, name), getattr(fresh, name), err_msg=f"{name} at {step}")
+    assert (cache.misses, cache.windows, cache.hits) == (1, wall_changes, 39 - wall_changes)
+    # A new grid shape starts afresh; a cap inside the inflation radius is refused.
+    small = np.zeros((20, 20), np.int8)
+    small[5, 5] = 100
+    build_layers(small, 0.05, params, cache=cache)
+    assert cache.misses == 2
+    with pytest.raises(ValueError, match="within the inflation radius"):
+        build_layers(occ, 0.05, params, cache=DistanceCache(cap_m=params.inflation_radius_m / 2))

@@ -198,3 +198,94 @@ def test_occupancy_cells_carry_the_ros_value_and_rvizs_map_colours():
         ("occupancy", 0), ("red", 1), ("green", 2), ("blue", 3), ("alpha", 4)]
     with pytest.raises(ValueError, match="uint8"):
         fx.grid(cells[..., :4], GridSpec((1.0, 2.0), 0.05, (2, 3)), 0, fx.OCCUPANCY_FIELDS)
+
+
+def dumped(obj) -> bytes:
+    """What to_json must write: json.dumps of the view (the marked types are a str, lists and
+    dicts to json, which writes them from their items, not from any text they carry)."""
+    return json.dumps(obj, separators=(",", ":"), allow_nan=False).encode()
+
+
+def test_views_that_carry_their_json_write_what_json_dumps_writes():
+    g = np.array([[0, 50, 100], [-1, 101, -128]], np.int8)
+    spec = GridSpec((1.0, 2.0), 0.05, (2, 3))
+    depth = np.array([[1.2346, 0.0], [np.inf, 70.0]], np.float32)
+    views = [fx.grid(fx.occupancy_cells(g), spec, 7, fx.OCCUPANCY_FIELDS),
+             fx.grid(np.zeros((0, 0), np.uint8), GridSpec((0.0, 0.0), 0.1, (0, 0)), 0, "v"),
+             fx.compressed_image(np.zeros((4, 6, 3), np.uint8), 0, 80), fx.depth_image(depth, 0)]
+    assert all(type(v) is fx.Composite for v in views)
+    for v in views:
+        assert fx.to_json(v) == dumped(v)
+    assert base64.b64decode(views[0]["data"]) == fx.occupancy_cells(g).tobytes()
+
+
+@pytest.mark.parametrize("ranges, looked_up", [
+    ([0.0, 0.0004, 0.0005, 0.0015, 1.0, 2.0004, 3.4999, np.inf, -np.inf, np.nan], True),
+    ([4.095, 4.096, 12.345, 999.999], True),  # past the first table: it grows, stays exact
+    ([1000.0, 2.0], False),  # 1 km and beyond: written by json
+    ([-0.0001, 1.0], False),  # rounds to -0.0, which json writes "-0.0"
+    ([-1.5, 1.0], False),
+    ([], False),
+])
+def test_scan_ranges_looked_up_by_millimetre_are_what_json_writes(ranges, looked_up):
+    s = fx.laser_scan(np.array(ranges, np.float32), 0.0, 0.1, 0)
+    assert (type(s["ranges"]) is fx.EncodedList) == looked_up
+    assert fx.to_json(s) == dumped(s)
+    r = np.where(np.isfinite(ranges), np.round(np.asarray(ranges, np.float32).astype(np.float64), 3), 0.0)
+    assert json.loads(fx.to_json(s))["ranges"] == r.tolist()
+
+
+def test_spheres_from_a_template_are_what_json_writes_for_each_size_and_colour():
+    xy = np.array([[0.0, -0.0], [1e-7, -3.0000004], [1234.5678915, -8.25], [2.0, 1e20]])
+    # A template per size, colour and height, also where they are equal but written apart
+    # (-0.0 and 0.0, 1 and 1.0).
+    for d, c, z in [(0.15, fx.color(1.0, 0.9, 0.0, 0.8), 0.0), (0.3, fx.color(0.2, 0.4, 1.0), 0.1),
+                    (0.15, fx.color(0.0, 0.0, 1.0, 0.5), -0.25), (0.15, fx.color(0.0, 0.0, 1.0, 0.5), 0),
+                    (0.15, fx.color(-0.0, 0.0, 1.0, 0.5), -0.0), (1, {"r": 1, "g": 0, "b": 1, "a": 1}, 0),
+                    (1.0, {"r": 1.0, "g": 0.0, "b": 1.0, "a": True}, 0.0)]:
+        marks = fx.spheres(xy, d, c, z)
+        assert type(marks) is fx.EncodedList
+        assert marks == [fx.sphere(x, y, d, c, z) for x, y in xy]
+        scene = fx.scene_update([fx.entity("e", 5, spheres=marks, metadata={"n": 4})])
+        assert fx.to_json(scene) == dumped(scene)
+    assert fx.spheres(np.zeros((0, 2)), 0.1, fx.color(1, 1, 1)) == []
+    bad = fx.spheres(np.array([[np.nan, 0.0]]), 0.1, fx.color(1, 1, 1))
+    assert type(bad) is list
+    with pytest.raises(ValueError):
+        fx.to_json(fx.scene_update([fx.entity("e", 0, spheres=bad)]))
+
+
+def test_the_trajectory_drawn_from_its_kept_points_is_the_whole_path_drawn_anew():
+    """The trajectory's points and their JSON are kept as they come: each snapshot must be
+    the line strip through every point so far, as if drawn from scratch."""
+    views = fx.FoxgloveViews(fx.FoxgloveParams(trajectory_period_s=0.25))
+    path, drawn = [], 0
+    rng = np.random.default_rng(3)
+    for k in range(40):
+        x, y = (0.03 * k + 0.001 * rng.standard_normal(), -0.02 * k)  # some steps under 5 cm
+        if not path or math.dist(path[-1], (x, y)) >= fx.TRAJECTORY_SPACING_M:
+            path.append((x, y))
+        frame = type("F", (), {"odom_xyyaw": np.array([x, y, 0.0]), "pose_xyyaw": np.array([x, y, 0.0]),
+                               "scan_m": np.ones(4, np.float32), "scan_angle_min_rad": 0.0,
+                               "scan_angle_increment_rad": 0.5,
+                               "header": Header(sim_time_s=0.1 * k)})()
+        t_ns = sim_time_ns(0.1 * k)
+        for topic, _, obj in views._sim_frame(frame, t_ns):
+            if topic != fx.TRAJECTORY:
+                continue
+            drawn += 1
+            anew = fx.scene_update([fx.entity("trajectory", t_ns, lines=[fx.line_strip(
+                np.array(path), 0.03, fx.color(0.1, 0.6, 1.0))])])
+            assert obj == anew
+            assert fx.to_json(obj) == dumped(anew)
+    assert drawn == 14 and 10 < len(path) < 40
+
+
+def test_a_grid_moved_is_drawn_again_even_with_the_same_cells():
+    views = fx.FoxgloveViews(fx.FoxgloveParams(map_period_s=0.0))
+    cells = occupancy(0.0, 2).grid
+    maps = [MapOccupancy(header=Header(sim_time_s=0.1 * k), origin_xy_m=(x, 0.0),
+                         resolution_m=0.1, grid=cells)
+            for k, x in enumerate([0.0, 0.0, 0.5, 0.5, 0.0])]
+    assert [bool(views.on_message("map/occupancy", m, 0)) for m in maps] == [
+        True, False, True, False, True]

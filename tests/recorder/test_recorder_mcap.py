@@ -50,6 +50,8 @@ def test_round_trip_raw_and_foxglove_channels(tmp_path):
             log.json(fx.MAP, "foxglove.Grid", t, fx.grid(occ.view(np.uint8), spec, t, "occupancy"))
             log.json(fx.CAMERA, "foxglove.CompressedImage", t, fx.compressed_image(rgb, t, 90))
         log.tick(0.1 * k)
+    log.flush()  # the bytes the log counts (status mcap.file_bytes) are those in the file
+    assert log.file_bytes == path.stat().st_size > 0
     log.close()
     got = list(read_mcap(path))
     assert [(m.topic, m.data) for m in got if m.topic == "sim/frame"] == sent

@@ -11,11 +11,15 @@ from services.recorder.metrics import (
     EpisodeMetrics,
     GroundTruth,
     MetricsParams,
+    count_free,
+    covered_cells,
+    inside_cells,
     match_anchors,
     path_length,
     reachable_lookup,
     threshold_key,
     time_to_coverage,
+    wire_active_cells,
 )
 from shared import codec
 from shared.grid import GridSpec
@@ -221,3 +225,46 @@ def test_episode_problems_name_each_way_an_episode_is_not_clean():
         "the sim counted 7 degraded ticks, the log 3 and 3 frames are lost"]
     assert log_gaps(clean, {"tick": 98, "degraded_ticks": 3}, max_lost=20) == [
         "the log holds 100 frames up to tick 99; the sim stepped ticks 0..98"]
+
+
+@pytest.mark.parametrize("free", [0, 50, 100])
+def test_counting_free_cells_agrees_with_the_two_sided_test(free):
+    rng = np.random.default_rng(free)
+    occ = rng.integers(-128, 128, MAP_SPEC.shape).astype(np.int8)
+    occ[rng.random(MAP_SPEC.shape) < 0.3] = -1
+    lookup = reachable_lookup(crafted_truth(), MAP_SPEC)
+    lookup[::5] = -1  # some centres outside the map
+    vals = occ.ravel()[lookup[lookup >= 0]]
+    want = int(np.count_nonzero((vals >= 0) & (vals <= free)))
+    assert covered_cells(occ, lookup, free) == want
+    assert count_free(occ, inside_cells(lookup), free) == want
+    assert count_free(occ.astype(np.int16), inside_cells(lookup), free) == want  # any dtype
+
+
+@pytest.mark.parametrize("scale, eps", [(1 / 255, 0.05), (1 / 255, 0.0), (0.0, 0.05), (0.0, -1.0),
+                                        (-1 / 255, -0.5), (1e-9, 0.05), (1.0, 254.5), (1.0, 255.0)])
+def test_the_wire_recount_by_level_agrees_with_the_product_per_cell(scale, eps):
+    g = np.random.default_rng(1).integers(0, 256, (40, 30)).astype(np.uint8)
+    g[0, :4] = (0, 12, 13, 255)
+    want = int(np.count_nonzero(g.astype(np.float64) * scale > eps))
+    assert wire_active_cells(g, scale, eps) == want
+    assert wire_active_cells(g.astype(np.int32), scale, eps) == want
+
+
+def test_coverage_follows_a_map_whose_spec_changes_and_changes_back():
+    """The map's cells of the reachable centres are kept per map spec: a map that grows or
+    moves must be looked up anew, and so must the first spec again."""
+    gt = crafted_truth()
+    grown = GridSpec((-0.26, 0.03), 0.05, (32, 31))  # one more column and row on the low side
+    em = EpisodeMetrics(gt)
+    maps = [(MAP_SPEC, crafted_map()), (grown, np.pad(crafted_map(), ((1, 1), (1, 0)))),
+            (MAP_SPEC, np.zeros(MAP_SPEC.shape, np.int8))]
+    for k, (spec, occ) in enumerate(maps):
+        em.on_occupancy(k, 0.1 * k, occ, spec)
+    fresh = []
+    for spec, occ in maps:
+        one = EpisodeMetrics(gt)
+        one.on_occupancy(0, 0.0, occ, spec)
+        fresh.append(one.final()["coverage_final"])
+    assert fresh == [14 / 36, 14 / 36, 1.0]
+    np.testing.assert_array_equal(em.curve()[1], fresh)

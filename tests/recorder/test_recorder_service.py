@@ -43,6 +43,8 @@ def test_finish_writes_metrics_that_agree_with_the_mcap(loopback, tmp_path, prof
     stale = tick_messages(0, episode="old")[0][1]
     client.put("doorway/tb3/sim/frame", encode(stale))
     client.put("doorway/tb3/sim/frame", b"\x93not msgpack of a frame")
+    for _ in range(2):  # a key no schema names, counted each time (known types are kept)
+        client.put("doorway/tb3/made/up", b"\x80")
     sent: Counter[str] = Counter()
     for k in range(TICKS):
         for topic, msg in tick_messages(k):
@@ -97,6 +99,7 @@ def test_finish_writes_metrics_that_agree_with_the_mcap(loopback, tmp_path, prof
     assert status["state"] == "finished"
     assert status["rejected"] == {"malformed": 1, "future_tick": 1, "wrong_robot": 1}
     assert status["other_episode_dropped"] == 1 and status["last_tick"] == TICKS - 1
+    assert status["unknown_topics"] == {"made/up": 2}
     assert status["live"]["coverage_final"] == 0.5
     assert status["profile"] == profile and status["mcap"]["capped"] == 0
     assert status["live_url"] is None and status["tf_static_from"] == "defaults"

@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
-from services.runner.bench import busy_ms, summarise
+import pytest
+
+from services.runner.bench import area_row, busy_ms, scaled_layout, summarise
+from sim_bridge.layouts.model import Layout
 
 
 def test_shares_are_the_episodes_own_work_over_its_wall_time():
@@ -18,3 +21,25 @@ def test_shares_are_the_episodes_own_work_over_its_wall_time():
     assert out["stage_share_of_wall"]["mapping"] == 0.0
     assert out["cpu_ms_per_tick"] == {"perception": 4.0, "sim_bridge": 15.0}  # over 100 ticks
     assert out["ms_per_tick"]["p95"] == 180.0 and out["idle_cpu"] == 0.25
+
+
+def _area(lay: Layout) -> float:
+    x0, y0, x1, y1 = lay.bounds_m()
+    return (x1 - x0) * (y1 - y0)
+
+
+def test_scaled_layouts_have_the_area_factor(tmp_path):
+    one = Layout.load(scaled_layout("house", 1, 1.0, tmp_path / "a1.json"))
+    four = Layout.load(scaled_layout("house", 1, 4.0, tmp_path / "a4.json"))
+    # Outer size ranges scale by 2 per axis; the same seed draws the same fraction of each.
+    assert _area(four) / _area(one) == pytest.approx(4.0, rel=0.02)
+    assert len(four.doorways) > len(one.doorways)
+
+
+def test_area_row_counts_cells_from_the_mapping_status(tmp_path):
+    runtime = {"real_time_factor": 5.0, "services": {
+        "sim": {"tick_wall_ms": {"mean": 20.0, "p95": 30.0}},
+        "mapping": {"grid": {"resolution_m": 0.05, "shape": [200, 300]}, "known_area_m2": 50.0}}}
+    row = area_row(runtime, 2.0, tmp_path / "area2.json", {"coverage_final": 0.61234})
+    assert row["grid_cells"] == 60_000 and row["known_cells"] == 20_000  # 50 m2 / 0.0025 m2
+    assert row["coverage"] == 0.612 and row["ms_per_tick"]["mean"] == 20.0
