@@ -118,6 +118,8 @@ _HEADER_FIELDS = tuple(f.name for f in dataclasses.fields(Header))
 M = TypeVar("M", bound="Message")
 
 _REGISTRY: dict[str, type[Message]] = {}
+# for_topic's answers: the recorder asks for every message it takes. A registration clears it.
+_BY_TOPIC: dict[str, type[Message]] = {}
 
 
 @dataclass
@@ -139,6 +141,7 @@ def message(name: str, version: int, *, max_bytes: int = DEFAULT_MAX_BYTES):
         if cls.SCHEMA in _REGISTRY:
             raise ValueError(f"schema {cls.SCHEMA} declared twice")
         _REGISTRY[cls.SCHEMA] = cls
+        _BY_TOPIC.clear()
         return cls
 
     return wrap
@@ -156,11 +159,15 @@ def _load_schemas() -> None:
 
 def for_topic(topic: str) -> type[Message]:
     """The message type carried on ``topic`` (its schema name), newest version."""
+    cls = _BY_TOPIC.get(topic)
+    if cls is not None:
+        return cls
     _load_schemas()
     found = [(int(k.rsplit("@", 1)[1]), c) for k, c in _REGISTRY.items() if k.rsplit("@", 1)[0] == topic]
-    if not found:
+    if not found:  # not kept: a made-up topic adds nothing here
         raise KeyError(f"no message schema for topic {topic!r}")
-    return max(found, key=lambda vc: vc[0])[1]
+    cls = _BY_TOPIC[topic] = max(found, key=lambda vc: vc[0])[1]
+    return cls
 
 
 def registered() -> dict[str, type[Message]]:
@@ -228,28 +235,18 @@ def _build(cls: type, tree: dict, path: str):
 # Checkers are built once per message type and field type: decode runs for every message a
 # service receives (tens per tick across the stack), and walking the type hints each time
 # cost about as much as unpacking the payload.
-_PLANS: dict[type, tuple[dict[str, Callable[[str, Any], Any]], frozenset[str]]] = {}
-
-
+@functools.cache
 def _plan(cls: type) -> tuple[dict[str, Callable[[str, Any], Any]], frozenset[str]]:
     """``cls``'s fields in order, each with its checker ``(where, value) -> value``, and the
     names of those without a default (a payload must carry them)."""
-    plan = _PLANS.get(cls)
-    if plan is None:
-        hints = _hints(cls)
-        checks, required = {}, set()
-        for f in dataclasses.fields(cls):
-            spec = f.metadata.get("array")
-            checks[f.name] = spec.check if spec is not None else _checker(hints[f.name])
-            if f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING:
-                required.add(f.name)
-        plan = _PLANS[cls] = (checks, frozenset(required))
-    return plan
-
-
-def _check(where: str, hint: Any, value: Any):
-    """``value`` checked against the type ``hint`` (``where`` names it in a rejection)."""
-    return _checker(hint)(where, value)
+    hints = typing.get_type_hints(cls)
+    checks, required = {}, set()
+    for f in dataclasses.fields(cls):
+        spec = f.metadata.get("array")
+        checks[f.name] = spec.check if spec is not None else _checker(hints[f.name])
+        if f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING:
+            required.add(f.name)
+    return checks, frozenset(required)
 
 
 @functools.cache
@@ -347,12 +344,3 @@ def _check_bytes(where: str, value: Any):
 
 _SCALARS: dict[type, Callable[[str, Any], Any]] = {
     bool: _check_bool, int: _check_int, float: _check_float, str: _check_str, bytes: _check_bytes}
-
-
-_HINTS: dict[type, dict[str, Any]] = {}
-
-
-def _hints(cls: type) -> dict[str, Any]:
-    if cls not in _HINTS:
-        _HINTS[cls] = typing.get_type_hints(cls)
-    return _HINTS[cls]

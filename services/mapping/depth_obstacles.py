@@ -204,10 +204,10 @@ class _Projector:
         return rx[keep], ry[keep], d[keep]
 
     def points(self, depth: np.ndarray, K: np.ndarray, T: np.ndarray, stride: int,
-               max_range_m: float, with_depth: bool = False):
+               max_range_m: float) -> np.ndarray:
+        """``(N, 3)`` float64 world points of :meth:`rays` under camera-to-world ``T``."""
         rx, ry, d = self.rays(depth, K, stride, max_range_m)
-        pts = np.stack([world_axis(T, i, rx, ry, d) for i in range(3)], axis=1)
-        return (pts, d) if with_depth else pts
+        return np.stack([world_axis(T, i, rx, ry, d) for i in range(3)], axis=1)
 
 
 def world_axis(T: np.ndarray, i: int, rx: np.ndarray, ry: np.ndarray, d: np.ndarray) -> np.ndarray:
@@ -342,9 +342,7 @@ def combine(lidar_ros: np.ndarray, camera_occupied: np.ndarray | None) -> np.nda
         return lidar_ros
     if camera_occupied.shape != lidar_ros.shape:
         raise ValueError(f"layer shapes differ: {camera_occupied.shape} vs {lidar_ros.shape}")
-    out = lidar_ros.copy()
-    out[camera_occupied] = OCCUPIED
-    return out
+    return combine_indices(lidar_ros, np.flatnonzero(camera_occupied))
 
 
 def combine_indices(lidar_ros: np.ndarray, camera_occupied: np.ndarray) -> np.ndarray:

@@ -208,12 +208,12 @@ class DistanceCache:
         if cap is not None and cap * cap < n:  # the Nav2 costs would read the cap
             raise ValueError(f"distance cap {self.cap_m} m is within the inflation radius "
                              f"({math.sqrt(n) * resolution_m:.3f} m)")
-        prev = self.lethal
-        if self.value is None or self.key != key or prev is None or prev.shape != lethal.shape:
+        if self.lethal is None or self.key != key or self.lethal.shape != lethal.shape:
             return self._store(lethal, key, _distances(lethal, resolution_m, n, cap), "misses")
-        changed = lethal != prev
+        changed = lethal != self.lethal
         if not changed.any():
             self.hits += 1
+            assert self.value is not None  # stored with lethal
             return self.value
         if self.cap_m is None:
             return self._store(lethal, key, _distances(lethal, resolution_m, n), "misses")

@@ -618,7 +618,7 @@ class FoxgloveViews:
         self._traj, self._depth = _Every(p.trajectory_period_s), _Every(p.depth_period_s)
         self._last_grid: dict[str, tuple[str, bytes]] = {}
         self.latched: dict[str, View] = {}  # the last grid drawn of each grid topic
-        self._trajectory: list[tuple[float, float]] = []
+        self._trajectory_end: tuple[float, float] | None = None  # the last point kept, unrounded
         # The trajectory's line-strip points and their JSON, each made once as it is added:
         # the trajectory only grows, and drawing all of it anew cost O(length) per snapshot.
         self._trajectory_points: list[dict] = []
@@ -669,8 +669,9 @@ class FoxgloveViews:
         ]
         t = msg.header.sim_time_s
         x, y = float(msg.pose_xyyaw[0]), float(msg.pose_xyyaw[1])
-        if not self._trajectory or math.dist(self._trajectory[-1], (x, y)) >= TRAJECTORY_SPACING_M:
-            self._trajectory.append((x, y))
+        end = self._trajectory_end
+        if end is None or math.dist(end, (x, y)) >= TRAJECTORY_SPACING_M:
+            self._trajectory_end = (x, y)
             point = strip_points(np.array([(x, y)]))[0]
             self._trajectory_points.append(point)
             self._trajectory_json.append(_dumps(point))

@@ -72,6 +72,7 @@ the episode per topic).
 
 from __future__ import annotations
 
+import functools
 import math
 from collections import Counter
 from dataclasses import dataclass
@@ -161,8 +162,9 @@ class GroundTruth:
             raise ValueError("doorway centres hold NaN or infinity")
         return cls(spec, reach.astype(bool), doors)
 
-    @property
+    @functools.cached_property
     def reachable_cells(self) -> int:
+        """Counted once: the metrics ask for it on every map."""
         return int(np.count_nonzero(self.reachable))
 
 
@@ -330,9 +332,6 @@ class EpisodeMetrics:
         self.params = params if params is not None else MetricsParams()
         self._lookup_spec: GridSpec | None = None
         self._cells = np.zeros(0, np.intp)  # inside_cells of the last map spec
-        # Counted once: the ground truth does not change in an episode, and running() asks for
-        # it on every map.
-        self._reachable_cells = ground_truth.reachable_cells
         self.messages: Counter[str] = Counter()
         self.stale: Counter[str] = Counter()
         self._frames = _Series()  # (t, x, y, collisions, degraded)
@@ -439,7 +438,7 @@ class EpisodeMetrics:
     def curve(self, final_tick: int | None = None) -> tuple[np.ndarray, np.ndarray]:
         """The coverage curve: sim time ``(n,)`` s and coverage ``(n,)`` in [0, 1], float64."""
         rows = self._coverage.upto(final_tick)
-        n = self._reachable_cells
+        n = self.gt.reachable_cells
         t = np.array([r[0] for r in rows], dtype=np.float64)
         c = np.array([r[1] for r in rows], dtype=np.float64) / n if n else np.zeros(len(rows))
         return t, c
@@ -468,7 +467,7 @@ class EpisodeMetrics:
                 if why:
                     switches[why] += 1
         cell_area = self.gt.spec.resolution_m**2
-        n_reach = self._reachable_cells
+        n_reach = self.gt.reachable_cells
         best = max(sem, key=lambda r: r[0]) if sem else None
         xy = np.array([(f[1], f[2]) for f in frames], dtype=np.float64).reshape(-1, 2)
         out: dict[str, Any] = {
@@ -523,7 +522,7 @@ class EpisodeMetrics:
         for f0, f1 in zip(frames[self._path_n - 1:], frames[self._path_n:]):
             self._path_m += math.hypot(f1[1] - f0[1], f1[2] - f0[2])
         self._path_n = max(len(frames), 1)
-        n = self._reachable_cells
+        n = self.gt.reachable_cells
         cov, sem, nav, anc = (s.rows[-1] if s.rows else None for s in
                               (self._coverage, self._semantic, self._nav, self._anchors))
         return {

@@ -170,7 +170,6 @@ class RecorderService(Service):
         # Bounded by key like every service's inbox, but far deeper: the sim does not wait for
         # the recorder, and in a normal episode it must lag without losing a message.
         self._raw = Inbox(self.params.max_pending_per_topic)
-        self._topic_types: dict[str, type] = {}  # bus topic -> its message type (for_topic)
         self.state = "idle"
         self.metrics: EpisodeMetrics | None = None
         self.views: FoxgloveViews | None = None
@@ -551,16 +550,11 @@ class RecorderService(Service):
         if len(parts) != 4 or parts[2] == self.NAME:
             return
         topic = f"{parts[2]}/{parts[3]}"
-        cls = self._topic_types.get(topic)
-        if cls is None:
-            try:
-                cls = for_topic(topic)
-            except KeyError:
-                self.unknown_topics[topic] += 1
-                return
-            # Kept: the message types are registered once, at import; for_topic scans them
-            # all per call. Only known topics are kept, so made-up keys add nothing here.
-            self._topic_types[topic] = cls
+        try:
+            cls = for_topic(topic)
+        except KeyError:
+            self.unknown_topics[topic] += 1
+            return
         try:
             msg = decode(payload, cls)
         except Rejected as exc:

@@ -11,7 +11,8 @@ time per tick (``/proc/<pid>/stat``; the whole episode, its reset and finish inc
 Then the cost-growth row: the same episode (default schedule) in the same family and seed
 generated at 1x, 2x and 4x the outer area (``house_size_m`` and its kin scaled by the square
 root of the factor on each axis: more and larger rooms), with the map's cells and the cells
-known at the end beside the ms per tick. Run as ``python -m services.runner.bench [--window S]
+known at the end beside the ms per tick. The 1x point is stepped again, not taken from the
+schedules' run: that was the stack's first episode, and the row's points share their conditions. Run as ``python -m services.runner.bench [--window S]
 [--areas 1,2,4]``.
 """
 
@@ -114,12 +115,11 @@ def area_row(runtime: dict, factor: float, layout_path: Path, ep_metrics: dict) 
     """One entry of the cost-growth row from an episode's ``runtime.json``."""
     sim = runtime["services"].get("sim", {})
     mapping = runtime["services"].get("mapping", {})
-    grid = mapping.get("grid") or {}
-    shape = grid.get("shape") or [0, 0]
-    res = float(grid.get("resolution_m") or 0.05)
-    known = float(mapping.get("known_area_m2") or 0.0)
-    return {"area_factor": factor, "layout": layout_path.name, "grid_cells": int(shape[0]) * int(shape[1]),
-            "known_cells": round(known / (res * res)), "real_time_factor": runtime.get("real_time_factor"),
+    grid = mapping.get("grid")  # None: the mapping never had a map (no cells to count)
+    cells = int(grid["shape"][0]) * int(grid["shape"][1]) if grid else 0
+    known = round(float(mapping.get("known_area_m2") or 0.0) / float(grid["resolution_m"]) ** 2) if grid else 0
+    return {"area_factor": factor, "layout": layout_path.name, "grid_cells": cells,
+            "known_cells": known, "real_time_factor": runtime.get("real_time_factor"),
             "ms_per_tick": sim.get("tick_wall_ms"), "coverage": round(float(ep_metrics.get("coverage_final", 0.0)), 3)}
 
 
