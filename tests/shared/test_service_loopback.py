@@ -180,6 +180,11 @@ def test_a_service_without_frame_inputs_follows_the_frames_for_its_horizon(stack
     time.sleep(0.2)
     empty = np.zeros(0, np.uint8)
     client.put("doorway/tb3/demo/ping", encode(Ping(header=Header(tick=100), seq=1, data=empty)))
+    # Zenoh keeps no order between keys: the frames go only once the first ping is refused.
+    deadline = time.monotonic() + 5
+    while get_json(client, "doorway/tb3/echo/status")[0]["rejected"].get("future_tick", 0) < 1 \
+            and time.monotonic() < deadline:
+        time.sleep(0.02)
     for t in range(0, 61):
         client.put("doorway/tb3/sim/frame", _frame(t))
     deadline = time.monotonic() + 5
