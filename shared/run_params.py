@@ -26,9 +26,12 @@ class PipelineParams:
     goal_to_sim_ticks: int = param(
         1, "the sim steps past tick k once it has the scheduler's decision of tick k - this (a "
         "\"done\" there ends the episode at tick k)", source="issue 16")
+    anchors_to_scheduler_ticks: int = param(
+        1, "the scheduler decides at tick k with the anchors of tick k - this", source="issue 16")
 
     def __post_init__(self) -> None:
-        for name in ("map_to_navigator_ticks", "goal_to_navigator_ticks", "goal_to_sim_ticks"):
+        for name in ("map_to_navigator_ticks", "goal_to_navigator_ticks", "goal_to_sim_ticks",
+                     "anchors_to_scheduler_ticks"):
             value = getattr(self, name)
             if not (isinstance(value, int) and not isinstance(value, bool) and 0 <= value <= 8):
                 raise ValueError(f"run.pipeline.{name} must be an integer in 0..8, got {value!r}")

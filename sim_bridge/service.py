@@ -43,6 +43,8 @@ from sim_bridge.simulator import Frame, SimParams, Simulator
 log = logging.getLogger(__name__)
 
 TICK_WALL_KEPT = 20_000  # tick periods summarised in status (33 min at 10 Hz); older ones drop
+FREE_RUN_LOOK_S = 0.001  # wall time between looks at the clock while free-running
+LOCKSTEP_LOOK_S = 0.01  # and in lockstep (the property idle_period_s says why)
 
 
 class SimBridgeService(Service):
@@ -51,7 +53,13 @@ class SimBridgeService(Service):
     EXTRA_SECTIONS = ("robot",)
     HORIZON_FROM_FRAMES = False  # its horizon is the frames it publishes (Service.publish)
     params: SimParams
-    idle_period_s = 0.001
+
+    @property
+    def idle_period_s(self) -> float:  # type: ignore[override]
+        # Free-run steps on the wall clock, so the loop looks often; lockstep steps right after
+        # the message that completes a tick (Service.run calls on_idle then), and its looks
+        # only time out waits (run.lockstep_timeout_s, holds), which 10 ms do not change.
+        return LOCKSTEP_LOOK_S if self.lockstep else FREE_RUN_LOOK_S
 
     def setup(self) -> None:
         self.sim = Simulator(self.params, robot=self.extra_params.get("robot"))

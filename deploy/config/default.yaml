@@ -32,6 +32,7 @@ run:
     map_to_navigator_ticks: 1
     goal_to_navigator_ticks: 1
     goal_to_sim_ticks: 1
+    anchors_to_scheduler_ticks: 1
   realtime_factor: 1.0
   sync_timeout_s: 0.5
   tick_horizon_ticks: 64
@@ -336,3 +337,4 @@ recorder:
   - scheduler
   - navigator
   slice_s: 0.05
+  niceness: 10

@@ -8,9 +8,16 @@ over), and the verified observations run one semantic cycle (eq. 15, then the de
 then the conflict reset against the lidar's occupancy prior): a "cycle" of the paper is a
 processed camera frame, as for the anchors. ``map/occupancy`` is the lidar grid with every cell
 the depth layer says is occupied set to 100 (:func:`depth_obstacles.combine`). Queryable ``map``
-returns the latest ``map/occupancy`` message (for ``doorway map export``). Both grids go out
-every tick; the semantic one changes only with a semantic cycle, so its wire form is kept
-between cycles (and the layers keep their own exports current where a frame changed them).
+returns the latest ``map/occupancy`` message (for ``doorway map export``).
+
+The two grids go out on their own schedules. ``map/occupancy`` of tick k needs only the frame
+(and image) of tick k, so it goes out without waiting for perception, which the navigator and
+the scheduler would otherwise wait for on every camera tick (docs/architecture.md "Lockstep").
+``map/semantic`` of tick k goes out when perception's observations of tick k come: the cycle
+runs against the occupancy probability of tick k, kept from when that tick's scan went in, so
+its content is what it would be had it waited (the scans of later ticks do not reach it). The
+semantic grid changes only with a cycle, so its wire form is kept between cycles (and the
+layers keep their own exports current where a frame changed them).
 
 The join needs ``sim/rgbd`` only on the ticks ``sim/frame`` announces as camera ticks (as
 perception's does), and only while the camera is live: from the episode's first image on (the
@@ -77,12 +84,20 @@ class MappingService(Service):
         self._semantic_wire: tuple[np.ndarray, int] | None = None  # (grid, active cells)
         self._reset_depth_counters()
         self.depth_timer = LoopTimer()
+        # Occupancy probability of the camera ticks whose scan went in and whose observations
+        # have not come yet, by tick (what their semantic cycle runs against), and observations
+        # that came before their tick's scan went in.
+        self._prob_of_tick: dict[int, np.ndarray] = {}
+        self._early_obs: dict[int, Observations] = {}
+        self.last_semantic_tick = -1
+        self.semantic_late = 0  # observations of a tick whose scan never went in: no cycle
+        self.semantic_stale = 0  # observations of a tick already handled: dropped
         if self.params.depth.enabled:
-            self.join({"sim/frame": 0, "perception/observations": 0, "sim/rgbd": 0}, self.on_tick,
-                      requires=self._needs, optional=("perception/observations", "sim/rgbd"))
+            self.join({"sim/frame": 0, "sim/rgbd": 0}, self.on_tick, requires=self._needs,
+                      optional=("sim/rgbd",))
         else:
-            self.join({"sim/frame": 0, "perception/observations": 0}, self.on_tick,
-                      optional=("perception/observations",))
+            self.join({"sim/frame": 0}, self.on_tick)
+        self.subscribe("perception/observations", Observations, self.on_observations)
         self.queryable("map", self.on_map)
 
     def _reset_depth_counters(self) -> None:
@@ -99,8 +114,8 @@ class MappingService(Service):
         """The inputs tick ``tick`` waits for: ``sim/rgbd`` only on camera ticks."""
         frame: SimFrame | None = msgs.get("sim/frame")
         if frame is None or (frame.camera_tick and self.camera_live):
-            return ("sim/frame", "perception/observations", "sim/rgbd")
-        return ("sim/frame", "perception/observations")
+            return ("sim/frame", "sim/rgbd")
+        return ("sim/frame",)
 
     def on_reset(self, request: dict) -> dict:
         bounds = request.get("bounds_m")
@@ -120,7 +135,10 @@ class MappingService(Service):
         self.depth = DepthObstacleLayer(spec, self.params.depth) if self.params.depth.enabled else None
         self.last_occupancy = None
         self._semantic_wire = None
-        self.cycles = self.updates_last = 0
+        self._prob_of_tick.clear()
+        self._early_obs.clear()
+        self.cycles = self.updates_last = self.semantic_late = self.semantic_stale = 0
+        self.last_semantic_tick = -1
         self._reset_depth_counters()
         reply = {"grid": spec.to_dict()}
         if self.rejoin_tick is not None:
@@ -144,7 +162,11 @@ class MappingService(Service):
         obs = {m.header.tick: m for t, m in logged if t == "perception/observations"}
         frames = [m for t, m in logged if t == "sim/frame" and m.header.tick < rejoin_tick]
         for frame in frames:
-            self._integrate(frame, obs.get(frame.header.tick))
+            self._integrate_scan(frame)
+            o = obs.get(frame.header.tick)
+            self._cycle(o, self.grid.probability() if o is not None and o.camera_tick else None)
+        if frames:
+            self.last_semantic_tick = frames[-1].header.tick
         if frames:
             self.last_tick = frames[-1].header.tick
         log.info("mapping: rejoined, rebuilt from %d scans and %d observations of the log (to tick %d)",
@@ -166,6 +188,20 @@ class MappingService(Service):
         log.info("mapping: rejoined with the map of tick %d (%d known cells)", occ.header.tick, cells)
         return {"from_tick": occ.header.tick, "known_cells": cells}
 
+    def _catch_up(self, tick: int) -> list[str]:
+        """The joined inputs of ``tick`` (the base class), then its observations, which are
+        not joined (the module doc): perception may have sent them while this was down."""
+        fed = super()._catch_up(tick)
+        try:
+            obs = self.fetch_recorded("perception/observations", Observations,
+                                      self.run_params.rejoin_fetch_timeout_s, tick=tick)
+        except ValueError:
+            return fed
+        if obs.header.tick == tick and obs.header.robot == self.bus.robot:
+            self.on_observations(obs)
+            fed.append("perception/observations")
+        return fed
+
     @property
     def spec(self) -> GridSpec:
         assert self.grid is not None
@@ -177,7 +213,9 @@ class MappingService(Service):
         frame: SimFrame = msgs["sim/frame"]
         if self.depth is not None:
             self._update_depth(frame, msgs.get("sim/rgbd"))
-        self._integrate(frame, msgs.get("perception/observations"))
+        self._integrate_scan(frame)
+        if frame.camera_tick and self.params.semantic_enabled:
+            self._prob_of_tick[tick] = self.grid.probability()
         spec = self.spec
         hdr = self.header(tick, frame.header.sim_time_s)
         grid = self.grid.to_ros()
@@ -187,9 +225,43 @@ class MappingService(Service):
                            grid=grid)
         self.last_occupancy = occ
         self.publish("map/occupancy", occ)
+        # Kept probabilities older than the tick horizon belong to observations that will
+        # not come (a perception that missed them); a cycle never waits on them.
+        for old in [t for t in self._prob_of_tick if t < tick - self.horizon.window]:
+            del self._prob_of_tick[old]
+        for skipped in [t for t in self._early_obs if t < tick]:  # their scan never went in
+            del self._early_obs[skipped]
+            self.semantic_late += 1
+        early = self._early_obs.pop(tick, None)
+        if early is not None:
+            self.on_observations(early)
+
+    def on_observations(self, obs: Observations) -> None:
+        """Tick k's observations: its semantic cycle, against the occupancy of tick k, and
+        ``map/semantic`` of tick k; held until tick k's scan went in when they come first."""
+        if self.grid is None or self.semantic is None:
+            raise ValueError("mapping got data before a reset gave it the map extent")
+        if obs.header.episode != self.episode:
+            self.other_episode += 1
+            return
+        tick = obs.header.tick
+        if tick <= self.last_semantic_tick:  # perception sends its ticks in order: a repeat
+            self.semantic_stale += 1
+            return
+        if self.last_occupancy is None or tick > self.last_occupancy.header.tick:
+            self._early_obs[tick] = obs
+            return
+        self.last_semantic_tick = tick
+        prob = self._prob_of_tick.pop(tick, None)
+        if prob is None and obs.camera_tick and self.params.semantic_enabled:
+            self.semantic_late += 1  # its scan's probability is gone: no cycle on a guess
+            self.updates_last = 0
+        else:
+            self._cycle(obs, prob)
+        spec = self.spec
         semantic, active = self._semantic_out()
         self.publish("map/semantic", MapSemantic(
-            header=self.header(tick, frame.header.sim_time_s), origin_xy_m=spec.origin_xy_m,
+            header=self.header(tick, obs.header.sim_time_s), origin_xy_m=spec.origin_xy_m,
             resolution_m=spec.resolution_m, scale=1.0 / SEMANTIC_LEVELS, active_cells=active,
             updates=self.updates_last, grid=semantic))
 
@@ -209,15 +281,20 @@ class MappingService(Service):
         grid.flags.writeable = False  # sent again on later ticks
         self._semantic_wire = (grid, active_cells)
 
-    def _integrate(self, frame: SimFrame, obs: Observations | None) -> None:
-        """One tick's scan into the occupancy grid, then its verified observations (camera
-        ticks) into the semantic layer against the updated occupancy (eq. 15-16)."""
-        assert self.grid is not None and self.semantic is not None
+    def _integrate_scan(self, frame: SimFrame) -> None:
+        """One tick's scan into the occupancy grid."""
+        assert self.grid is not None
         self.grid.update(frame.odom_xyyaw, frame.scan_m, frame.scan_angle_min_rad,
                          frame.scan_angle_increment_rad, frame.scan_range_min_m, frame.scan_range_max_m)
+
+    def _cycle(self, obs: Observations | None, probability: np.ndarray | None) -> None:
+        """A tick's verified observations (camera ticks) into the semantic layer against the
+        occupancy ``probability`` of the same tick (eq. 15-16)."""
+        assert self.semantic is not None
         self.updates_last = 0
         if obs is not None and obs.camera_tick and self.params.semantic_enabled:
-            result = self.semantic.step(np.asarray(obs.points_xy), self.grid.probability())
+            assert probability is not None
+            result = self.semantic.step(np.asarray(obs.points_xy), probability)
             self._set_semantic_wire(result.active_cells)  # the layer's count after the cycle
             self.updates_last = result.updates
             self.cycles += 1
@@ -254,6 +331,7 @@ class MappingService(Service):
             "semantic_cycles": self.cycles,
             "semantic_updates_total": self.semantic.updates_total,
             "semantic_updates_last": self.updates_last,
+            "semantic_late": self.semantic_late, "semantic_stale": self.semantic_stale,
             "active_cells": self.semantic.active_cells(),
             "max_active_cells": self.semantic.max_active_cells,
             "activation_ratio": self.semantic.activation_ratio(),

@@ -128,10 +128,16 @@ class RecorderParams:
     slice_s: float = param(
         0.05, "wall time of message processing between two looks at the query queue",
         source="doorway-explorer")
+    niceness: int = param(
+        10, "CPU niceness the recorder runs at (raised at start, never lowered): it is off "
+        "the lockstep's path, so on a busy host the stages the sim waits for go first",
+        source="doorway-explorer")
 
     def __post_init__(self) -> None:
         if self.profile not in PROFILES:
             raise ValueError(f"profile must be one of {list(PROFILES)}, got {self.profile!r}")
+        if not -20 <= self.niceness <= 19:
+            raise ValueError(f"niceness must be in -20..19, got {self.niceness}")
 
     @property
     def log_params(self) -> McapParams:
@@ -167,6 +173,9 @@ class RecorderService(Service):
 
     def setup(self) -> None:
         assert self.session is not None
+        current = os.nice(0)
+        if self.params.niceness > current:
+            os.nice(self.params.niceness - current)
         # Bounded by key like every service's inbox, but far deeper: the sim does not wait for
         # the recorder, and in a normal episode it must lag without losing a message.
         self._raw = Inbox(self.params.max_pending_per_topic)

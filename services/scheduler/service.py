@@ -41,8 +41,13 @@ class SchedulerService(Service):
 
     def setup(self) -> None:
         self.core = self._core()
-        self.join({"map/occupancy": 0, "anchors/state": 0, "sim/frame": 0, "nav/status": 1}, self.on_tick,
-                  optional=("nav/status", "anchors/state"))
+        self.join({"map/occupancy": 0, "sim/frame": 0, "nav/status": 1, **self._lags(self.run_params.pipeline)},
+                  self.on_tick, optional=("nav/status", "anchors/state"))
+
+    @staticmethod
+    def _lags(pipeline) -> dict[str, int]:
+        """Which tick's anchors the decision of tick k uses (run.pipeline)."""
+        return {"anchors/state": pipeline.anchors_to_scheduler_ticks}
 
     def _core(self) -> Scheduler:
         nav = self.extra_params.get("navigator")
@@ -54,6 +59,7 @@ class SchedulerService(Service):
         self.core = self._core()  # another strategy or robot: a new core, as at start
 
     def on_reset(self, request: dict) -> dict:
+        self.set_join_lags(self._lags(self.episode_pipeline(request)))
         self.core.reset()
         reply = {"strategy": self.params.utility.strategy}
         if self.rejoin_tick is not None:

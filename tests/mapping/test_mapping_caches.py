@@ -263,6 +263,7 @@ def offline_mapping(params: MappingParams):
     """A mapping service driven by calls, not the bus: what it publishes is collected."""
     svc = MappingService(params, BusParams())
     svc.join = lambda *a, **k: None  # no session: on_tick is called directly
+    svc.subscribe = lambda *a, **k: None  # and on_observations
     svc.queryable = lambda *a, **k: None
     svc.setup()
     svc.episode = EP
@@ -272,12 +273,12 @@ def offline_mapping(params: MappingParams):
     return svc, sent
 
 
-def test_the_service_publishes_the_layers_as_computed_afresh_every_tick():
-    rng = np.random.default_rng(8)
-    svc, sent = offline_mapping(MappingParams())
+def _episode_inputs(ticks: int, seed: int = 8):
+    """``ticks`` ticks of a robot wandering in ROOM: (frame, observations, rgbd or None)."""
+    rng = np.random.default_rng(seed)
     K = pinhole_K(80, 60, 1.047)
     pose = np.array([0.6, 1.5, 0.0])
-    for tick in range(40):
+    for tick in range(ticks):
         camera = tick % 2 == 0
         pose = pose + [0.08 * math.cos(pose[2]), 0.08 * math.sin(pose[2]), rng.uniform(-0.3, 0.3)]
         pose[:2] = np.clip(pose[:2], 0.3, [4.7, 2.7])
@@ -295,14 +296,25 @@ def test_the_service_publishes_the_layers_as_computed_afresh_every_tick():
                            s_det=np.ones(n, np.float32), s_geo=np.ones(n, np.float32),
                            r_depth=np.ones(n, np.float32), r_plane=np.ones(n, np.float32),
                            rejected_boxes_xyxy=np.zeros((0, 4), np.float32), rejected_reasons=[])
-        msgs = {"sim/frame": frame, "perception/observations": obs}
+        rgbd = None
         if camera:
             T = camera_pose(pose[0], pose[1], pose[2], 0.2)
             depth = render_depth(K, T, (60, 80), [(2.0, 1.2, 0.0, 2.5, 1.8, 0.03)])
-            msgs["sim/rgbd"] = SimRgbd(header=Header(tick=tick, episode=EP, frame_id="camera"),
-                                       rgb=np.zeros((1, 1, 3), np.uint8), depth_m=depth, K=K,
-                                       T_world_cam=T)
-        svc.on_tick(tick, msgs)
+            rgbd = SimRgbd(header=Header(tick=tick, episode=EP, frame_id="camera"),
+                           rgb=np.zeros((1, 1, 3), np.uint8), depth_m=depth, K=K, T_world_cam=T)
+        yield frame, obs, rgbd
+
+
+def _tick(svc, frame, rgbd) -> None:
+    msgs = {"sim/frame": frame} if rgbd is None else {"sim/frame": frame, "sim/rgbd": rgbd}
+    svc.on_tick(frame.header.tick, msgs)
+
+
+def test_the_service_publishes_the_layers_as_computed_afresh_every_tick():
+    svc, sent = offline_mapping(MappingParams())
+    for frame, obs, rgbd in _episode_inputs(40):
+        _tick(svc, frame, rgbd)
+        svc.on_observations(obs)
         occ, sem = sent[-2:]
         assert isinstance(occ, MapOccupancy) and isinstance(sem, MapSemantic)
         np.testing.assert_array_equal(
@@ -316,3 +328,32 @@ def test_the_service_publishes_the_layers_as_computed_afresh_every_tick():
     # A reset forgets the cached wire grid with the layer.
     svc.on_reset({"bounds_m": list(ROOM)})
     assert svc._semantic_out()[1] == 0 and not svc._semantic_out()[0].any()
+
+
+def test_the_semantic_layer_is_the_same_whether_observations_come_before_with_or_after_later_scans():
+    # Pipelined, tick k's observations may come after the scans of ticks k+1, k+2 went in (or,
+    # across keys, before tick k's own): each cycle still runs against tick k's occupancy.
+    inputs = list(_episode_inputs(40))
+    runs = {}
+    for name, lag in (("with", 0), ("after two", 2), ("before", -1)):
+        svc, sent = offline_mapping(MappingParams())
+        waiting = []
+        for frame, obs, rgbd in inputs:
+            if lag < 0:
+                svc.on_observations(obs)  # held until the scan of its tick went in
+                _tick(svc, frame, rgbd)
+                continue
+            _tick(svc, frame, rgbd)
+            waiting.append(obs)
+            while len(waiting) > lag:
+                svc.on_observations(waiting.pop(0))
+        for obs in waiting:
+            svc.on_observations(obs)
+        runs[name] = [(m.header.tick, m.active_cells, m.updates, m.grid.tobytes())
+                      for m in sent if isinstance(m, MapSemantic)]
+        assert [t for t, *_ in runs[name]] == list(range(40))
+        assert svc.semantic_late == 0 and not svc._prob_of_tick and not svc._early_obs
+        svc.on_observations(inputs[5][1])  # a repeat: dropped and counted, nothing published
+        assert svc.semantic_stale == 1 and len(sent) == 80
+    assert runs["with"] == runs["after two"] == runs["before"]
+    assert sum(u for _, _, u, _ in runs["with"]) > 0  # cycles that changed the layer

@@ -23,6 +23,7 @@ from shared.messages import (
     SchedulerGoal,
     SimFrame,
 )
+from shared.run_params import PipelineParams, RunParams
 from shared.schema import encode
 
 EP = "sched-1"
@@ -35,12 +36,8 @@ def hdr(tick):
 def publish_tick(client, tick, occ, robot, anchors, nav_state=None, goal_id=-1):
     client.put("doorway/tb3/map/occupancy", encode(MapOccupancy(
         header=hdr(tick), origin_xy_m=(0.0, 0.0), resolution_m=RES, grid=occ)))
-    client.put("doorway/tb3/anchors/state", encode(AnchorsState(
-        header=hdr(tick), ids=np.arange(len(anchors), dtype=np.int64), labels=["doorway"] * len(anchors),
-        p_xy=np.asarray(anchors, float).reshape(-1, 3)[:, :2].copy(),
-        q=np.asarray(anchors, float).reshape(-1, 3)[:, 2].copy(),
-        visible=np.ones(len(anchors), bool), misses=np.zeros(len(anchors), np.int32),
-        active=np.ones(len(anchors), bool))))
+    if anchors is not None:
+        publish_anchors(client, tick, anchors)
     client.put("doorway/tb3/sim/frame", encode(SimFrame(
         header=hdr(tick), pose_xyyaw=robot, odom_xyyaw=robot, velocity_vw=np.zeros(2),
         scan_m=np.full(360, np.inf, np.float32))))
@@ -49,8 +46,19 @@ def publish_tick(client, tick, occ, robot, anchors, nav_state=None, goal_id=-1):
             header=hdr(tick), goal_id=goal_id, state=nav_state, reason="", path_xy=np.zeros((0, 2)))))
 
 
+def publish_anchors(client, tick, anchors):
+    client.put("doorway/tb3/anchors/state", encode(AnchorsState(
+        header=hdr(tick), ids=np.arange(len(anchors), dtype=np.int64), labels=["doorway"] * len(anchors),
+        p_xy=np.asarray(anchors, float).reshape(-1, 3)[:, :2].copy(),
+        q=np.asarray(anchors, float).reshape(-1, 3)[:, 2].copy(),
+        visible=np.ones(len(anchors), bool), misses=np.zeros(len(anchors), np.int32),
+        active=np.ones(len(anchors), bool))))
+
+
 def test_anchor_pulls_the_goal_and_status_is_queryable(loopback):
-    loopback.add(SchedulerService(SchedulerParams(), loopback.bus))
+    # Strict on the anchors' edge: the decision of tick k takes the anchors of tick k.
+    loopback.add(SchedulerService(SchedulerParams(), loopback.bus, run=RunParams(
+        pipeline=PipelineParams(anchors_to_scheduler_ticks=0))))
     client = loopback.connect()
     assert loopback.query("doorway/tb3/scheduler/reset", {"episode": EP}) == {"strategy": "doorway"}
     goals = Collector(client, "doorway/tb3/scheduler/goal", SchedulerGoal)
@@ -84,6 +92,25 @@ def test_anchor_pulls_the_goal_and_status_is_queryable(loopback):
     assert status["last_decision"]["goal_id"] == 1 and status["sync"]["fired"] == 3
     cache = status["path_cost_cache"]
     assert cache["rebuilds"] == 1 and cache["calls"] == status["counters"]["evaluations"] >= 1
+
+
+def test_pipelined_the_decision_of_tick_k_takes_the_anchors_of_tick_k_minus_1(loopback):
+    loopback.add(SchedulerService(SchedulerParams(), loopback.bus))  # run.pipeline's default: 1
+    client = loopback.connect()
+    loopback.query("doorway/tb3/scheduler/reset", {"episode": EP})
+    goals = Collector(client, "doorway/tb3/scheduler/goal", SchedulerGoal)
+    occ = corridor()
+    robot = np.array([(50 + 0.5) * RES, (15 + 0.5) * RES, 0.0])
+    # Tick 0's anchors are not tick 0's to use: its decision has no anchor term.
+    publish_tick(client, 0, occ, robot, [[4.6, 0.8, 0.9]], nav_state="idle")
+    g0 = goals.wait(1)[0]
+    assert g0.header.tick == 0 and g0.state == "goal" and g0.anchor == 0.0
+    # Tick 1 needs tick 0's anchors, which came: it fires without any of its own, no gap.
+    publish_tick(client, 1, occ, robot, None, nav_state="active", goal_id=g0.goal_id)
+    assert [g.header.tick for g in goals.wait(2)] == [0, 1]
+    goals.close()
+    status = loopback.query("doorway/tb3/scheduler/status", {})
+    assert status["sync"]["fired"] == 2 and status["sync"]["gaps"] == {}
 
 
 def test_a_reset_naming_another_variant_reconfigures_the_running_service(loopback):
