@@ -378,9 +378,11 @@ class Navigator:
         pose_xyyaw: np.ndarray,
         occupancy: np.ndarray | None = None,
         spec: GridSpec | None = None,
+        map_t_s: float | None = None,
     ) -> NavOutput:
         """Advance to sim time ``t_s`` with the robot at ``pose_xyyaw`` ``(3,)`` (m, m, rad);
-        pass ``occupancy`` and ``spec`` whenever a new map arrived."""
+        pass ``occupancy`` and ``spec`` whenever a new map arrived, and the sim time it was
+        made at as ``map_t_s`` where that is not ``t_s`` (a map some ticks old)."""
         if not np.isfinite(t_s):
             raise ValueError(f"t_s must be finite, got {t_s}")
         pose = np.asarray(pose_xyyaw, dtype=np.float64)
@@ -389,7 +391,7 @@ class Navigator:
         if occupancy is not None:
             if spec is None:
                 raise ValueError("occupancy given without its GridSpec")
-            self.set_map(occupancy, spec, float(t_s))
+            self.set_map(occupancy, spec, float(t_s if map_t_s is None else map_t_s))
         p = self.params
         dt = p.default_dt_s if self._t_last is None else max(t_s - self._t_last, 1e-6)
         self._t_last = self._t_now = float(t_s)

@@ -3,6 +3,12 @@
 Once per tick, joined by tick, so that in lockstep the sim's wait for ``nav/cmd_vel`` of tick k
 ends exactly when this service has seen tick k's goal, map and pose. A new goal id preempts
 the current goal (canceled, as Nav2's NavigateToPose); a ``done`` or ``idle`` decision cancels.
+
+Pipelined (``run.pipeline.map_to_navigator_ticks`` d >= 1), the map tick k uses is of tick
+k - d and usually comes before tick k's frame, which the sim publishes only after stepping:
+its costmap is built when it comes, so that the frame, which the sim waits on, finds only
+the control left to do. The obstacle memory reads each map at the map's own time, as the
+scheduler's does, so the two remember the same obstacles whatever the lag.
 """
 
 from __future__ import annotations
@@ -34,7 +40,8 @@ class NavigatorService(Service):
         self.nav = Navigator(self.params, self.extra_params.get("robot"))
         self.outcomes: Counter[str] = Counter()
         self.last_status: dict = {}
-        self._map_stamp: tuple | None = None
+        self._prepared: MapOccupancy | None = None  # the map whose costmap is built already
+        self.maps_on_arrival = self.maps_on_tick = 0  # where ticks' maps had their costmaps built
         self.join({"sim/frame": 0, **self._lags(self.run_params.pipeline)}, self.on_tick,
                   optional=("scheduler/goal",))
 
@@ -46,10 +53,13 @@ class NavigatorService(Service):
 
     def on_reconfigure(self, changed: list[str]) -> None:
         self.nav = Navigator(self.params, self.extra_params.get("robot"))
+        self._prepared = None  # built on the navigator it replaces
 
     def on_reset(self, request: dict) -> dict:
         self.set_join_lags(self._lags(self.episode_pipeline(request)))
         self.nav.reset()
+        self._prepared = None
+        self.maps_on_arrival = self.maps_on_tick = 0
         self.outcomes.clear()
         self.last_status = {}
         if self.rejoin_tick is not None:
@@ -91,6 +101,21 @@ class NavigatorService(Service):
         return {"from_tick": st.header.tick, "goal_id": gid, "following_path": resumed,
                 "outcomes": dict(self.outcomes)}
 
+    def _on_joined_input(self, topic: str, msg) -> None:
+        super()._on_joined_input(topic, msg)
+        if (topic == "map/occupancy" and msg.header.episode == self.episode and self._sync is not None
+                and msg.header.tick == self.last_tick + 1 - self._sync.topics[topic]):
+            # The map the next tick takes (not one a later tick will): its costmap now.
+            try:
+                self.nav.set_map(np.asarray(msg.grid), self._spec(msg), msg.header.sim_time_s)
+            except ValueError:
+                return  # on_tick meets it again and says why
+            self._prepared = msg
+
+    @staticmethod
+    def _spec(occ: MapOccupancy) -> GridSpec:
+        return GridSpec(tuple(occ.origin_xy_m), occ.resolution_m, occ.grid.shape)
+
     def on_tick(self, tick: int, msgs: dict) -> None:
         goal: SchedulerGoal | None = msgs.get("scheduler/goal")  # absent: keep the current goal
         occ: MapOccupancy | None = msgs.get("map/occupancy")  # absent: a tick below its lag
@@ -102,8 +127,14 @@ class NavigatorService(Service):
             self.nav.set_goal(goal.goal_id, goal.point_xy)
         elif goal is not None:
             self.nav.cancel()
-        spec = GridSpec(tuple(occ.origin_xy_m), occ.resolution_m, occ.grid.shape)
-        out = self.nav.tick(frame.header.sim_time_s, frame.odom_xyyaw, np.asarray(occ.grid), spec)
+        if occ is self._prepared:
+            out = self.nav.tick(frame.header.sim_time_s, frame.odom_xyyaw)
+            self.maps_on_arrival += 1
+        else:
+            out = self.nav.tick(frame.header.sim_time_s, frame.odom_xyyaw, np.asarray(occ.grid),
+                                self._spec(occ), map_t_s=occ.header.sim_time_s)
+            self.maps_on_tick += 1
+        self._prepared = None
         was = self.last_status.get("state")
         for done in out.finished:
             self.outcomes[done["state"]] += 1
@@ -131,6 +162,7 @@ class NavigatorService(Service):
         st = {k: v for k, v in self.last_status.items() if k != "path_xy"}
         d = self.nav.distances
         return {"goal": st, "outcomes": dict(self.outcomes),
+                "maps_taken": {"on_arrival": self.maps_on_arrival, "on_tick": self.maps_on_tick},
                 "distance_transform": {"whole_grid": d.misses, "windows": d.windows, "reused": d.hits}}
 
 

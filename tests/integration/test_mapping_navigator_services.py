@@ -100,6 +100,10 @@ def test_drive_across_a_room_in_lockstep(loopback, tmp_path):
     assert max(x.active_cells for x in s) == 1  # one observed doorway cell, the paper's footprint
     st = loopback.query("doorway/tb3/mapping/status")
     assert st["semantic_updates_total"] == 10 and st["rejected"] == {}
+    # Pipelined, the map of tick k-1 came before tick k's frame (published only after the
+    # command of k-1 here, as by the sim): its costmap was built on arrival, each map once.
+    taken = loopback.query("doorway/tb3/navigator/status")["maps_taken"]
+    assert taken["on_arrival"] + taken["on_tick"] == tick and taken["on_arrival"] >= tick // 2
     for col in (cmds, status, maps, sem):
         col.close()
     # `doorway map export` writes what Nav2's map_server would load: same size and resolution.
