@@ -68,7 +68,7 @@ def bus_for(args: argparse.Namespace):
     run = stack_folder(args)
     bus_only = cfg.section_classes(["bus"])
     if port:  # a stack named by its port, perhaps not started from a run folder here
-        conf_file = run / "config.yaml" if run and (run / "config.yaml").is_file() else cfg.DEFAULT_FILE
+        conf_file = run / "config.yaml" if run and (run / "config.yaml").is_file() else None
         return cfg.load(conf_file, sections=bus_only)["bus"].with_router_port(port)
     if run is None:
         raise supervisor.NoStack("no stack named and no runs/latest: pass --run DIR (the run "
@@ -212,7 +212,7 @@ def cmd_up(args: argparse.Namespace) -> int:
     from shared import supervisor
     from shared.bus import resolve_router_port
 
-    conf = cfg.load(args.config or cfg.DEFAULT_FILE, args.variant, [*args.set, *live_sets(args)])
+    conf = cfg.load(args.config or None, args.variant, [*args.set, *live_sets(args)])
     conf = conf.with_section("bus", resolve_router_port(conf["bus"], args.router_port))
     robot = conf["bus"].robot
     run = Path(args.run_dir).resolve() if args.run_dir else RUNS_DIR / f"{datetime.now():%Y%m%d-%H%M%S}-{robot}"
@@ -349,7 +349,7 @@ def cmd_state(args: argparse.Namespace) -> int:
 
 
 def cmd_config(args: argparse.Namespace) -> int:
-    conf = cfg.load(args.config or cfg.DEFAULT_FILE, args.variant, args.set)
+    conf = cfg.load(args.config or None, args.variant, args.set)
     print(conf.to_yaml(), end="")
     return 0
 
@@ -368,7 +368,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True, parser_class=OneLineParser)
 
     def conf_args(p: argparse.ArgumentParser) -> None:
-        p.add_argument("--config", help="YAML configuration (default deploy/config/default.yaml)")
+        p.add_argument("--config", help="YAML configuration file (default: none, the params' defaults)")
         p.add_argument("--variant", help="named overlay from deploy/config/variants.yaml")
         p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a key")
 

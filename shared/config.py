@@ -1,10 +1,13 @@
 """Configuration: typed dataclass sections, a YAML file, named variant overlays, ``--set``.
 
-Precedence, lowest first: the dataclass defaults (the paper's Table 1), the YAML file
-(``deploy/config/default.yaml`` unless another is given), the variant overlay
-(``deploy/config/variants.yaml``), then ``--set section.key=value`` overrides. A key that no
-dataclass declares is an error naming the key; a value of the wrong type is an error naming
-the key and the expected type.
+Precedence, lowest first: the dataclass defaults (the paper's Table 1), a YAML file where one
+is given (``--config``), the variant overlay (``deploy/config/variants.yaml``), then ``--set
+section.key=value`` overrides. A key that no dataclass declares is an error naming the key; a
+value of the wrong type is an error naming the key and the expected type.
+
+``deploy/config/default.yaml`` (:data:`REFERENCE_FILE`) is generated from the dataclasses for
+reading and copying, and never loaded unless named: loaded, a copy generated before a default
+changed would silently keep the old value.
 """
 
 from __future__ import annotations
@@ -20,7 +23,7 @@ import yaml
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
 CONFIG_DIR = REPO_ROOT / "deploy" / "config"
-DEFAULT_FILE = CONFIG_DIR / "default.yaml"
+REFERENCE_FILE = CONFIG_DIR / "default.yaml"
 VARIANTS_FILE = CONFIG_DIR / "variants.yaml"
 
 # Section name -> "module:Class" of its params dataclass, imported on first use so that
@@ -209,14 +212,15 @@ def section_from_tree(name: str, tree: Mapping) -> Any:
 
 
 def load(
-    file: str | Path | None = DEFAULT_FILE,
+    file: str | Path | None = None,
     variant: str | None = None,
     sets: Iterable[str] = (),
     *,
     sections: Mapping[str, type] | None = None,
     variants_file: str | Path = VARIANTS_FILE,
 ) -> Config:
-    """Resolve defaults < file < variant < ``--set``; raises :class:`ConfigError`.
+    """Resolve defaults < file < variant < ``--set``; raises :class:`ConfigError`. ``file``
+    None: the dataclass defaults, no file.
 
     ``sections`` restricts loading to some sections (a process loads only its own and
     ``bus``); keys of other known sections are then skipped, unknown sections still refused.
@@ -235,11 +239,11 @@ def load(
                 raise ConfigError(f"unknown config section {name!r} in {what}; known: {sorted(classes)}")
             trees[name] = _merge(trees[name], sub, classes[name], name)
 
-    if file is not None and Path(file).exists():
+    if file is not None:
+        if not Path(file).exists():
+            raise ConfigError(f"config file {file} does not exist")
         apply(yaml.safe_load(Path(file).read_text()) or {}, str(file))
         sources.append(str(file))
-    elif file is not None and Path(file) != DEFAULT_FILE:
-        raise ConfigError(f"config file {file} does not exist")
     if variant:
         table = variants(Path(variants_file))
         if variant not in table:

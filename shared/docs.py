@@ -21,7 +21,8 @@ END = "<!-- params:end -->"
 
 HEADER = (
     "# Generated from the params dataclasses by `python -m shared.docs`: the defaults of every\n"
-    "# section (the paper's Table 1 where it gives one). Copy it to start your own config file.\n"
+    "# section (the paper's Table 1 where it gives one). For reference only: no process loads it\n"
+    "# unless named with --config. Copy it to start your own config file.\n"
 )
 
 
@@ -62,9 +63,9 @@ def readme_with_table(text: str) -> str:
 
 
 def main() -> int:
-    cfg.DEFAULT_FILE.write_text(default_yaml())
+    cfg.REFERENCE_FILE.write_text(default_yaml())
     README.write_text(readme_with_table(README.read_text()))
-    print(f"wrote {cfg.DEFAULT_FILE.relative_to(cfg.REPO_ROOT)} and the table in {Path(README).name}")
+    print(f"wrote {cfg.REFERENCE_FILE.relative_to(cfg.REPO_ROOT)} and the table in {Path(README).name}")
     return 0
 
 

@@ -1,8 +1,8 @@
 """The robot's body and limits, declared once for every process (config section ``robot``).
 
 The sim collides the footprint with the scene and limits the commanded velocity; the navigator
-plans with the footprint plus the clearance and checks its commands for collisions with the
-footprint; the scheduler prices paths on the navigator's costmap; the ground truth's reachable
+plans with the footprint plus the clearance, checks its commands for collisions with the
+footprint and commands no speed beyond the limits (its controller cruises at the top speed); the scheduler prices paths on the navigator's costmap; the ground truth's reachable
 area is where the footprint plus the clearance fits. Every one of them takes these values from
 this section, so changing the robot changes all of them together (issue 12).
 """
@@ -22,11 +22,16 @@ TB3_NAV2 = "turtlebot3_navigation2 param/waffle.yaml (velocity_smoother max_acce
 class RobotParams:
     """Limits and body of a TurtleBot3 Waffle."""
 
-    max_linear_mps: float = param(0.26, "maximum |forward speed|", source=TB3_MANUAL)
-    max_angular_rps: float = param(1.82, "maximum |yaw rate|", source=TB3_MANUAL)
+    max_linear_mps: float = param(
+        0.26, "maximum |forward speed|: the sim's limit, the controller's cruise speed",
+        source=TB3_MANUAL)
+    max_angular_rps: float = param(
+        1.82, "maximum |yaw rate|: the sim's limit, the controller's clamp", source=TB3_MANUAL)
     max_linear_accel_mps2: float = param(2.5, "maximum rate of speeding up", source=TB3_NAV2)
     max_linear_decel_mps2: float = param(2.5, "maximum rate of slowing down", source=TB3_NAV2)
-    max_angular_accel_rps2: float = param(3.2, "maximum rate of change of yaw rate", source=TB3_NAV2)
+    max_angular_accel_rps2: float = param(
+        3.2, "maximum rate of change of yaw rate: the sim's limit, the controller's ramp into an "
+        "in-place rotation", source=TB3_NAV2)
     footprint_radius_m: float = param(
         0.22, "collision circle around the robot centre: the sim's collisions, the controller's "
         "collision check", source="design.md")

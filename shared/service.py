@@ -600,7 +600,7 @@ def to_json(obj: Any) -> str:
 
 
 def add_common_args(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--config", help="YAML configuration file (default deploy/config/default.yaml)")
+    parser.add_argument("--config", help="YAML configuration file (default: none, the params' defaults)")
     parser.add_argument("--variant", help="named overlay from deploy/config/variants.yaml")
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                         help="override one key, e.g. scheduler.lambda_anchor=0")
@@ -671,7 +671,7 @@ def main(cls: type[Service], section: str | None = None, argv: list[str] | None 
     from shared.bus import zenoh_config
 
     try:  # a configuration this process cannot run with: one line, exit 2
-        conf = cfg.load(args.config or cfg.DEFAULT_FILE, args.variant, args.set,
+        conf = cfg.load(args.config or None, args.variant, args.set,
                         sections=cfg.section_classes(names))
         zenoh_config(conf["bus"], as_router=cls.SESSION_AS_ROUTER, identity=cls.NAME)
     except ValueError as exc:  # ConfigError included

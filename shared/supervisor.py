@@ -68,6 +68,12 @@ def programs(path: Path = STACK_FILE) -> list[Program]:
     return [Program(**p) for p in data["programs"]]
 
 
+def stack_services(path: Path | None = None) -> list[str]:
+    """The names the default stack's services go by on the bus (every program of
+    ``deploy/stack.yaml`` but the optional ones), in start order."""
+    return [p.service_name for p in select(programs(path or STACK_FILE), None)]
+
+
 def select(progs: list[Program], only: list[str] | None) -> list[Program]:
     """The default stack, or exactly the named programs (which may include optional ones)."""
     if not only:

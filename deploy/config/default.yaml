@@ -1,5 +1,6 @@
 # Generated from the params dataclasses by `python -m shared.docs`: the defaults of every
-# section (the paper's Table 1 where it gives one). Copy it to start your own config file.
+# section (the paper's Table 1 where it gives one). For reference only: no process loads it
+# unless named with --config. Copy it to start your own config file.
 bus:
   mode: peer
   listen:
@@ -212,7 +213,6 @@ navigator:
     coarse_factor: 4
     corridor_halfwidth_blocks: 1
   rpp:
-    desired_linear_vel_m_s: 0.26
     lookahead_time_s: 1.5
     min_lookahead_m: 0.3
     max_lookahead_m: 0.9
@@ -220,8 +220,6 @@ navigator:
     use_rotate_to_heading: true
     rotate_to_heading_min_angle_rad: 0.785
     rotate_to_heading_angular_vel_rad_s: 1.8
-    max_angular_accel_rad_s2: 3.2
-    max_angular_vel_rad_s: 1.82
     use_regulated_linear_velocity_scaling: true
     regulated_linear_scaling_min_radius_m: 0.9
     regulated_linear_scaling_min_speed_m_s: 0.25
@@ -284,7 +282,6 @@ scheduler:
     lambda_cost: 0.5
     lambda_anchor: 3.0
     tau_d_m: 2.0
-    anchor_active_q: 0.6
     sensor_radius_m: 3.5
     retain_ratio: 1.2
     ratio_floor: 0.05
@@ -297,8 +294,6 @@ scheduler:
 recorder:
   metrics:
     anchor_match_radius_m: 0.5
-    active_epsilon: 0.001
-    free_threshold: 25
     coverage_thresholds:
     - 0.5
     - 0.8
@@ -327,12 +322,4 @@ recorder:
   finish_wait_s: 10.0
   status_timeout_s: 2.0
   max_pending_per_topic: 4096
-  status_services:
-  - router
-  - sim
-  - perception
-  - anchors
-  - mapping
-  - scheduler
-  - navigator
   slice_s: 0.05

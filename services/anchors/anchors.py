@@ -58,7 +58,9 @@ class AnchorParams:
         20, "an anchor is visible (recently seen) while its miss count is at most this (eq. 12)",
         source="Table 1",
     )
-    active_q: float = param(0.6, "an anchor is active while q is at least this (eq. 12)", source="Table 1")
+    active_q: float = param(
+        0.6, "an anchor is active while q is at least this (eq. 12); the scheduler is pulled by "
+        "the anchors flagged active (eq. 14)", source="Table 1")
     remove_after_misses: int = param(
         80, "an anchor is removed when its miss count reaches this (eq. 12)", source="Table 1"
     )

@@ -223,9 +223,7 @@ class Navigator:
         footprint."""
         self.params = params or NavigatorParams()
         self.robot = robot if robot is not None else RobotParams()
-        self.controller = RegulatedPurePursuit(
-            self.params.rpp, self.params.costmap, self.robot.footprint_radius_m
-        )
+        self.controller = RegulatedPurePursuit(self.params.rpp, self.params.costmap, self.robot)
         self.layers: CostmapLayers | None = None
         self.spec: GridSpec | None = None
         self._occupancy: np.ndarray | None = None

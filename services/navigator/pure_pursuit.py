@@ -5,12 +5,13 @@ pick the carrot at the lookahead distance (``lookahead_time * |v|`` clamped to
 ``[min_lookahead_m, max_lookahead_m]``, interpolated on the path), and
 
 * rotate in place toward the carrot when its bearing exceeds ``rotate_to_heading_min_angle_rad``
-  (angular speed limited by ``max_angular_accel_rad_s2``);
-* otherwise drive at ``desired_linear_vel_m_s`` regulated down on tight curvature
+  (angular speed ramped by the robot's ``max_angular_accel_rps2``);
+* otherwise drive at the robot's ``max_linear_mps`` regulated down on tight curvature
   (``v * r / regulated_linear_scaling_min_radius_m``) and near obstacles
   (``v * cost_scaling_gain * d / cost_scaling_dist_m``, d the distance to the nearest obstacle),
   floored at ``regulated_linear_scaling_min_speed_m_s``, then slowed on approach to the path end;
-  ``w = v * curvature`` with curvature ``2 y / L^2`` of the carrot in the robot frame;
+  ``w = v * curvature`` with curvature ``2 y / L^2`` of the carrot in the robot frame, clamped
+  to the robot's ``max_angular_rps``;
 * project the command forward up to ``max_allowed_time_to_collision_s`` (and no farther than the
   carrot) and stop with status ``collision_imminent`` if a projected pose enters the inscribed
   radius of an obstacle (or unknown space when that is not traversable).
@@ -18,6 +19,10 @@ pick the carrot at the lookahead distance (``lookahead_time * |v|`` clamped to
 Unlike Nav2, which reports a collision whenever the robot already sits inside inflated space, a
 projected pose inside the inscribed radius only counts when it is closer to the obstacle than the
 robot is now: a robot nudged into inflated space can drive out of it instead of stalling.
+
+The speed limits are the robot's (config section ``robot``, :mod:`shared.robot`), which the sim
+enforces: Nav2's ``desired_linear_vel``, ``max_angular_accel`` and the angular clamp are not
+parameters of their own here, so the controller never plans a speed the robot does not have.
 """
 
 from __future__ import annotations
@@ -38,11 +43,8 @@ RPP_STATUSES = ("tracking", "rotating_to_heading", "collision_imminent", "no_pat
 
 @dataclass(frozen=True)
 class RppParams:
-    """Regulated Pure Pursuit parameters (Nav2 defaults, TurtleBot3 speeds)."""
+    """Regulated Pure Pursuit parameters (Nav2 defaults); the speed limits are the robot's."""
 
-    desired_linear_vel_m_s: float = param(
-        0.26, "cruise speed (TurtleBot3 Waffle maximum)", source="Nav2 TurtleBot3"
-    )
     lookahead_time_s: float = param(
         1.5, "lookahead distance = this time * current speed", source="Nav2"
     )
@@ -59,12 +61,6 @@ class RppParams:
     )
     rotate_to_heading_angular_vel_rad_s: float = param(
         1.8, "angular speed of the in-place rotation", source="Nav2"
-    )
-    max_angular_accel_rad_s2: float = param(
-        3.2, "angular acceleration limit of the in-place rotation", source="Nav2"
-    )
-    max_angular_vel_rad_s: float = param(
-        1.82, "clamp of any angular command (TurtleBot3 Waffle maximum)", source="TurtleBot3"
     )
     use_regulated_linear_velocity_scaling: bool = param(
         True, "slow down on tight curvature", source="Nav2"
@@ -101,10 +97,6 @@ class RppParams:
     def __post_init__(self) -> None:
         if not 0.0 < self.min_lookahead_m <= self.max_lookahead_m:
             raise ValueError("need 0 < min_lookahead_m <= max_lookahead_m")
-        if not self.desired_linear_vel_m_s > 0.0:
-            raise ValueError(
-                f"desired_linear_vel_m_s must be > 0, got {self.desired_linear_vel_m_s}"
-            )
         if not (
             self.regulated_linear_scaling_min_radius_m > 0.0 and self.cost_scaling_dist_m > 0.0
         ):
@@ -148,15 +140,15 @@ class RegulatedPurePursuit:
         self,
         params: RppParams | None = None,
         costmap: CostmapParams | None = None,
-        footprint_radius_m: float | None = None,
+        robot: RobotParams | None = None,
     ) -> None:
-        """``footprint_radius_m``: the robot's collision circle (:class:`shared.robot.RobotParams`,
-        the default robot's when None), what the collision check projects forward."""
+        """``robot``: the body and limits of config section ``robot`` (the default robot's when
+        None): its footprint is what the collision check projects forward, its speed limits
+        the cruise speed, the angular clamp and the in-place rotation's ramp."""
         self.params = params or RppParams()
         self.costmap_params = costmap or CostmapParams()
-        self.footprint_radius_m = (
-            RobotParams().footprint_radius_m if footprint_radius_m is None else float(footprint_radius_m)
-        )
+        self.robot = robot if robot is not None else RobotParams()
+        self.footprint_radius_m = self.robot.footprint_radius_m
         self.reset()
 
     def reset(self) -> None:
@@ -289,14 +281,15 @@ class RegulatedPurePursuit:
 
         if p.use_rotate_to_heading and abs(bearing) > p.rotate_to_heading_min_angle_rad:
             w = np.sign(bearing) * p.rotate_to_heading_angular_vel_rad_s
-            step = p.max_angular_accel_rad_s2 * dt_s
+            step = self.robot.max_angular_accel_rps2 * dt_s
             w = float(np.clip(w, w_now - step, w_now + step))
             v, status = 0.0, "rotating_to_heading"
         else:
             curvature = 2.0 * cy / carrot_dist**2 if carrot_dist > 1e-9 else 0.0
             v = self._regulated_speed(curvature, xy, remaining, layers, spec)
             w, status = v * curvature, "tracking"
-        w = float(np.clip(w, -p.max_angular_vel_rad_s, p.max_angular_vel_rad_s))
+        w_max = self.robot.max_angular_rps
+        w = float(np.clip(w, -w_max, w_max))
         if p.use_collision_detection and self._collision_ahead(
             pose, v, w, max(carrot_dist, spec.resolution_m), layers, spec
         ):
@@ -314,7 +307,7 @@ class RegulatedPurePursuit:
         spec: GridSpec,
     ) -> float:
         p = self.params
-        v = p.desired_linear_vel_m_s
+        v = v_max = self.robot.max_linear_mps
         curvature_v = cost_v = v
         if p.use_regulated_linear_velocity_scaling and abs(curvature) > 1e-9:
             radius = 1.0 / abs(curvature)
@@ -333,4 +326,4 @@ class RegulatedPurePursuit:
                 p.min_approach_linear_velocity_m_s,
             )
             v = min(v, approach)
-        return float(min(v, p.desired_linear_vel_m_s))
+        return float(min(v, v_max))

@@ -11,7 +11,8 @@ Definitions (each metric of ``metrics.json``; the README links here):
     Known-free reachable cells over all reachable cells. A ground-truth cell counts when it is
     *reachable* (the sim's reachable free area: the cells the robot's centre can reach from the
     start pose) and the ``map/occupancy`` cell containing the ground-truth cell's centre holds a
-    known-free value ``0..free_threshold`` (ROS map_saver's rule). Reachable cells outside the map
+    known-free value ``0..scheduler.frontier.free_threshold`` (ROS map_saver's rule, the
+    scheduler's own, read from the episode's configuration). Reachable cells outside the map
     grid are never covered. The map and the ground truth may differ in origin and shape: every
     reachable cell centre is looked up in the map by world coordinates (:func:`reachable_lookup`).
     ``coverage_final`` is the value of the last map of the episode; the coverage curve is
@@ -43,8 +44,8 @@ Definitions (each metric of ``metrics.json``; the README links here):
     ``map/semantic.active_cells`` over the semantic grid's cell count (the mapping service counts
     cells with float support above its ``active_threshold``). ``activation_ratio_wire`` is the same
     maximum recounted from the published uint8 grid as cells whose support ``level * scale``
-    exceeds ``active_epsilon``; the wire grid keeps every active cell at level 1 or more, so both
-    agree when ``active_epsilon`` equals the mapping's threshold.
+    exceeds the same threshold (``mapping.semantic.active_threshold`` of the episode's
+    configuration); the wire grid keeps every active cell at level 1 or more.
 ``verified_observations``
     Sum of ``len(points_xy)`` of every ``perception/observations`` message.
 ``semantic_updates``
@@ -99,13 +100,6 @@ class MetricsParams:
     anchor_match_radius_m: float = param(
         0.5, "an active anchor within this distance of a true doorway centre matches it",
         source="issue 7")
-    active_epsilon: float = param(
-        SemanticParams().active_threshold,
-        "support above which a wire-grid cell counts as active (recount of the activation ratio)",
-        source="Table 1 (mapping.semantic.active_threshold)")
-    free_threshold: int = param(
-        FrontierParams().free_threshold, "occupancy values 0..free_threshold count as known free",
-        source="ROS map_saver (scheduler.frontier.free_threshold)")
     coverage_thresholds: tuple[float, ...] = param(
         (0.5, 0.8, 0.9, 0.95), "coverage fractions whose first sim time is reported (t50_s ...)",
         source="issue 7")
@@ -113,8 +107,6 @@ class MetricsParams:
     def __post_init__(self) -> None:
         if not self.anchor_match_radius_m > 0:
             raise ValueError(f"anchor_match_radius_m must be > 0, got {self.anchor_match_radius_m}")
-        if not 0 <= self.free_threshold <= 100:
-            raise ValueError(f"free_threshold must be in 0..100, got {self.free_threshold}")
         th = tuple(self.coverage_thresholds)
         if not th or any(not 0 < t <= 1 for t in th) or list(th) != sorted(set(th)):
             raise ValueError(f"coverage_thresholds must be increasing fractions in (0, 1], "
@@ -327,9 +319,15 @@ class EpisodeMetrics:
     ignored, so a duplicate can never count twice.
     """
 
-    def __init__(self, ground_truth: GroundTruth, params: MetricsParams | None = None):
+    def __init__(self, ground_truth: GroundTruth, params: MetricsParams | None = None,
+                 semantic: SemanticParams | None = None, frontier: FrontierParams | None = None):
+        """``semantic``, ``frontier``: the episode's ``mapping.semantic`` and
+        ``scheduler.frontier`` (their defaults when None), whose thresholds the recount of the
+        activation ratio and the coverage use, so the metrics count as those services do."""
         self.gt = ground_truth
         self.params = params if params is not None else MetricsParams()
+        self.active_threshold = (semantic or SemanticParams()).active_threshold
+        self.free_threshold = (frontier or FrontierParams()).free_threshold
         self._lookup_spec: GridSpec | None = None
         self._cells = np.zeros(0, np.intp)  # inside_cells of the last map spec
         self.messages: Counter[str] = Counter()
@@ -390,7 +388,7 @@ class EpisodeMetrics:
         if spec != self._lookup_spec:
             self._cells = inside_cells(reachable_lookup(self.gt, spec))
             self._lookup_spec = spec
-        covered = count_free(g, self._cells, self.params.free_threshold)
+        covered = count_free(g, self._cells, self.free_threshold)
         return self._coverage.add(tick, (float(sim_time_s), covered))
 
     def on_semantic(self, tick: int, active_cells: int, updates: int, grid: np.ndarray,
@@ -399,7 +397,7 @@ class EpisodeMetrics:
         uint8 ``(rows, cols)`` wire grid of support levels (support = level * scale)."""
         g = np.asarray(grid)
         cells = int(g.size)
-        wire = wire_active_cells(g, scale, self.params.active_epsilon)
+        wire = wire_active_cells(g, scale, self.active_threshold)
         ratio = active_cells / cells if cells else 0.0
         return self._semantic.add(tick, (ratio, wire / cells if cells else 0.0, int(active_cells),
                                          cells, int(updates)))

@@ -121,10 +121,6 @@ class RecorderParams:
         4096, "messages of one key the recorder holds unlogged; beyond, the oldest is dropped and "
         "counted (status raw_queue.dropped, and the episode then misses ticks)",
         source="issue 13")
-    status_services: tuple[str, ...] = param(
-        ("router", "sim", "perception", "anchors", "mapping", "scheduler", "navigator"),
-        "services whose status finish asks for (besides those found alive)",
-        source="deploy/stack.yaml")
     slice_s: float = param(
         0.05, "wall time of message processing between two looks at the query queue",
         source="doorway-explorer")
@@ -162,6 +158,9 @@ def sensors_from_config(tree: object) -> tuple[SensorParams, str]:
 
 class RecorderService(Service):
     NAME = "recorder"
+    # The thresholds the metrics recount with are those services' own (mapping.semantic,
+    # scheduler.frontier), read from the configuration as theirs are.
+    EXTRA_SECTIONS = ("mapping", "scheduler")
     params: RecorderParams
     idle_period_s = 0.005
 
@@ -235,6 +234,19 @@ class RecorderService(Service):
             self.log.close()
 
     # ------------------------------------------------------------------ control
+    def on_reconfigure(self, changed: list[str]) -> None:
+        # The metrics are built anew at every reset from the sections they read; the
+        # recorder's own section shapes its log and live server, made once at start.
+        rest = [n for n in changed if n not in self.EXTRA_SECTIONS]
+        if rest:
+            super().on_reconfigure(rest)
+
+    def _episode_metrics(self, gt: GroundTruth) -> EpisodeMetrics:
+        mapping, scheduler = self.extra_params.get("mapping"), self.extra_params.get("scheduler")
+        return EpisodeMetrics(gt, self.params.metrics,
+                              semantic=mapping.semantic if mapping is not None else None,
+                              frontier=scheduler.frontier if scheduler is not None else None)
+
     def on_reset(self, request: dict) -> dict:
         out = request.get("out_dir")  # refused before anything of the episode changes
         if out is not None and not isinstance(out, str):
@@ -255,7 +267,7 @@ class RecorderService(Service):
         elif sim_episode != self.episode:
             raise ValueError(f"the sim holds episode {sim_episode!r}, not {self.episode!r}: "
                              "reset the sim with the same episode first")
-        self.metrics = EpisodeMetrics(gt, self.params.metrics)
+        self.metrics = self._episode_metrics(gt)
         self.views = FoxgloveViews(self.params.foxglove,
                                    camera=PROFILES[self.params.profile].camera_views)
         sensors, self.sensors_from = sensors_from_config(request.get("config"))
@@ -499,12 +511,14 @@ class RecorderService(Service):
     def _service_statuses(self) -> dict[str, dict]:
         """Every other live service's ``status`` reply, asked all at once.
 
-        The names are the configured stack's and those of the liveliness tokens found: a
-        liveliness query from a busy peer does not always see every token in time.
+        The names are the default stack's (``deploy/stack.yaml``) and those of the liveliness
+        tokens found: a liveliness query from a busy peer does not always see every token in time.
         """
+        from shared import supervisor
+
         assert self.session is not None
         timeout = self.params.status_timeout_s
-        names = set(self.params.status_services)
+        names = set(supervisor.stack_services())
         for reply in self.session.liveliness().get(keys.all_alive(self.bus.robot, self.bus.prefix),
                                                    timeout=timeout):
             if reply.ok is not None:

@@ -22,7 +22,7 @@ BENCHMARK_VARIANTS = "nearest,explore_lite,baseline,proposed"
 def _conf(args: argparse.Namespace, variant: str | None, extra_sets: list[str]):
     from shared import config as cfg
 
-    return cfg.load(args.config or cfg.DEFAULT_FILE, variant, [*args.set, *extra_sets])
+    return cfg.load(args.config or None, variant, [*args.set, *extra_sets])
 
 
 def layout_sets(layout: str) -> list[str]:
@@ -344,7 +344,7 @@ def cmd_benchmark(args: argparse.Namespace) -> int:
     name = req.suite or "custom"
     root = Path(args.out) if args.out else REPO_ROOT / "runs" / f"benchmark-{name}"
     defaults = ["recorder.profile=full"] if args.keep_rgbd else []  # full: sim/rgbd raw too
-    config = args.config or cfg.DEFAULT_FILE
+    config = args.config or None
 
     user_bus = cfg.load(config, None, args.set, sections=cfg.section_classes(["bus"]))["bus"]
 
@@ -424,7 +424,7 @@ def cmd_benchmark(args: argparse.Namespace) -> int:
 
 
 def _common(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--config", help="YAML configuration (default deploy/config/default.yaml)")
+    p.add_argument("--config", help="YAML configuration file (default: none, the params' defaults)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a key")
     p.add_argument("--window", type=float, help="episode length in sim seconds (default run.window_s)")
 
@@ -465,7 +465,7 @@ def register(sub) -> None:
 
     b = sub.add_parser("benchmark", help="every strategy on a suite of layouts: failure labels, "
                        "tables, paired comparisons, a figure")
-    b.add_argument("--config", help="YAML configuration (default deploy/config/default.yaml)")
+    b.add_argument("--config", help="YAML configuration file (default: none, the params' defaults)")
     b.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override a key in every stack and episode")
     b.add_argument("--suite", help=f"named suite: {BENCHMARK_SUITES} (services/experiment/"

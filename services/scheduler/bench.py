@@ -4,7 +4,8 @@ Run as ``python -m services.scheduler.bench``. A seeded synthetic house (5 x 5 r
 0.9 m doorways, furniture) fills a 20 m x 20 m grid at 0.05 m. Exploration is modelled as the
 cells within a geodesic distance of the start plus occlusion pockets left unknown: ``mid``
 (7 m reach, about 30 frontiers, the known area covers about half the grid's width) and ``late``
-(16 m reach, the known area spans the whole grid). 20 anchors, half of them active.
+(16 m reach, the known area spans the whole grid). 20 anchors, half of them active: the
+scheduler is given those 10.
 
 A replan is one evaluating :meth:`Scheduler.tick`: crop, navigator costmap, cost-distance,
 frontiers, utilities, decision; its stages are also timed alone. In the running system a
@@ -30,6 +31,7 @@ import numpy as np
 from scipy import ndimage
 from skimage.graph import MCP_Geometric
 
+from services.anchors.anchors import AnchorParams, lifecycle
 from services.navigator.costmap import CostmapParams, build_costmap
 from services.scheduler.costs import PathCostCache, PathCostParams, cost_distance, path_costs
 from services.scheduler.frontiers import extract_frontiers
@@ -137,7 +139,7 @@ def measure(
 
     def utilities():
         info = information_gain(unknown, spec, fr.goal_rc, p.utility.sensor_radius_m)
-        a = anchor_attraction(fr.goal_xy_m, anchors, p.utility.tau_d_m, p.utility.anchor_active_q)
+        a = anchor_attraction(fr.goal_xy_m, anchors, p.utility.tau_d_m)
         choose_target(score_candidates(info, fr.goal_cost_m, fr.size_m, a, p.utility), p.utility)
 
     pose = np.array([*robot_xy, 0.0])
@@ -209,6 +211,8 @@ def main(argv: list[str] | None = None) -> None:
     robot_xy = np.array([(start_rc[1] + 0.5) * RES_M, (start_rc[0] + 0.5) * RES_M])
     q = np.r_[rng.uniform(0.6, 1.0, 10), rng.uniform(0.1, 0.59, 10)]
     anchors = np.column_stack([rng.uniform(1.0, 19.0, size=(20, 2)), q])
+    # The scheduler is given the anchors flagged active, as the service passes them.
+    anchors = anchors[lifecycle(q, np.zeros(len(q), np.int64), AnchorParams())[1]]
     scenarios = {
         "mid": partial_map(truth, start_rc, 7.0, 17, rng),
         "late": partial_map(truth, start_rc, 16.0, 30, rng),

@@ -394,9 +394,9 @@ class Scheduler:
 
         ``t_s``: sim time (s); ``occupancy``: ``(rows, cols)`` int8 ROS values on ``spec``;
         ``robot_xyyaw``: ``(3,)`` world pose (m, m, rad); ``anchors``: ``(K, 3)`` float64
-        ``[x_m, y_m, q]``; ``nav_status``: ``{"goal_id": int, "state": one of NAV_STATES}`` (the
-        fields of ``nav/status@1``) or ``None``. A status for another goal id than the current
-        one is stale and ignored.
+        ``[x_m, y_m, q]`` of the anchors flagged active (``anchors/state``); ``nav_status``:
+        ``{"goal_id": int, "state": one of NAV_STATES}`` (the fields of ``nav/status@1``) or
+        ``None``. A status for another goal id than the current one is stale and ignored.
         """
         t_s = float(t_s)
         if not math.isfinite(t_s):
@@ -639,9 +639,7 @@ class Scheduler:
         self._no_frontier_since = None
 
         info = information_gain(occupancy < 0, spec, fr.goal_rc, p.utility.sensor_radius_m)
-        attraction = anchor_attraction(
-            fr.goal_xy_m, anchors, p.utility.tau_d_m, p.utility.anchor_active_q
-        )
+        attraction = anchor_attraction(fr.goal_xy_m, anchors, p.utility.tau_d_m)
         terms = score_candidates(info, fr.goal_cost_m, fr.size_m, attraction, p.utility)
         idx, ref, choice = choose_target(terms, p.utility)
         base.update(frontiers=fr, terms=terms, reference_utility=float(terms.utility_geo[ref]))

@@ -71,9 +71,6 @@ class UtilityParams:
     tau_d_m: float = param(
         2.0, "distance scale of the anchor attraction (eq. 14)", source="Table 1"
     )
-    anchor_active_q: float = param(
-        0.6, "anchors with confidence q at or above this attract frontiers", source="Table 1"
-    )
     sensor_radius_m: float = param(
         3.5,
         "radius around a goal point whose unknown area is its information gain",
@@ -154,18 +151,16 @@ def information_gain(
     return np.where(valid, spans, 0).sum(axis=1) * spec.resolution_m**2
 
 
-def anchor_attraction(
-    points_xy_m: np.ndarray, anchors: np.ndarray, tau_d_m: float, active_q: float
-) -> np.ndarray:
+def anchor_attraction(points_xy_m: np.ndarray, anchors: np.ndarray, tau_d_m: float) -> np.ndarray:
     """Eq. 14: ``A(f) = max_k q_k exp(-||p_f - p_k|| / tau_d)`` over the active anchors.
 
     ``points_xy_m``: ``(n, 2)`` goal points (m); ``anchors``: ``(K, 3)`` float64 rows
-    ``[x_m, y_m, q]``; anchors with ``q < active_q`` are ignored. Returns ``(n,)`` float64,
-    0 where no anchor is active.
+    ``[x_m, y_m, q]`` of the active anchors only: which anchor is active is the anchors
+    service's ``active`` flag (eq. 12, ``anchors.active_q``), not decided again here. Returns
+    ``(n,)`` float64, 0 where no anchor is active.
     """
     pts = np.asarray(points_xy_m, dtype=np.float64).reshape(-1, 2)
-    anchors = validate_anchors(anchors)
-    active = anchors[anchors[:, 2] >= active_q]
+    active = validate_anchors(anchors)
     if active.shape[0] == 0 or pts.shape[0] == 0:
         return np.zeros(pts.shape[0])
     d = np.linalg.norm(pts[:, None, :] - active[None, :, :2], axis=-1)

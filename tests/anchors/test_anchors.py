@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from services.anchors.anchors import AnchorParams, AnchorSet, associate, fused_score
+from services.anchors.anchors import AnchorParams, AnchorSet, associate, fused_score, lifecycle
 from shared.params import describe
 
 P = AnchorParams()
@@ -76,6 +76,11 @@ def test_steady_state_and_activation_edge() -> None:
         observe(b, [0.0, 0.0], s_off)
         assert not b.state().active[0]
     assert b.state().q[0] == pytest.approx(s_off, abs=1e-9)
+
+
+def test_exactly_at_the_threshold_is_active() -> None:
+    q = np.array([P.active_q, np.nextafter(P.active_q, 0.0)])
+    assert lifecycle(q, np.zeros(2, np.int64), P)[1].tolist() == [True, False]
 
 
 def test_decay_starts_exactly_at_m0() -> None:

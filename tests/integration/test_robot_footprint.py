@@ -1,5 +1,6 @@
 """One robot, declared once (config section ``robot``): a footprint set in the configuration
-reaches the sim, the navigator, the scheduler and the ground truth (issue 12).
+reaches the sim, the navigator, the scheduler and the ground truth; a speed limit reaches the
+sim and the navigator's controller.
 
 The three services run from one configuration as their processes build them
 (:func:`shared.service.from_config`), over real Zenoh on loopback; each reports the robot it
@@ -10,13 +11,17 @@ from __future__ import annotations
 from dataclasses import replace
 
 import numpy as np
-from test_sim_service import client_get
+from conftest import Collector
+from test_sim_service import answer, client_get
 
-from services.navigator.costmap import INSCRIBED, nav2_cost
+from services.navigator.costmap import INSCRIBED, CostmapParams, build_layers, nav2_cost
+from services.navigator.navigator import Navigator
 from services.navigator.service import NavigatorService
 from services.scheduler.service import SchedulerService
 from shared import codec
 from shared import config as cfg
+from shared.grid import GridSpec
+from shared.messages import SimFrame
 from shared.service import from_config
 from sim_bridge.layouts import ground_truth as gtm
 from sim_bridge.layouts.cli import load_layout_arg
@@ -57,3 +62,35 @@ def test_a_footprint_set_in_config_reaches_sim_navigator_scheduler_and_truth(loo
 
     np.testing.assert_array_equal(gt["reachable"].astype(bool), reachable(0.34))
     assert gt["reachable"].sum() < reachable(0.27).sum()  # smaller than the default robot's
+
+
+def test_one_speed_limit_set_in_config_moves_the_controller_and_the_sim(loopback):
+    port = loopback.bus.connect[0]
+    strict = [f"run.pipeline.{k}=0" for k in ("map_to_navigator_ticks", "goal_to_navigator_ticks",
+                                              "goal_to_sim_ticks")]
+    conf = cfg.load(None, None, [f"bus.connect=[{port}]", f"bus.router_listen=[{port}]", *strict,
+                                 "robot.max_linear_mps=0.15", "robot.max_angular_rps=0.9"])
+    # The controller cruises at the robot's top speed and clamps its yaw rate to the robot's.
+    ctrl = Navigator(conf["navigator"], conf["robot"]).controller
+    spec = GridSpec((-5.0, -5.0), 0.05, (200, 200))
+    free = build_layers(np.zeros(spec.shape, np.int8), spec.resolution_m, CostmapParams())
+    ctrl.set_path(np.stack([np.linspace(0.0, 4.0, 200), np.zeros(200)], axis=1))
+    ahead = ctrl.compute(np.zeros(3), (0.15, 0.0), free, spec, 0.1)
+    assert (ahead.status, ahead.v_m_s) == ("tracking", 0.15)
+    behind = ctrl.compute(np.array([0.0, 0.0, np.pi * 0.9]), (0.0, -0.9), free, spec, 0.1)
+    assert (behind.status, behind.w_rad_s) == ("rotating_to_heading", -0.9)
+    # The sim holds a command beyond the limits to the same ones.
+    loopback.add(from_config(SimBridgeService, conf))
+    client = loopback.connect()
+    frames = Collector(client, "doorway/tb3/sim/frame", SimFrame)
+    loopback.query("doorway/tb3/sim/reset", {"episode": "sim-test", "family": "compact",
+                                             "layout_seed": 2, "seed": 3}, timeout=90.0)
+    loopback.query("doorway/tb3/sim/start", {})
+    for tick in range(5):
+        frames.wait(tick + 1)
+        answer(client, tick, v=1.0, w=5.0)
+    got = frames.wait(6)
+    frames.close()
+    v, w = np.array([f.velocity_vw for f in got[1:6]]).T
+    assert not any(f.collided for f in got)
+    assert v.tolist() == [0.15] * 5 and w.max() == 0.9 and w[-1] == 0.9

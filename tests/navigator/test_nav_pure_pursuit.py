@@ -11,12 +11,14 @@ from nav_worlds import RES_M, box
 from services.navigator.costmap import CostmapParams, build_layers
 from services.navigator.pure_pursuit import RegulatedPurePursuit, RppParams
 from shared.grid import GridSpec
+from shared.robot import RobotParams
 
 SPEC = GridSpec((-5.0, -5.0), RES_M, (200, 200))
 FREE = build_layers(np.zeros(SPEC.shape, np.int8), RES_M, CostmapParams())
 # No speed floor, so each regulation term shows on its own.
 P = dataclasses.replace(RppParams(), regulated_linear_scaling_min_speed_m_s=0.0)
 DT = 0.1
+ROBOT = RobotParams()
 
 
 def _line(x0, y0, x1, y1, n=200):
@@ -31,12 +33,12 @@ def _ctrl(path, params=P):
 
 def test_straight_path_full_speed_no_turn():
     c = _ctrl(_line(0, 0, 4, 0))
-    cmd = c.compute(np.array([0.0, 0.0, 0.0]), (P.desired_linear_vel_m_s, 0.0), FREE, SPEC, DT)
+    cmd = c.compute(np.array([0.0, 0.0, 0.0]), (ROBOT.max_linear_mps, 0.0), FREE, SPEC, DT)
     assert cmd.status == "tracking"
-    assert cmd.v_m_s == pytest.approx(P.desired_linear_vel_m_s)
+    assert cmd.v_m_s == pytest.approx(ROBOT.max_linear_mps)
     assert cmd.w_rad_s == pytest.approx(0.0, abs=1e-9)
     expected_lookahead = np.clip(
-        P.desired_linear_vel_m_s * P.lookahead_time_s, P.min_lookahead_m, P.max_lookahead_m
+        ROBOT.max_linear_mps * P.lookahead_time_s, P.min_lookahead_m, P.max_lookahead_m
     )
     assert cmd.lookahead_m == pytest.approx(expected_lookahead)
     assert cmd.carrot_xy[0] == pytest.approx(expected_lookahead)
@@ -47,10 +49,10 @@ def test_path_behind_rotates_in_place_with_accel_limit():
     cmd = c.compute(np.array([0.0, 0.0, 0.0]), (0.0, 0.0), FREE, SPEC, DT)
     assert cmd.status == "rotating_to_heading"
     assert cmd.v_m_s == 0.0
-    assert abs(cmd.w_rad_s) == pytest.approx(P.max_angular_accel_rad_s2 * DT)
+    assert abs(cmd.w_rad_s) == pytest.approx(ROBOT.max_angular_accel_rps2 * DT)
     left = _ctrl(_line(0, 0, 0, 4)).compute(np.array([0.0, 0.0, 0.0]), (1.0, 1.0), FREE, SPEC, DT)
     assert left.w_rad_s == pytest.approx(
-        min(1.0 + P.max_angular_accel_rad_s2 * DT, P.rotate_to_heading_angular_vel_rad_s)
+        min(1.0 + ROBOT.max_angular_accel_rps2 * DT, P.rotate_to_heading_angular_vel_rad_s)
     )
 
 
@@ -63,7 +65,7 @@ def test_curvature_regulation_on_a_circle():
     c = _ctrl(path)
     cmd = c.compute(np.array([0.0, 0.0, 0.0]), (0.1, 0.0), FREE, SPEC, DT)
     assert cmd.status == "tracking"
-    expected_v = P.desired_linear_vel_m_s * radius / P.regulated_linear_scaling_min_radius_m
+    expected_v = ROBOT.max_linear_mps * radius / P.regulated_linear_scaling_min_radius_m
     assert cmd.v_m_s == pytest.approx(expected_v, rel=1e-3)
     assert cmd.w_rad_s == pytest.approx(expected_v / radius, rel=1e-3)
 
@@ -75,10 +77,10 @@ def test_cost_regulation_near_a_wall():
     c = _ctrl(_line(0, 0, 4, 0))
     pose = np.array([0.0, 0.0, 0.0])
     d = layers.distance_m[tuple(SPEC.world_to_cell(pose[:2]))]
-    cmd = c.compute(pose, (P.desired_linear_vel_m_s, 0.0), layers, SPEC, DT)
+    cmd = c.compute(pose, (ROBOT.max_linear_mps, 0.0), layers, SPEC, DT)
     assert d < P.cost_scaling_dist_m
     assert cmd.v_m_s == pytest.approx(
-        P.desired_linear_vel_m_s * P.cost_scaling_gain * d / P.cost_scaling_dist_m
+        ROBOT.max_linear_mps * P.cost_scaling_gain * d / P.cost_scaling_dist_m
     )
 
 
@@ -89,14 +91,14 @@ def test_speed_floor_applies_after_regulation():
     a = np.linspace(0, np.pi, 400)
     path = np.stack([radius * np.sin(a), radius * (1 - np.cos(a))], axis=1)
     cmd = _ctrl(path, params).compute(np.array([0.0, 0.0, 0.0]), (0.0, 0.0), FREE, SPEC, DT)
-    assert cmd.v_m_s == pytest.approx(min(floor, P.desired_linear_vel_m_s))
+    assert cmd.v_m_s == pytest.approx(min(floor, ROBOT.max_linear_mps))
 
 
 def test_approach_slows_down_near_the_path_end():
     c = _ctrl(_line(0, 0, 0.3, 0, 31))
     cmd = c.compute(np.array([0.0, 0.0, 0.0]), (0.0, 0.0), FREE, SPEC, DT)
     expected = max(
-        P.desired_linear_vel_m_s * 0.3 / P.approach_velocity_scaling_dist_m,
+        ROBOT.max_linear_mps * 0.3 / P.approach_velocity_scaling_dist_m,
         P.min_approach_linear_velocity_m_s,
     )
     assert cmd.v_m_s == pytest.approx(expected)
@@ -107,13 +109,13 @@ def test_collision_ahead_stops_the_robot():
     box(occ, SPEC, 0.3, -1.0, 0.35, 1.0)  # a wall across the path, 0.3 m ahead
     layers = build_layers(occ, RES_M, CostmapParams())
     c = _ctrl(_line(0, 0, 4, 0))
-    cmd = c.compute(np.array([0.0, 0.0, 0.0]), (P.desired_linear_vel_m_s, 0.0), layers, SPEC, DT)
+    cmd = c.compute(np.array([0.0, 0.0, 0.0]), (ROBOT.max_linear_mps, 0.0), layers, SPEC, DT)
     assert cmd.status == "collision_imminent" and cmd.v_m_s == 0.0 and cmd.w_rad_s == 0.0
     far = np.zeros(SPEC.shape, np.int8)
     box(far, SPEC, 2.0, -1.0, 2.05, 1.0)  # well beyond one second of travel
     cmd = _ctrl(_line(0, 0, 4, 0)).compute(
         np.array([0.0, 0.0, 0.0]),
-        (P.desired_linear_vel_m_s, 0.0),
+        (ROBOT.max_linear_mps, 0.0),
         build_layers(far, RES_M, CostmapParams()),
         SPEC,
         DT,

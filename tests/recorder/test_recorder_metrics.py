@@ -21,6 +21,7 @@ from services.recorder.metrics import (
     time_to_coverage,
     wire_active_cells,
 )
+from services.scheduler.frontiers import FrontierParams
 from shared import codec
 from shared.grid import GridSpec
 
@@ -40,7 +41,7 @@ MAP_SPEC = GridSpec((-0.21, 0.08), 0.05, (30, 30))
 
 
 def crafted_map() -> np.ndarray:
-    free = MetricsParams().free_threshold
+    free = FrontierParams().free_threshold
     m = np.full(MAP_SPEC.shape, -1, np.int8)
     m[:, :14] = 0  # x < 0.49: the reachable columns x = 0.25, 0.35, 0.45 -> 18 cells
     m[3, :] = 60  # the reachable row y = 0.25 is not free -> 15 cells

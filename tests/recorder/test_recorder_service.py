@@ -165,6 +165,71 @@ def test_finish_waits_for_the_sims_end_announcement(loopback, tmp_path):
     assert out["missing"] == {"sim/episode": -1} and not out["metrics"]["complete"]
 
 
+@pytest.mark.parametrize("via", ["start", "reset"])
+@pytest.mark.parametrize("item, coverage, wire", [
+    (None, 0.5, 0.09),
+    # The map's free cells hold 20 at the final tick: known free for 25, not for 10.
+    ("scheduler.frontier.free_threshold=10", 0.0, 0.09),
+    # Wire support 3/255 = 0.012 is active above 0.001, not above 0.02.
+    ("mapping.semantic.active_threshold=0.02", 0.5, 0.0)])
+def test_a_set_on_mapping_or_scheduler_moves_the_recorders_recount(loopback, tmp_path, via, item,
+                                                                    coverage, wire):
+    """The recorder reads the thresholds it recounts with from the mapping's and the
+    scheduler's sections of the configuration it starts with, or the one an episode's reset
+    carries (variants that differ in the scheduler share one stack)."""
+    from shared import config as cfg
+    from shared.service import from_config
+
+    sets = [f"run.out_root={tmp_path}"] + ([item] if item else [])
+    conf = cfg.load(None, None, sets).with_section("bus", loopback.bus)
+    start = conf if via == "start" else cfg.load(None, None, sets[:1]).with_section("bus", loopback.bus)
+    loopback.add(FakeSim(None, loopback.bus))
+    loopback.add(from_config(RecorderService, start))
+    client = loopback.connect()
+    loopback.query("doorway/tb3/sim/reset", {"episode": "ep1"})
+    loopback.query("doorway/tb3/recorder/reset", {"episode": "ep1", "out_dir": str(tmp_path),
+                                                  "config": conf.to_tree()})
+    for k in range(TICKS):
+        for topic, msg in tick_messages(k):
+            if topic == "map/occupancy" and k == TICKS - 1:
+                msg.grid[msg.grid == 0] = 20
+            client.put(f"doorway/tb3/{topic}", encode(msg))
+    client.put("doorway/tb3/sim/episode", encode(announcement()))
+    m = loopback.query("doorway/tb3/recorder/finish", {"end_reason": "window", "final_tick": TICKS - 1},
+                       timeout=20)["metrics"]
+    assert m["complete"] and m["activation_ratio"] == 0.09  # the mapping's own count
+    assert (m["coverage_final"], m["activation_ratio_wire"]) == (coverage, wire)
+
+
+@pytest.mark.parametrize("listed", [False, True])
+def test_the_services_whose_status_finish_asks_for_are_the_stacks(loopback, tmp_path, monkeypatch,
+                                                                  listed):
+    """A service added to deploy/stack.yaml is asked for its status at finish, alive token or
+    not (a busy peer's liveliness query may miss one)."""
+    import yaml
+
+    from shared import supervisor
+
+    assert set(supervisor.stack_services()) == {"router", "sim", "perception", "anchors", "mapping",
+                                                "navigator", "scheduler", "recorder"}
+    stack = yaml.safe_load(supervisor.STACK_FILE.read_text())
+    if listed:
+        stack["programs"].append({"name": "odometer", "module": "shared.echo", "priority": 30})
+    (tmp_path / "stack.yaml").write_text(yaml.safe_dump(stack))
+    monkeypatch.setattr(supervisor, "STACK_FILE", tmp_path / "stack.yaml")
+    client = start_recording(loopback, tmp_path, RecorderParams(status_timeout_s=0.5))
+    answers = client.declare_queryable("doorway/tb3/odometer/status",
+                                       lambda q: q.reply(q.key_expr, b'{"odometer": 1}'))
+    send_ticks(client)
+    client.put("doorway/tb3/sim/episode", encode(announcement()))
+    loopback.query("doorway/tb3/recorder/finish", {"end_reason": "window", "final_tick": TICKS - 1},
+                   timeout=20)
+    answers.undeclare()
+    services = json.loads((tmp_path / ef.RUNTIME_FILE).read_text())["services"]
+    assert "sim" in services
+    assert services.get("odometer") == ({"odometer": 1} if listed else None)
+
+
 def test_reset_without_a_sim_fails_with_a_clear_message(loopback, tmp_path):
     params = RecorderParams(ground_truth_timeout_s=0.5)
     loopback.add(RecorderService(params, loopback.bus, run=RunParams(out_root=str(tmp_path))))

@@ -61,22 +61,20 @@ def test_decisions_are_deterministic_and_reset_restarts_ids():
     assert runs[0] == runs[1]
 
 
-def test_active_anchor_near_one_of_two_equal_frontiers_makes_it_win_inactive_does_not():
+def test_active_anchor_near_one_of_two_equal_frontiers_makes_it_win():
     occ = corridor()
     spec = spec_for(occ)
     p = dataclasses.replace(SP, path_cost=PathCostParams(downsample_cells=1))
     robot = pose(15, 50)  # the corridor's middle column
-    q_off = SP.utility.anchor_active_q - 0.01
-    first = Scheduler(p).tick(0.0, occ, spec, robot, np.array([[0.0, 0.0, q_off]]), None)
+    first = Scheduler(p).tick(0.0, occ, spec, robot, NO_ANCHORS, None)
     u_geo = first.terms.utility_geo
     assert abs(u_geo[0] - u_geo[1]) < 1e-9  # the two ends are equal
+    assert first.choice == "geometric" and first.anchor == 0.0
     loser = 1 - first.frontier_id
     near_loser = first.frontiers.goal_xy_m[loser] + [0.0, 0.3]
-    inactive = Scheduler(p).tick(0.0, occ, spec, robot, np.array([[*near_loser, q_off]]), None)
-    assert inactive.frontier_id == first.frontier_id and inactive.choice == "geometric"
-    assert inactive.anchor == 0.0
-    q_on = SP.utility.anchor_active_q
-    active = Scheduler(p).tick(0.0, occ, spec, robot, np.array([[*near_loser, q_on]]), None)
+    # The anchors given are the active ones (the anchors service's flag); an inactive one is
+    # not given (tests/scheduler/test_scheduler_service.py).
+    active = Scheduler(p).tick(0.0, occ, spec, robot, np.array([[*near_loser, 0.6]]), None)
     assert active.frontier_id == loser and active.choice == "anchor_bonus_retained"
     assert active.utility > active.reference_utility
 
@@ -330,15 +328,13 @@ def test_a_goal_keeps_its_anchor_bonus_when_the_anchor_decays_out_of_view(hold):
     loser = 1 - other
     near = plain.frontiers.goal_xy_m[loser] + [0.0, 0.3]
     s = Scheduler(p)
-    q_on = SP.utility.anchor_active_q + 0.1
-    first = s.tick(0.0, occ, spec, robot, np.array([[*near, q_on]]), None)
+    first = s.tick(0.0, occ, spec, robot, np.array([[*near, 0.7]]), None)
     assert first.frontier_id == loser and first.choice == "anchor_bonus_retained"
     # The robot has drifted toward the other end and the anchor decayed below activation:
     # by this tick's scores alone the other end clearly beats the goal.
     other_col = int(plain.frontiers.goal_rc[other][1])
     drifted = pose(15, 50 + 0.6 * (other_col - 50))
-    q_off = SP.utility.anchor_active_q - 0.01
-    later = s.tick(SP.replan_period_s, occ, spec, drifted, np.array([[*near, q_off]]), None)
+    later = s.tick(SP.replan_period_s, occ, spec, drifted, NO_ANCHORS, None)  # none active
     t = later.terms
     assert t.anchor.max() == 0.0
     assert exceeds_by_ratio(t.score[other], t.score[loser], SP.switch_ratio, SP.utility.ratio_floor)

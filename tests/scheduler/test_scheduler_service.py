@@ -9,6 +9,7 @@ import sys
 import time
 
 import numpy as np
+import pytest
 from conftest import Collector
 from scheduler_grids import RES, corridor
 
@@ -32,15 +33,18 @@ def hdr(tick):
     return Header(tick=tick, sim_time_s=tick * 0.1, episode=EP)
 
 
-def publish_tick(client, tick, occ, robot, anchors, nav_state=None, goal_id=-1):
+def publish_tick(client, tick, occ, robot, anchors, nav_state=None, goal_id=-1, active=None):
+    """Tick ``tick``'s inputs; ``anchors`` rows ``[x, y, q]``, all flagged active unless
+    ``active`` says which; ``anchors=None``: the anchors service publishes them itself."""
     client.put("doorway/tb3/map/occupancy", encode(MapOccupancy(
         header=hdr(tick), origin_xy_m=(0.0, 0.0), resolution_m=RES, grid=occ)))
-    client.put("doorway/tb3/anchors/state", encode(AnchorsState(
-        header=hdr(tick), ids=np.arange(len(anchors), dtype=np.int64), labels=["doorway"] * len(anchors),
-        p_xy=np.asarray(anchors, float).reshape(-1, 3)[:, :2].copy(),
-        q=np.asarray(anchors, float).reshape(-1, 3)[:, 2].copy(),
-        visible=np.ones(len(anchors), bool), misses=np.zeros(len(anchors), np.int32),
-        active=np.ones(len(anchors), bool))))
+    if anchors is not None:
+        client.put("doorway/tb3/anchors/state", encode(AnchorsState(
+            header=hdr(tick), ids=np.arange(len(anchors), dtype=np.int64), labels=["doorway"] * len(anchors),
+            p_xy=np.asarray(anchors, float).reshape(-1, 3)[:, :2].copy(),
+            q=np.asarray(anchors, float).reshape(-1, 3)[:, 2].copy(),
+            visible=np.ones(len(anchors), bool), misses=np.zeros(len(anchors), np.int32),
+            active=np.ones(len(anchors), bool) if active is None else np.asarray(active, bool))))
     client.put("doorway/tb3/sim/frame", encode(SimFrame(
         header=hdr(tick), pose_xyyaw=robot, odom_xyyaw=robot, velocity_vw=np.zeros(2),
         scan_m=np.full(360, np.inf, np.float32))))
@@ -84,6 +88,56 @@ def test_anchor_pulls_the_goal_and_status_is_queryable(loopback):
     assert status["last_decision"]["goal_id"] == 1 and status["sync"]["fired"] == 3
     cache = status["path_cost_cache"]
     assert cache["rebuilds"] == 1 and cache["calls"] == status["counters"]["evaluations"] >= 1
+
+
+def test_the_scheduler_takes_the_anchors_active_flag_not_their_confidence(loopback):
+    loopback.add(SchedulerService(SchedulerParams(), loopback.bus))
+    client = loopback.connect()
+    loopback.query("doorway/tb3/scheduler/reset", {"episode": EP})
+    goals = Collector(client, "doorway/tb3/scheduler/goal", SchedulerGoal)
+    robot = np.array([(50 + 0.5) * RES, (15 + 0.5) * RES, 0.0])
+    # Confident but flagged inactive: no pull.
+    publish_tick(client, 0, corridor(), robot, [[4.6, 0.8, 0.99]], active=[False])
+    g0 = goals.wait(1)[0]
+    goals.close()
+    assert g0.anchor == 0.0 and "geometric" in g0.reason
+
+
+@pytest.mark.parametrize("sets, active", [([], False), (["anchors.active_q=0.25"], True)])
+def test_one_activation_threshold_moves_the_anchors_and_the_scheduler(loopback, sets, active):
+    """``anchors.active_q`` is the only activation threshold: one override changes what the
+    anchors flag active and what the scheduler is pulled by."""
+    from services.anchors.service import AnchorsService
+    from shared import config as cfg
+    from shared.messages import Observations
+    from shared.service import from_config
+
+    conf = cfg.load(None, None, sets).with_section("bus", loopback.bus)
+    loopback.add(from_config(AnchorsService, conf))
+    loopback.add(from_config(SchedulerService, conf))
+    client = loopback.connect()
+    for name in ("anchors", "scheduler"):
+        loopback.query(f"doorway/tb3/{name}/reset", {"episode": EP})
+    states = Collector(client, "doorway/tb3/anchors/state", AnchorsState)
+    goals = Collector(client, "doorway/tb3/scheduler/goal", SchedulerGoal)
+    # One observation of fused score 1: a new anchor of q = beta = 0.3, between the two
+    # thresholds.
+    client.put("doorway/tb3/perception/observations", encode(Observations(
+        header=hdr(0), camera_tick=True, points_xy=np.array([[4.6, 0.8]]),
+        s_det=np.ones(1, np.float32), s_geo=np.ones(1, np.float32),
+        r_depth=np.ones(1, np.float32), r_plane=np.ones(1, np.float32),
+        rejected_boxes_xyxy=np.zeros((0, 4), np.float32), rejected_reasons=[])))
+    robot = np.array([(50 + 0.5) * RES, (15 + 0.5) * RES, 0.0])
+    publish_tick(client, 0, corridor(), robot, None, nav_state="idle")
+    st, g0 = states.wait(1)[0], goals.wait(1)[0]
+    states.close()
+    goals.close()
+    assert st.q.tolist() == [pytest.approx(0.3)] and st.active.tolist() == [active]
+    if active:
+        assert g0.anchor > 0 and "anchor_bonus_retained" in g0.reason
+    else:
+        assert g0.anchor == 0.0 and "geometric" in g0.reason
+    assert "anchor_active_q" not in conf.to_tree()["scheduler"]["utility"]
 
 
 def test_a_reset_naming_another_variant_reconfigures_the_running_service(loopback):

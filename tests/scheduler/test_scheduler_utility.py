@@ -52,20 +52,16 @@ def test_information_gain_matches_a_brute_force_count_in_m2():
 def test_eq14_is_the_best_active_anchor_by_hand():
     tau = P.tau_d_m
     goal = np.array([[0.0, 0.0]])
-    q_off = P.anchor_active_q - 0.01
-    q1, q2 = P.anchor_active_q + 0.1, P.anchor_active_q + 0.3
-    anchors = np.array([[1.0, 0.0, q1], [0.0, 3.0, q2], [0.1, 0.0, q_off]])
+    q1, q2 = 0.7, 0.9
+    # Every anchor given is active (the anchors' own flag picks them; see the service test).
+    anchors = np.array([[1.0, 0.0, q1], [0.0, 3.0, q2]])
     expected = max(q1 * math.exp(-1.0 / tau), q2 * math.exp(-3.0 / tau))
-    got = anchor_attraction(goal, anchors, tau, P.anchor_active_q)
+    got = anchor_attraction(goal, anchors, tau)
     assert got[0] == pytest.approx(expected)
-    # The inactive anchor would otherwise win.
-    assert q_off * math.exp(-0.1 / tau) > expected
-    # Exactly at the activation threshold counts as active.
-    at = np.array([[0.0, 0.0, P.anchor_active_q]])
-    assert anchor_attraction(goal, at, tau, P.anchor_active_q)[0] == pytest.approx(
-        P.anchor_active_q
-    )
-    assert anchor_attraction(goal, np.zeros((0, 3)), tau, P.anchor_active_q).tolist() == [0.0]
+    # A low confidence is no reason to drop a given anchor: activity is not decided here.
+    low = np.array([[0.0, 0.0, 0.1]])
+    assert anchor_attraction(goal, low, tau)[0] == pytest.approx(0.1)
+    assert anchor_attraction(goal, np.zeros((0, 3)), tau).tolist() == [0.0]
 
 
 def test_eq13_by_hand():
@@ -127,12 +123,12 @@ def test_retain_rule_with_negative_utilities():
     assert choose_target(t, P) == (1, 0, "anchor_bonus_retained")
 
 
-def test_active_anchor_breaks_a_tie_between_equal_frontiers_and_inactive_does_not():
+def test_active_anchor_breaks_a_tie_between_equal_frontiers_and_none_does_not():
     goals = np.array([[0.0, 0.0], [4.0, 0.0]])
-    for q, winner in ((P.anchor_active_q + 0.3, 1), (P.anchor_active_q - 0.01, 0)):
-        a = anchor_attraction(goals, np.array([[4.2, 0.0, q]]), P.tau_d_m, P.anchor_active_q)
+    for anchors, winner in ((np.array([[4.2, 0.0, 0.9]]), 1), (np.zeros((0, 3)), 0)):
+        a = anchor_attraction(goals, anchors, P.tau_d_m)
         t = two_candidates([10.0, 10.0], [3.0, 3.0], a)
-        assert choose_target(t, P)[0] == winner, q
+        assert choose_target(t, P)[0] == winner, anchors
 
 
 def test_utility_strategy_ignores_anchors():
@@ -159,8 +155,8 @@ def test_bad_parameters_and_anchors_raise():
     with pytest.raises(ValueError, match="strategy"):
         UtilityParams(strategy="greedy")
     with pytest.raises(ValueError, match="anchors"):
-        anchor_attraction(np.zeros((1, 2)), np.zeros((2, 2)), 2.0, 0.6)
+        anchor_attraction(np.zeros((1, 2)), np.zeros((2, 2)), 2.0)
     with pytest.raises(ValueError, match="non-finite"):
-        anchor_attraction(np.zeros((1, 2)), np.array([[0.0, np.nan, 0.9]]), 2.0, 0.6)
+        anchor_attraction(np.zeros((1, 2)), np.array([[0.0, np.nan, 0.9]]), 2.0)
     with pytest.raises(ValueError, match="at least one"):
         choose_target(score_candidates(*(np.zeros(0) for _ in range(4)), P), P)

@@ -85,12 +85,33 @@ def test_resolved_tree_round_trips(files, tmp_path):
 
 def test_shipped_files_are_valid_and_current():
     full = cfg.load()
-    shipped = yaml.safe_load(cfg.DEFAULT_FILE.read_text())
+    shipped = yaml.safe_load(cfg.REFERENCE_FILE.read_text())
     # default.yaml is generated from the dataclasses; it must not drift from them.
     assert shipped == {n: cfg.to_tree(c()) for n, c in cfg.section_classes().items()}
     assert set(full.sections) == set(cfg.SECTIONS)
     for name in cfg.variants():
         cfg.load(variant=name)  # every overlay names only real keys with valid values
+
+
+def test_a_changed_default_is_what_a_loaded_config_sees_without_regenerating(monkeypatch, capsys):
+    """default.yaml is generated for reference, not a layer: a default edited in its dataclass
+    is what every process and command loads, before anyone runs ``python -m shared.docs``."""
+    from services.anchors import anchors
+    from shared import cli
+
+    @dataclass(frozen=True)
+    class Edited(anchors.AnchorParams):
+        active_q: float = param(0.45, "an edited default")
+
+    monkeypatch.setattr(anchors, "AnchorParams", Edited)
+    assert yaml.safe_load(cfg.REFERENCE_FILE.read_text())["anchors"]["active_q"] == 0.6  # stale
+    assert cfg.load()["anchors"].active_q == 0.45
+    assert cfg.load(sections=cfg.section_classes(["anchors"]))["anchors"].active_q == 0.45
+    assert cfg.load().sources == ["defaults"]
+    assert cli.main(["config"]) == 0
+    assert yaml.safe_load(capsys.readouterr().out)["anchors"]["active_q"] == 0.45
+    # Named, it is a file like any other.
+    assert cfg.load(cfg.REFERENCE_FILE)["anchors"].active_q == 0.6
 
 
 def test_readme_parameter_table_is_generated_from_the_dataclasses():
