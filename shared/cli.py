@@ -35,7 +35,7 @@ CLIENT_SETTLE_S = 0.1
 EXTENSIONS = (
     "sim_bridge.layouts.cli",
     "services.mapping.cli",
-    "services.perception.detector.cli",
+    "training.detector.cli",
     "services.recorder.cli",
     "services.runner.cli",
     "shared.certs_cli",

@@ -1,7 +1,8 @@
-"""The learned doorway detector (issue 6): network, simulator labels, data, training, evaluation.
+"""The learned doorway detector at run time: network, decoding, score calibration, weights.
 
 ``load_detector()`` returns the shipped :class:`~services.perception.detector.model.Detector`;
-torch is imported only when it is called, so importing this package stays cheap.
+torch is imported only when it is called, so importing this package stays cheap. Its data,
+training and evaluation are :mod:`training.detector`.
 """
 
 from __future__ import annotations

@@ -17,7 +17,11 @@ from pathlib import Path
 
 import numpy as np
 
-from services.perception.detector.dataset import (
+from services.perception.detector.model import Detector, count_macs
+from services.perception.detector.nms import nms
+from shared.bench import measure_ms
+from sim_bridge.sensors import CameraParams, apply_depth_noise
+from training.detector.dataset import (
     DATA_DIR,
     TB3,
     DataParams,
@@ -29,11 +33,7 @@ from services.perception.detector.dataset import (
     load_split,
     render_layouts,
 )
-from services.perception.detector.metrics import DetectionTally
-from services.perception.detector.model import Detector, count_macs
-from services.perception.detector.nms import nms
-from shared.bench import measure_ms
-from sim_bridge.sensors import CameraParams, apply_depth_noise
+from training.detector.metrics import DetectionTally
 
 log = logging.getLogger(__name__)
 

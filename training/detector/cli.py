@@ -30,7 +30,7 @@ def _seed_range(text: str) -> range:
 def _make_data(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
-    from services.perception.detector.dataset import DATA_DIR, SPLITS, DataParams, make_data
+    from training.detector.dataset import DATA_DIR, SPLITS, DataParams, make_data
 
     splits = tuple(args.splits.split(",")) if args.splits else SPLITS
     bad = [s for s in splits if s not in SPLITS]
@@ -70,9 +70,9 @@ def _family_repeats(items: list[str] | None) -> tuple[tuple[str, int], ...] | No
 
 
 def _train(args: argparse.Namespace) -> int:
-    from services.perception.detector.dataset import DATA_DIR
     from services.perception.detector.model import WEIGHTS_PATH
-    from services.perception.detector.train import TrainParams, train
+    from training.detector.dataset import DATA_DIR
+    from training.detector.train import TrainParams, train
 
     params = TrainParams()
     over = {
@@ -105,7 +105,7 @@ def _train(args: argparse.Namespace) -> int:
 
 
 def _eval(args: argparse.Namespace) -> int:
-    from services.perception.detector.evaluate import run_eval
+    from training.detector.evaluate import run_eval
 
     try:
         out = run_eval(args)

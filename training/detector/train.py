@@ -1,8 +1,8 @@
 """Training the doorway detector on the CPU: resumable, one checkpoint per epoch.
 
 The train split is held in memory as uint8 frames. Each step augments a batch
-(:mod:`~services.perception.detector.augment`), builds TTFNet targets
-(:mod:`~services.perception.detector.targets`) and takes an AdamW step under a cosine learning
+(:mod:`~training.detector.augment`), builds TTFNet targets
+(:mod:`~training.detector.targets`) and takes an AdamW step under a cosine learning
 rate with linear warm-up; an exponential moving average of the weights is what gets evaluated
 and shipped. After every epoch the EMA weights are scored (AP@0.5) on the validation split and
 the run folder receives ``last.pt`` (everything needed to resume) and ``best.pt``.
@@ -22,11 +22,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from services.perception.detector.augment import AugmentParams, augment
 from services.perception.detector.calibration import IDENTITY, fit_platt
-from services.perception.detector.dataset import FrameSet, load_split
-from services.perception.detector.evaluate import tally_frames
-from services.perception.detector.metrics import IGNORED, TP
 from services.perception.detector.model import (
     OUTPUT_STRIDE,
     DecodeParams,
@@ -37,8 +33,12 @@ from services.perception.detector.model import (
     model_params_to_dict,
     normalise,
 )
-from services.perception.detector.targets import TargetParams, build_targets, focal_loss, giou_loss
 from shared.params import param
+from training.detector.augment import AugmentParams, augment
+from training.detector.dataset import FrameSet, load_split
+from training.detector.evaluate import tally_frames
+from training.detector.metrics import IGNORED, TP
+from training.detector.targets import TargetParams, build_targets, focal_loss, giou_loss
 
 log = logging.getLogger(__name__)
 

@@ -6,7 +6,7 @@ and the TurtleBot3 house imported from its SDF. Splits go by layout, never by fr
 TurtleBot3 house forms its own held-out split ``tb3`` (no training frame comes from it).
 
 Each layout is rendered under seeded lightings, from poses of
-:mod:`~services.perception.detector.poses`, and stored as one compressed ``.npz``:
+:mod:`~training.detector.poses`, and stored as one compressed ``.npz``:
 ``rgb`` (N, H, W, 3) uint8, ``depth_mm`` (N, H, W) uint16 noise-free depth along the optical axis
 in millimetres (0 invalid; the renderer's own resolution is a millimetre),
 ``poses`` (N, 3) float32 (x_m, y_m, yaw_rad), and the boxes of all
@@ -24,12 +24,12 @@ from pathlib import Path
 
 import numpy as np
 
-from services.perception.detector.atlas import build_atlas
-from services.perception.detector.labels import LabelParams, boxes_of, label_frame, pixel_rays
-from services.perception.detector.poses import PoseParams, sample_poses
 from shared.config import REPO_ROOT
 from shared.params import param
 from sim_bridge.layouts.model import Layout
+from training.detector.atlas import build_atlas
+from training.detector.labels import LabelParams, boxes_of, label_frame, pixel_rays
+from training.detector.poses import PoseParams, sample_poses
 
 log = logging.getLogger(__name__)
 
@@ -174,7 +174,7 @@ def render_layouts(
 
     Poses of layout ``i`` come from ``seeds[i]`` alone; its frames are split evenly over
     ``lightings`` seeded scenes (seeds from ``scene_seed``). With ``atlas`` all layouts share
-    each scene (:mod:`~services.perception.detector.atlas`: one renderer start-up instead of one
+    each scene (:mod:`~training.detector.atlas`: one renderer start-up instead of one
     per layout); without, each layout gets scenes of its own, exactly as the simulator builds
     them. Stored poses are in each layout's own coordinates.
     """

@@ -11,7 +11,7 @@ high); the scene's own floor, in the atlas's colour, lies under the gaps. Each l
 point lights of its own (``Scene(light_regions=...)``), as the simulator lights it: a scene's few
 point lights spread over a whole atlas would leave most of its layouts lit by the sun and the
 ambient light only. SAPIEN's shaders take few point lights per scene, which bounds the layouts
-per atlas (:attr:`~services.perception.detector.dataset.DataParams.atlas_layouts`).
+per atlas (:attr:`~training.detector.dataset.DataParams.atlas_layouts`).
 """
 
 from __future__ import annotations

@@ -9,11 +9,6 @@ import numpy as np
 import pytest
 import torch
 
-from services.perception.detector import labels as lb
-from services.perception.detector.atlas import build_atlas
-from services.perception.detector.augment import AugmentParams, augment
-from services.perception.detector.dataset import DataParams, family_layout, layout_seed
-from services.perception.detector.metrics import FP, IGNORED, TP, DetectionTally, match_frame
 from services.perception.detector.model import (
     WEIGHTS_PATH,
     Detector,
@@ -25,11 +20,16 @@ from services.perception.detector.model import (
     raw_input,
 )
 from services.perception.detector.nms import iou_matrix, nms
-from services.perception.detector.poses import PoseParams, sample_poses
-from services.perception.detector.targets import TargetParams, build_targets
 from services.perception.pipeline import DetectorThresholds
 from sim_bridge.layouts.model import Box, Doorway, Layout, Wall
 from sim_bridge.sensors import CameraParams, apply_depth_noise, intrinsics
+from training.detector import labels as lb
+from training.detector.atlas import build_atlas
+from training.detector.augment import AugmentParams, augment
+from training.detector.dataset import DataParams, family_layout, layout_seed
+from training.detector.metrics import FP, IGNORED, TP, DetectionTally, match_frame
+from training.detector.poses import PoseParams, sample_poses
+from training.detector.targets import TargetParams, build_targets
 
 # ---------------------------------------------------------------- NMS and metrics
 
@@ -334,8 +334,8 @@ def test_inference_net_matches_the_training_net() -> None:
 
 
 def test_calibration_is_fitted_on_the_raw_scores_of_the_same_net(monkeypatch) -> None:
-    from services.perception.detector import train as tr
     from services.perception.detector.calibration import IDENTITY
+    from training.detector import train as tr
 
     det = Detector(DoorwayNet().eval(), calibration=(2.0, 1.0))
     seen = []
@@ -379,8 +379,8 @@ def test_warm_up_traces_the_frame_shape_before_the_first_frame() -> None:
 
 
 def test_an_epoch_draws_a_repeated_familys_frames_that_many_times() -> None:
-    from services.perception.detector.dataset import FrameSet
-    from services.perception.detector.train import epoch_index
+    from training.detector.dataset import FrameSet
+    from training.detector.train import epoch_index
 
     layouts = [
         {"family": "house", "frames": 2},
@@ -400,7 +400,7 @@ def test_an_epoch_draws_a_repeated_familys_frames_that_many_times() -> None:
 
 
 def test_extra_train_seeds_add_layouts_of_one_family_to_the_train_split_only() -> None:
-    from services.perception.detector.dataset import plan
+    from training.detector.dataset import plan
 
     p = DataParams(
         train_seeds=(0, 3), val_seeds=(3, 4), test_seeds=(4, 5),
