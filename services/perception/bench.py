@@ -18,16 +18,18 @@ import sys
 from collections.abc import Callable
 
 import numpy as np
+import yaml
 
 from services.perception import geometry_gate, heuristics, position
 from services.perception.camera import camera_to_world, intrinsics_from_hfov
 from services.perception.pipeline import PerceptionParams, process_frame
 from services.perception.synthetic import DoorwayScene, doorway_box, render_depth
 from shared.bench import measure_ms
-from sim_bridge.sensors import CameraParams
+from shared.config import DEFAULT_FILE
 
-# The sim's default camera, so the bench times the frames the stack really sees.
-CAM = CameraParams()
+# The default stack's camera, so the bench times the frames the stack really sees. Read from
+# the configuration, as the service reads K from each image: perception never imports the sim.
+CAM = yaml.safe_load(DEFAULT_FILE.read_text())["sim"]["sensors"]["camera"]
 
 Detector = Callable[[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]]  # (rgb, depth_m)
 
@@ -35,10 +37,10 @@ Detector = Callable[[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]]  # 
 def bench_frame(seed: int = 0) -> dict:
     """A synthetic frame: rgb, depth_m, K, T_world_cam, five candidate boxes and scores."""
     rng = np.random.default_rng(seed)
-    K = intrinsics_from_hfov(CAM.width_px, CAM.height_px, CAM.hfov_rad)
-    T = camera_to_world(0.0, 0.0, 0.1, CAM.height_m)
+    K = intrinsics_from_hfov(CAM["width_px"], CAM["height_px"], CAM["hfov_rad"])
+    T = camera_to_world(0.0, 0.0, 0.1, CAM["height_m"])
     scene = DoorwayScene(3.2, 0.4, np.pi / 2 + 0.3)
-    shape = (CAM.height_px, CAM.width_px)
+    shape = (CAM["height_px"], CAM["width_px"])
     depth = render_depth(scene, K, T, shape, noise_sigma_m=0.01, rng=rng)
     box = doorway_box(scene, K, T, shape)
     boxes = np.array(
