@@ -25,11 +25,12 @@ from services.perception.camera import camera_to_world, intrinsics_from_hfov
 from services.perception.pipeline import PerceptionParams, process_frame
 from services.perception.synthetic import DoorwayScene, doorway_box, render_depth
 from shared.bench import measure_ms
-from shared.config import DEFAULT_FILE
+from shared.config import REFERENCE_FILE
 
 # The default stack's camera, so the bench times the frames the stack really sees. Read from
-# the configuration, as the service reads K from each image: perception never imports the sim.
-CAM = yaml.safe_load(DEFAULT_FILE.read_text())["sim"]["sensors"]["camera"]
+# the generated reference configuration (equal to the sim's defaults: a test checks it), as
+# the service reads K from each image: perception never imports the sim.
+CAM = yaml.safe_load(REFERENCE_FILE.read_text())["sim"]["sensors"]["camera"]
 
 Detector = Callable[[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]]  # (rgb, depth_m)
 
