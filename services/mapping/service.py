@@ -161,12 +161,16 @@ class MappingService(Service):
             return self._seed_from_recorder()
         obs = {m.header.tick: m for t, m in logged if t == "perception/observations"}
         frames = [m for t, m in logged if t == "sim/frame" and m.header.tick < rejoin_tick]
+        keep_from = rejoin_tick - self.horizon.window  # observations still to come are this recent
         for frame in frames:
             self._integrate_scan(frame)
-            o = obs.get(frame.header.tick)
-            self._cycle(o, self.grid.probability() if o is not None and o.camera_tick else None)
-        if frames:
-            self.last_semantic_tick = frames[-1].header.tick
+            tick = frame.header.tick
+            o = obs.get(tick)
+            if o is not None:
+                self._cycle(o, self.grid.probability() if o.camera_tick else None)
+                self.last_semantic_tick = tick
+            elif frame.camera_tick and self.params.semantic_enabled and tick >= keep_from:
+                self._prob_of_tick[tick] = self.grid.probability()  # its observations may come live
         if frames:
             self.last_tick = frames[-1].header.tick
         log.info("mapping: rejoined, rebuilt from %d scans and %d observations of the log (to tick %d)",
