@@ -25,6 +25,8 @@ import zenoh
 
 from shared.params import param
 
+TOPOLOGY = "doorway-explorer (docs/architecture.md Zenoh topology)"
+
 log = logging.getLogger(__name__)
 
 # Port 0 in the router's endpoints: a free loopback port, chosen when a stack starts
@@ -52,19 +54,19 @@ class SecurityParams:
         False, "the secure profile: every link mutual TLS (each process presents its own "
         "identity's certificate: its service name, `cli` for the command line and the runner), "
         "every process a client of the router, and the router's access-control list "
-        "(shared.security.GRANTS); needs bus.mode client and tls/ endpoints", source="issue 15")
+        "(shared.security.GRANTS); needs bus.mode client and tls/ endpoints", source=TOPOLOGY)
     certs_dir: str = param(
         "", "the folder `doorway certs` wrote (ca.pem, <identity>.pem, <identity>.key); a "
         "relative path is taken from the current directory when the configuration is loaded, so "
-        "the run folder's config.yaml names it absolute (keys are never copied)", source="issue 15")
+        "the run folder's config.yaml names it absolute (keys are never copied)", source=TOPOLOGY)
     connect_wait_s: float = param(
         20.0, "how long a client session waits for the router before a one-line error (a "
         "client cannot open without its router; a service waits until it is there)",
-        source="issue 15")
+        source=TOPOLOGY)
     count_denials: bool = param(
         True, "the router counts what its access-control list denies, by identity, message and "
         "key (its status, `doorway status`), from Zenoh's trace of every decision of the list, "
-        "which it reads from its own output", source="issue 15")
+        "which it reads from its own output", source=TOPOLOGY)
 
 
 @dataclass(frozen=True)
@@ -84,12 +86,12 @@ class BusParams:
         False, "Zenoh's shared-memory transport between processes of one host (off: every "
         "receiver kept each sending process's 16 MB pool mapped and locked after that process "
         "exited, so every restart of a service cost every other process 17 MB for good; "
-        "tests/shared/test_flood.py)", source="issue 13; zenoh issue 2787")
+        "tests/shared/test_flood.py)", source=f"{TOPOLOGY}; eclipse-zenoh/zenoh#2787")
     block_when_congested: bool = param(
         True, "a service's publication waits for room in a link's transmission queue (Zenoh's "
         "congestion control block, up to 5 s before the link is closed) instead of being "
         "dropped after 1 ms: with drop, 13 of an episode's 1201 map/semantic grids never reached "
-        "the recorder, uncounted", source="issue 13")
+        "the recorder, uncounted", source=TOPOLOGY)
     prefix: str = param("doorway", "first chunk of every key expression")
     robot: str = param("tb3", "robot namespace: one stack per robot name")
     router_listen: list = param(

@@ -3,7 +3,8 @@
 Precedence, lowest first: the dataclass defaults (the paper's Table 1), a YAML file where one
 is given (``--config``), the variant overlay (``deploy/config/variants.yaml``), then ``--set
 section.key=value`` overrides. A key that no dataclass declares is an error naming the key; a
-value of the wrong type is an error naming the key and the expected type.
+value of the wrong type is an error naming the key and the expected type, and one outside the
+bounds its ``param()`` declares an error naming the key and the bound.
 
 ``deploy/config/default.yaml`` (:data:`REFERENCE_FILE`) is generated from the dataclasses for
 reading and copying, and never loaded unless named: loaded, a copy generated before a default
@@ -130,21 +131,22 @@ def _coerce(value: Any, hint: Any, where: str) -> Any:
     return value
 
 
-def _build(cls: type, tree: Mapping) -> Any:
+def _build(cls: type, tree: Mapping, where: str) -> Any:
     hints = typing.get_type_hints(cls)
     kwargs = {}
     for f in dataclasses.fields(cls):
         v = tree[f.name]
         hint = hints[f.name]
         if dataclasses.is_dataclass(hint):
-            v = _build(hint, v)
+            v = _build(hint, v, f"{where}.{f.name}")
         elif typing.get_origin(hint) is tuple or hint is tuple:
             v = tuple(v)
         kwargs[f.name] = v
     try:
         return cls(**kwargs)
     except (TypeError, ValueError) as exc:
-        raise ConfigError(f"{cls.__name__}: {exc}") from exc
+        # Named by its keys, not its class: the keys are what a file or --set can change.
+        raise ConfigError(f"{where}: {exc}") from exc
 
 
 def parse_set(item: str) -> dict:
@@ -208,7 +210,7 @@ def section_from_tree(name: str, tree: Mapping) -> Any:
     gives: validated as a file's would be (defaults for what the tree leaves out); raises
     :class:`ConfigError`."""
     cls = section_classes([name])[name]
-    return _build(cls, _merge(to_tree(cls()), tree, cls, name))
+    return _build(cls, _merge(to_tree(cls()), tree, cls, name), name)
 
 
 def load(
@@ -256,5 +258,5 @@ def load(
     if overlay:
         apply(overlay, "--set")
         sources.append("--set")
-    built = {name: _build(classes[name], trees[name]) for name in classes}
+    built = {name: _build(classes[name], trees[name], name) for name in classes}
     return Config(built, variant, sources)

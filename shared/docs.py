@@ -43,12 +43,14 @@ def _rows(cls: type, prefix: str) -> list[str]:
         default = row["default"]
         shown = f"`{default!r}`" if not isinstance(default, float) else f"`{default:g}`"
         src = f" ({row['source']})" if row["source"] else ""
-        out.append(f"| `{key}` | {shown} | {row['help']}{src} |")
+        # A bare "|" in a help text ends its cell: escaped, the row keeps its columns.
+        cells = [c.replace("|", "\\|") for c in (row["bounds"], f"{row['help']}{src}")]
+        out.append(f"| `{key}` | {shown} | {cells[0]} | {cells[1]} |")
     return out
 
 
 def param_table() -> str:
-    lines = ["| key | default | meaning |", "|---|---|---|"]
+    lines = ["| key | default | allowed | meaning |", "|---|---|---|---|"]
     for name, cls in cfg.section_classes().items():
         lines += _rows(cls, name)
     return "\n".join(lines)

@@ -9,45 +9,38 @@ this section, so changing the robot changes all of them together (issue 12).
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
-from shared.params import param
+from shared.params import Params, param
 
 TB3_MANUAL = "ROBOTIS e-Manual, TurtleBot3 Waffle specifications"
 TB3_NAV2 = "turtlebot3_navigation2 param/waffle.yaml (velocity_smoother max_accel/max_decel)"
 
 
 @dataclass(frozen=True)
-class RobotParams:
+class RobotParams(Params):
     """Limits and body of a TurtleBot3 Waffle."""
 
     max_linear_mps: float = param(
         0.26, "maximum |forward speed|: the sim's limit, the controller's cruise speed",
-        source=TB3_MANUAL)
+        source=TB3_MANUAL, finite=True, gt=0)
     max_angular_rps: float = param(
-        1.82, "maximum |yaw rate|: the sim's limit, the controller's clamp", source=TB3_MANUAL)
-    max_linear_accel_mps2: float = param(2.5, "maximum rate of speeding up", source=TB3_NAV2)
-    max_linear_decel_mps2: float = param(2.5, "maximum rate of slowing down", source=TB3_NAV2)
+        1.82, "maximum |yaw rate|: the sim's limit, the controller's clamp", source=TB3_MANUAL,
+        finite=True, gt=0)
+    max_linear_accel_mps2: float = param(2.5, "maximum rate of speeding up", source=TB3_NAV2,
+                                         finite=True, gt=0)
+    max_linear_decel_mps2: float = param(2.5, "maximum rate of slowing down", source=TB3_NAV2,
+                                         finite=True, gt=0)
     max_angular_accel_rps2: float = param(
         3.2, "maximum rate of change of yaw rate: the sim's limit, the controller's ramp into an "
-        "in-place rotation", source=TB3_NAV2)
+        "in-place rotation", source=TB3_NAV2, finite=True, gt=0)
     footprint_radius_m: float = param(
         0.22, "collision circle around the robot centre: the sim's collisions, the controller's "
-        "collision check", source="design.md")
+        "collision check", source="turtlebot3_navigation2 param/waffle.yaml (robot_radius)", finite=True, gt=0)
     clearance_m: float = param(
         0.05, "gap the planner keeps between the footprint and an obstacle: cells closer than "
         "footprint + clearance are not traversable for the navigator, the scheduler and the "
-        "ground truth's reachable area", source="doorway-explorer (issue 12)")
-
-    def __post_init__(self) -> None:
-        for name in ("max_linear_mps", "max_angular_rps", "max_linear_accel_mps2",
-                     "max_linear_decel_mps2", "max_angular_accel_rps2", "footprint_radius_m"):
-            v = getattr(self, name)
-            if not (math.isfinite(v) and v > 0.0):
-                raise ValueError(f"robot {name} must be positive, got {v}")
-        if not (math.isfinite(self.clearance_m) and self.clearance_m >= 0.0):
-            raise ValueError(f"robot clearance_m must be >= 0, got {self.clearance_m}")
+        "ground truth's reachable area", source="doorway-explorer (docs/architecture.md Robot)", finite=True, ge=0)
 
     @property
     def passage_radius_m(self) -> float:

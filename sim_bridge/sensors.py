@@ -17,7 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from shared.params import param
+from shared.params import Params, param
 
 CAMERA_SHADERS = ("flat", "minimal", "default")
 
@@ -26,20 +26,24 @@ TOO_CLOSE = -np.inf
 
 
 @dataclass(frozen=True)
-class CameraParams:
+class CameraParams(Params):
     """The forward-facing RGB-D camera."""
 
-    width_px: int = param(320, "image width", source="design.md (Nav2 minimal TurtleBot3 sim)")
-    height_px: int = param(240, "image height", source="design.md (Nav2 minimal TurtleBot3 sim)")
-    hfov_rad: float = param(1.047, "horizontal field of view", source="design.md")
-    height_m: float = param(0.2, "optical centre above the floor", source="design.md")
+    width_px: int = param(320, "image width", source="Nav2 minimal TurtleBot3 simulation",
+                          gt=0)
+    height_px: int = param(240, "image height", source="Nav2 minimal TurtleBot3 simulation",
+                           gt=0)
+    hfov_rad: float = param(1.047, "horizontal field of view", source="Nav2 minimal TurtleBot3 simulation", gt=0, lt=math.pi)
+    height_m: float = param(0.2, "optical centre above the floor", source="Nav2 minimal TurtleBot3 simulation")
     forward_m: float = param(
         0.064, "optical centre ahead of the robot centre",
         source="turtlebot3_waffle.urdf camera_joint x",
     )
-    every_n_ticks: int = param(2, "a frame on every n-th tick (5 Hz at 0.1 s ticks)", source="design.md")
-    near_m: float = param(0.05, "near clipping plane", source="Gazebo depth camera <clip><near>")
-    far_m: float = param(10.0, "depth beyond this reads 0 (invalid)", source="design.md")
+    every_n_ticks: int = param(2, "a frame on every n-th tick (5 Hz at 0.1 s ticks)", source="Nav2 minimal TurtleBot3 simulation",
+                               ge=1)
+    near_m: float = param(0.05, "near clipping plane", source="Gazebo depth camera <clip><near>",
+                          gt=0)
+    far_m: float = param(10.0, "depth beyond this reads 0 (invalid)", source="Nav2 minimal TurtleBot3 simulation")
     depth_sigma_a_m: float = param(
         0.0012, "depth noise sigma at the reference distance",
         source="Nguyen, Izadi, Lovell 2012 (Kinect axial noise)",
@@ -56,45 +60,33 @@ class CameraParams:
         "flat", "camera shader: 'flat' (SAPIEN's 'minimal' with Lambertian lights only, no "
         "image-based lighting, no composite pass), "
         "'minimal' (one forward pass) or 'default' (deferred)",
-        source="SAPIEN 3 vulkan_shader/",
+        source="SAPIEN 3 vulkan_shader/", choices=CAMERA_SHADERS,
     )
 
     def __post_init__(self) -> None:
-        if self.width_px <= 0 or self.height_px <= 0:
-            raise ValueError(f"camera size must be positive, got {self.width_px}x{self.height_px}")
-        if not 0.0 < self.hfov_rad < math.pi:
-            raise ValueError(f"camera hfov_rad must lie in (0, pi), got {self.hfov_rad}")
-        if not 0.0 < self.near_m < self.far_m:
-            raise ValueError(f"camera needs 0 < near_m < far_m, got {self.near_m}, {self.far_m}")
-        if self.every_n_ticks < 1:
-            raise ValueError(f"camera every_n_ticks must be >= 1, got {self.every_n_ticks}")
-        if self.shader not in CAMERA_SHADERS:
-            raise ValueError(f"camera shader must be one of {CAMERA_SHADERS}, got {self.shader!r}")
+        if not self.near_m < self.far_m:
+            raise ValueError(f"camera needs near_m < far_m, got {self.near_m}, {self.far_m}")
 
 
 @dataclass(frozen=True)
-class LidarParams:
+class LidarParams(Params):
     """The LDS-01-like 360-degree 2-D lidar; its scan origin is the robot centre."""
 
-    beams: int = param(360, "beams per revolution", source="design.md (LDS-01)")
+    beams: int = param(360, "beams per revolution", source="LDS-01 datasheet", ge=1)
     angle_min_rad: float = param(0.0, "angle of beam 0 from the robot's x axis", source="hls_lfcd_lds driver")
-    range_min_m: float = param(0.12, "closer returns read -inf", source="design.md (LDS-01)")
-    range_max_m: float = param(3.5, "no return within this reads +inf", source="design.md (LDS-01)")
-    sigma_m: float = param(0.01, "Gaussian range noise", source="design.md")
+    range_min_m: float = param(0.12, "closer returns read -inf", source="LDS-01 datasheet", ge=0)
+    range_max_m: float = param(3.5, "no return within this reads +inf", source="LDS-01 datasheet")
+    sigma_m: float = param(0.01, "Gaussian range noise", source="docs/architecture.md Robot", ge=0)
     height_m: float = param(
         0.132, "scan plane above the floor",
         source="turtlebot3_waffle.urdf (base_joint z + scan_joint z)",
     )
 
     def __post_init__(self) -> None:
-        if self.beams < 1:
-            raise ValueError(f"lidar beams must be >= 1, got {self.beams}")
-        if not 0.0 <= self.range_min_m < self.range_max_m:
+        if not self.range_min_m < self.range_max_m:
             raise ValueError(
-                f"lidar needs 0 <= range_min_m < range_max_m, got {self.range_min_m}, {self.range_max_m}"
+                f"lidar needs range_min_m < range_max_m, got {self.range_min_m}, {self.range_max_m}"
             )
-        if self.sigma_m < 0.0:
-            raise ValueError(f"lidar sigma_m must be >= 0, got {self.sigma_m}")
 
     @property
     def angle_increment_rad(self) -> float:

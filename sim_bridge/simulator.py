@@ -22,7 +22,7 @@ import cv2
 import numpy as np
 
 from shared.grid import GridSpec
-from shared.params import param
+from shared.params import Params, param
 from shared.pose import wrap_angle
 from sim_bridge.device import render_device
 from sim_bridge.layouts import ground_truth as gtm
@@ -42,21 +42,17 @@ log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
-class SimParams:
+class SimParams(Params):
     """Everything the simulator core is configured by."""
 
-    tick_s: float = param(0.1, "sim time per control tick", source="design.md (Time)")
+    tick_s: float = param(0.1, "sim time per control tick", source="docs/architecture.md Time, ticks and determinism",
+                          finite=True, gt=0)
     sensors: SensorParams = param(SensorParams(), "camera and lidar")
     odometry: OdometryParams = param(OdometryParams(), "odometry model")
     scene: SceneParams = param(SceneParams(), "scene appearance")
-    collision_step_m: float = param(0.005, "longest stretch of motion between two footprint tests")
+    collision_step_m: float = param(0.005, "longest stretch of motion between two footprint tests",
+                                    gt=0)
     render_device: str = param("auto", "SAPIEN render device: auto (GPU if any, else CPU), cuda or cpu")
-
-    def __post_init__(self) -> None:
-        if not (math.isfinite(self.tick_s) and self.tick_s > 0.0):
-            raise ValueError(f"tick_s must be positive, got {self.tick_s}")
-        if not self.collision_step_m > 0.0:
-            raise ValueError(f"collision_step_m must be positive, got {self.collision_step_m}")
 
 
 @dataclass

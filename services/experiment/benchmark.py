@@ -47,7 +47,7 @@ from services.experiment import stats
 from services.recorder import episode_files as ef
 from services.recorder.metrics import threshold_key, time_to_coverage
 from shared.config import REPO_ROOT
-from shared.params import param
+from shared.params import Params, param
 
 FAMILIES = ("house", "apartment", "compact")  # sim_bridge.layouts.families.FAMILIES (tested)
 TB3_HOUSE = REPO_ROOT.parent / "shared" / "layouts" / "turtlebot3_house" / "model.sdf"
@@ -278,30 +278,21 @@ def write_plan(root: str | Path, plan: dict) -> Path:
 
 # ---------------------------------------------------------------------------- labels
 @dataclass(frozen=True)
-class LabelParams:
+class LabelParams(Params):
     """How an episode is labelled (see the module docstring for the precedence)."""
 
     success_coverage: float = param(
         0.9, "coverage of the reachable free area that counts as explored (ok); its time is "
-        "the metrics' t90_s", source="issue 7 (T90)")
+        "the metrics' t90_s", source="doorway-explorer (the metrics' T90)", gt=0, le=1)
     stall_s: float = param(
-        60.0, "sim time without coverage gain that counts as a stall", source="doorway-explorer")
+        60.0, "sim time without coverage gain that counts as a stall", source="doorway-explorer",
+        gt=0)
     stall_min_gain: float = param(
         0.005, "absolute coverage gain below which a stretch counts as no gain",
-        source="doorway-explorer")
+        source="doorway-explorer", gt=0, lt=1)
     abort_fraction: float = param(
         0.5, "more than this fraction of the issued goals aborted: aborts",
-        source="doorway-explorer")
-
-    def __post_init__(self) -> None:
-        if not 0 < self.success_coverage <= 1:
-            raise ValueError(f"success_coverage must be in (0, 1], got {self.success_coverage}")
-        if not self.stall_s > 0:
-            raise ValueError(f"stall_s must be > 0, got {self.stall_s}")
-        if not 0 < self.stall_min_gain < 1:
-            raise ValueError(f"stall_min_gain must be in (0, 1), got {self.stall_min_gain}")
-        if not 0 <= self.abort_fraction < 1:
-            raise ValueError(f"abort_fraction must be in [0, 1), got {self.abort_fraction}")
+        source="doorway-explorer", ge=0, lt=1)
 
 
 @dataclass(frozen=True)

@@ -49,14 +49,14 @@ import numpy as np
 
 from services.mapping.occupancy import logit
 from shared.grid import OCCUPIED, GridSpec
-from shared.params import param
+from shared.params import Params, param
 from sim_bridge.layouts.ground_truth import GroundTruthParams
 
 ROBOT_HEIGHT_M = GroundTruthParams().robot_height_m
 
 
 @dataclass(frozen=True)
-class DepthObstacleParams:
+class DepthObstacleParams(Params):
     """The depth-camera obstacle layer (Nav2 ObstacleLayer with a point-cloud source)."""
 
     enabled: bool = param(
@@ -65,48 +65,37 @@ class DepthObstacleParams:
     z_min_m: float = param(
         0.01, "points below this height are floor (free for this layer); the sim's depth noise "
         "puts floor points within 1 mm of z = 0 up to 3 m", source="Nav2 ObstacleLayer "
-        "min_obstacle_height; sim_bridge.sensors depth noise")
+        "min_obstacle_height; sim_bridge.sensors depth noise", finite=True)
     z_max_m: float = param(
         ROBOT_HEIGHT_M, "points at or below this height are obstacles: anything whose bottom lies "
         "below the robot's height blocks it", source="sim_bridge.layouts.ground_truth "
-        "GroundTruthParams.robot_height_m (Nav2 max_obstacle_height)")
+        "GroundTruthParams.robot_height_m (Nav2 max_obstacle_height)", finite=True)
     max_range_m: float = param(
         3.0, "points deeper than this (along the optical axis) are ignored",
-        source="Nav2 ObstacleLayer obstacle_max_range / raytrace_max_range")
+        source="Nav2 ObstacleLayer obstacle_max_range / raytrace_max_range", finite=True, gt=0)
     wall_band_m: float = param(
         0.1, "a cell holding a point up to this far above z_max_m (or next to one) is a wall's or "
         "another tall obstacle's, which the lidar maps: left unchanged by the frame (0: every "
-        "point in the band marks, as Nav2's ObstacleLayer)", source="doorway-explorer")
+        "point in the band marks, as Nav2's ObstacleLayer)", source="doorway-explorer",
+        finite=True, ge=0)
     pixel_stride: int = param(
-        4, "use every n-th pixel of every n-th row", source="doorway-explorer (2 ms budget)")
+        4, "use every n-th pixel of every n-th row", source="doorway-explorer (2 ms budget)",
+        integer=True, ge=1)
     p_hit: float = param(0.7, "occupancy probability of a cell holding an obstacle point",
-                         source="OctoMap")
+                         source="OctoMap", gt=0.5, lt=1)
     p_miss: float = param(0.4, "occupancy probability of a cell holding only floor points",
-                          source="OctoMap")
-    clamp_min_logodds: float = param(-2.0, "lower clamp of a cell's log-odds", source="OctoMap")
-    clamp_max_logodds: float = param(3.5, "upper clamp of a cell's log-odds", source="OctoMap")
+                          source="OctoMap", gt=0, lt=0.5)
+    clamp_min_logodds: float = param(-2.0, "lower clamp of a cell's log-odds", source="OctoMap",
+                                     lt=0)
+    clamp_max_logodds: float = param(3.5, "upper clamp of a cell's log-odds", source="OctoMap",
+                                     gt=0)
     occupied_threshold: float = param(
         0.65, "this layer says occupied at or above this probability",
-        source="Nav2 map_server occupied_thresh")
+        source="Nav2 map_server occupied_thresh", gt=0.5, lt=1)
 
     def __post_init__(self) -> None:
-        if not (np.isfinite(self.z_min_m) and np.isfinite(self.z_max_m) and self.z_min_m < self.z_max_m):
-            raise ValueError(f"need finite z_min_m < z_max_m, got {self.z_min_m}, {self.z_max_m}")
-        if not (np.isfinite(self.max_range_m) and self.max_range_m > 0.0):
-            raise ValueError(f"max_range_m must be > 0, got {self.max_range_m}")
-        if not (np.isfinite(self.wall_band_m) and self.wall_band_m >= 0.0):
-            raise ValueError(f"wall_band_m must be >= 0, got {self.wall_band_m}")
-        if not (isinstance(self.pixel_stride, int) and self.pixel_stride >= 1):
-            raise ValueError(f"pixel_stride must be an integer >= 1, got {self.pixel_stride!r}")
-        if not 0.5 < self.p_hit < 1.0:
-            raise ValueError(f"p_hit must be in (0.5, 1), got {self.p_hit}")
-        if not 0.0 < self.p_miss < 0.5:
-            raise ValueError(f"p_miss must be in (0, 0.5), got {self.p_miss}")
-        if not self.clamp_min_logodds < 0.0 < self.clamp_max_logodds:
-            raise ValueError("clamp bounds must satisfy clamp_min_logodds < 0 < clamp_max_logodds, "
-                             f"got {self.clamp_min_logodds}, {self.clamp_max_logodds}")
-        if not 0.5 < self.occupied_threshold < 1.0:
-            raise ValueError(f"occupied_threshold must be in (0.5, 1), got {self.occupied_threshold}")
+        if not self.z_min_m < self.z_max_m:
+            raise ValueError(f"need z_min_m < z_max_m, got {self.z_min_m}, {self.z_max_m}")
 
 
 def camera_to_odom(T_world_cam: np.ndarray, pose_xyyaw: np.ndarray, odom_xyyaw: np.ndarray) -> np.ndarray:

@@ -26,7 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from shared.grid import UNKNOWN, GridSpec
-from shared.params import param
+from shared.params import Params, param
 
 log = logging.getLogger(__name__)
 
@@ -98,52 +98,39 @@ def _scan_deltas(lx: float, ly: float, cos: np.ndarray, sin: np.ndarray, t: np.n
 
 
 @dataclass(frozen=True)
-class OccupancyParams:
+class OccupancyParams(Params):
     """Occupancy mapping parameters (sensor model after OctoMap's defaults)."""
 
-    resolution_m: float = param(0.05, "cell size of the occupancy grid", source="ROS map_server")
+    resolution_m: float = param(0.05, "cell size of the occupancy grid", source="ROS map_server",
+                                gt=0)
     margin_m: float = param(
-        1.0, "margin added around the layout bounds when sizing the grid", source="doorway-explorer"
+        1.0, "margin added around the layout bounds when sizing the grid", source="doorway-explorer",
+        ge=0
     )
-    p_hit: float = param(0.7, "occupancy probability of a cell a beam ended in", source="OctoMap")
+    p_hit: float = param(0.7, "occupancy probability of a cell a beam ended in", source="OctoMap",
+                         gt=0.5, lt=1)
     p_miss: float = param(
-        0.4, "occupancy probability of a cell a beam passed through", source="OctoMap"
+        0.4, "occupancy probability of a cell a beam passed through", source="OctoMap", gt=0, lt=0.5
     )
     clamp_min_logodds: float = param(
         -2.0,
         "lower clamp of a cell's log-odds (keeps free cells able to become occupied)",
-        source="OctoMap",
+        source="OctoMap", lt=0,
     )
     clamp_max_logodds: float = param(
         3.5,
         "upper clamp of a cell's log-odds (keeps occupied cells able to become free)",
-        source="OctoMap",
+        source="OctoMap", gt=0,
     )
     ray_step_fraction: float = param(
-        0.5, "ray sampling step as a fraction of the resolution", source="doorway-explorer"
+        0.5, "ray sampling step as a fraction of the resolution", source="doorway-explorer",
+        gt=0, le=1
     )
     clear_on_max_range: bool = param(
         True,
         "beams at or over range_max clear free space up to range_max (no obstacle)",
         source="ROS REP-117",
     )
-
-    def __post_init__(self) -> None:
-        if not self.resolution_m > 0.0:
-            raise ValueError(f"resolution_m must be > 0, got {self.resolution_m}")
-        if not self.margin_m >= 0.0:
-            raise ValueError(f"margin_m must be >= 0, got {self.margin_m}")
-        if not 0.5 < self.p_hit < 1.0:
-            raise ValueError(f"p_hit must be in (0.5, 1), got {self.p_hit}")
-        if not 0.0 < self.p_miss < 0.5:
-            raise ValueError(f"p_miss must be in (0, 0.5), got {self.p_miss}")
-        if not self.clamp_min_logodds < 0.0 < self.clamp_max_logodds:
-            raise ValueError(
-                "clamp bounds must satisfy clamp_min_logodds < 0 < clamp_max_logodds, got "
-                f"{self.clamp_min_logodds}, {self.clamp_max_logodds}"
-            )
-        if not 0.0 < self.ray_step_fraction <= 1.0:
-            raise ValueError(f"ray_step_fraction must be in (0, 1], got {self.ray_step_fraction}")
 
     def grid_for(self, bounds_m: tuple[float, float, float, float]) -> GridSpec:
         """The grid covering layout ``bounds_m`` ``(xmin, ymin, xmax, ymax)`` plus the margin."""

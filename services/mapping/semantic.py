@@ -25,49 +25,34 @@ from dataclasses import dataclass
 import numpy as np
 
 from shared.grid import GridSpec
-from shared.params import param
+from shared.params import Params, param
 
 log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
-class SemanticParams:
+class SemanticParams(Params):
     """Semantic-support parameters (the paper's Table 1)."""
 
-    rho: float = param(0.2, "support gain per verified observation (eq. 15)", source="Table 1")
-    delta: float = param(0.99, "per-cycle support decay factor (eq. 16)", source="Table 1")
+    rho: float = param(0.2, "support gain per verified observation (eq. 15)", source="Table 1",
+                       gt=0, le=1)
+    delta: float = param(0.99, "per-cycle support decay factor (eq. 16)", source="Table 1",
+                         gt=0, le=1)
     conflict_occupancy: float = param(
-        0.7, "occupancy probability above which a cell's support is in conflict", source="Table 1"
+        0.7, "occupancy probability above which a cell's support is in conflict", source="Table 1",
+        ge=0, le=1
     )
     conflict_reset_value: float = param(
-        0.5, "support a conflicted cell is reset to", source="Table 1"
+        0.5, "support a conflicted cell is reset to", source="Table 1", ge=0, le=1
     )
     footprint_radius_cells: int = param(
         0,
         "cells within this radius of an observation are updated (0: its cell alone)",
-        source="Table 1",
+        source="Table 1", ge=0,
     )
     active_threshold: float = param(
-        1e-3, "support above which a cell counts as active", source="Table 1"
+        1e-3, "support above which a cell counts as active", source="Table 1", ge=0, lt=1
     )
-
-    def __post_init__(self) -> None:
-        if not 0.0 < self.rho <= 1.0:
-            raise ValueError(f"rho must be in (0, 1], got {self.rho}")
-        if not 0.0 < self.delta <= 1.0:
-            raise ValueError(f"delta must be in (0, 1], got {self.delta}")
-        if not 0.0 <= self.conflict_occupancy <= 1.0:
-            raise ValueError(f"conflict_occupancy must be in [0, 1], got {self.conflict_occupancy}")
-        if not 0.0 <= self.conflict_reset_value <= 1.0:
-            raise ValueError(
-                f"conflict_reset_value must be in [0, 1], got {self.conflict_reset_value}"
-            )
-        if self.footprint_radius_cells < 0:
-            raise ValueError(
-                f"footprint_radius_cells must be >= 0, got {self.footprint_radius_cells}"
-            )
-        if not 0.0 <= self.active_threshold < 1.0:
-            raise ValueError(f"active_threshold must be in [0, 1), got {self.active_threshold}")
 
 
 def support_update(m: np.ndarray, k: np.ndarray, rho: float) -> np.ndarray:

@@ -67,7 +67,7 @@ class MappingParams:
         "(switch: depth.enabled)")
     rejoin_timeout_s: float = param(
         30.0, "wall time a restarted mapping waits for the recorder's log of the episode's "
-        "scans and observations when it rejoins an episode", source="issue 13")
+        "scans and observations when it rejoins an episode", source="doorway-explorer (docs/architecture.md Processes)")
 
 
 class MappingService(Service):

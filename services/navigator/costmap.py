@@ -23,7 +23,7 @@ import cv2
 import numpy as np
 
 from shared.grid import GridSpec, distance_cells
-from shared.params import param
+from shared.params import Params, param
 from shared.robot import RobotParams
 
 # The inscribed radius is the robot's (config section ``robot``: footprint plus clearance), not
@@ -37,21 +37,22 @@ MAX_NON_OBSTACLE = 252
 
 
 @dataclass(frozen=True)
-class CostmapParams:
+class CostmapParams(Params):
     """Inflation and traversal-cost parameters (Nav2 inflation layer, NavFn cost weighting)."""
 
     inflation_radius_m: float = param(
-        0.55, "distance from an obstacle beyond which no inflation cost is added", source="Nav2"
+        0.55, "distance from an obstacle beyond which no inflation cost is added", source="Nav2",
+        ge=0
     )
     cost_scaling_factor: float = param(
         3.0,
         "exponential decay rate (1/m) of the inflation cost beyond the inscribed radius",
-        source="Nav2",
+        source="Nav2", ge=0,
     )
     occupied_threshold: int = param(
         65,
         "ROS occupancy value (0-100) at or above which a cell is an obstacle",
-        source="Nav2 map_server occupied_thresh",
+        source="Nav2 map_server occupied_thresh", ge=0, le=100,
     )
     unknown_traversable: bool = param(
         True,
@@ -62,28 +63,17 @@ class CostmapParams:
         2.0,
         "traversal cost of an unknown cell relative to free space (1.0); our choice: mildly "
         "prefers explored space while still letting paths cross short unexplored gaps",
-        source="doorway-explorer",
+        source="doorway-explorer", ge=1,
     )
     neutral_cost: float = param(
         50.0,
         "NavFn cost of a free cell; with cost_factor sets the weight of inflation cost",
-        source="Nav2 NavFn",
+        source="Nav2 NavFn", gt=0,
     )
     cost_factor: float = param(
-        0.8, "NavFn weight of the 0-252 inflation cost added to neutral_cost", source="Nav2 NavFn"
+        0.8, "NavFn weight of the 0-252 inflation cost added to neutral_cost", source="Nav2 NavFn",
+        ge=0
     )
-
-    def __post_init__(self) -> None:
-        if not self.inflation_radius_m >= 0.0:
-            raise ValueError(f"inflation_radius_m must be >= 0, got {self.inflation_radius_m}")
-        if not self.cost_scaling_factor >= 0.0:
-            raise ValueError(f"cost_scaling_factor must be >= 0, got {self.cost_scaling_factor}")
-        if not 0 <= self.occupied_threshold <= 100:
-            raise ValueError(f"occupied_threshold must be in 0..100, got {self.occupied_threshold}")
-        if not self.unknown_cost >= 1.0:
-            raise ValueError(f"unknown_cost must be >= 1.0 (free space), got {self.unknown_cost}")
-        if not (self.neutral_cost > 0.0 and self.cost_factor >= 0.0):
-            raise ValueError("neutral_cost must be > 0 and cost_factor >= 0")
 
 
 def _check_occupancy(occupancy: np.ndarray, resolution_m: float) -> np.ndarray:

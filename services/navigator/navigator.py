@@ -27,7 +27,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from shared.grid import GridSpec
-from shared.params import param
+from shared.params import Params, param
 from shared.pose import wrap_angle
 from shared.robot import RobotParams
 
@@ -52,11 +52,12 @@ RECOVERY_KINDS = ("spin", "wait", "backup")
 
 
 @dataclass(frozen=True)
-class RecoveryParams:
+class RecoveryParams(Params):
     """Recovery behaviours (Nav2 default behaviour tree and behavior_server)."""
 
     sequence: tuple[str, ...] = param(
-        ("spin", "wait", "backup"), "recoveries tried in turn (round robin)", source="Nav2 BT"
+        ("spin", "wait", "backup"), "recoveries tried in turn (round robin)", source="Nav2 BT",
+        nonempty=True, choices=RECOVERY_KINDS
     )
     spin_dist_rad: float = param(1.57, "angle turned by a spin recovery", source="Nav2 BT")
     spin_max_vel_rad_s: float = param(1.0, "fastest spin", source="Nav2 behavior_server")
@@ -76,27 +77,20 @@ class RecoveryParams:
         10.0, "longest a spin or backup may run", source="Nav2 behavior_server"
     )
 
-    def __post_init__(self) -> None:
-        bad = [k for k in self.sequence if k not in RECOVERY_KINDS]
-        if not self.sequence or bad:
-            raise ValueError(
-                f"sequence must be non-empty and use {RECOVERY_KINDS}, got {self.sequence}"
-            )
-
 
 @dataclass(frozen=True)
-class NavigatorParams:
+class NavigatorParams(Params):
     """Everything the navigator needs, composed of its stages' parameters."""
 
     costmap: CostmapParams = param(CostmapParams(), "costmap inflation and traversal costs")
     planner: PlannerParams = param(PlannerParams(), "global planner")
     rpp: RppParams = param(RppParams(), "Regulated Pure Pursuit controller")
     recovery: RecoveryParams = param(RecoveryParams(), "recovery behaviours")
-    replan_period_s: float = param(1.0, "global replanning period", source="Nav2 BT (1 Hz)")
+    replan_period_s: float = param(1.0, "global replanning period", source="Nav2 BT (1 Hz)", gt=0)
     goal_tolerance_m: float = param(
         0.25,
         "distance to the path end at which the goal is reached",
-        source="Nav2 xy_goal_tolerance",
+        source="Nav2 xy_goal_tolerance", gt=0,
     )
     progress_required_movement_m: float = param(
         0.5,
@@ -104,12 +98,12 @@ class NavigatorParams:
         source="Nav2 SimpleProgressChecker",
     )
     progress_time_allowance_s: float = param(
-        10.0, "time allowed for the required movement", source="Nav2 SimpleProgressChecker"
+        10.0, "time allowed for the required movement", source="Nav2 SimpleProgressChecker", gt=0
     )
     max_recoveries: int = param(
         6,
         "recoveries tried before a further failure aborts the goal",
-        source="Nav2 BT number_of_retries",
+        source="Nav2 BT number_of_retries", ge=0,
     )
     controller_failure_tolerance_s: float = param(
         0.3,
@@ -119,10 +113,11 @@ class NavigatorParams:
     goal_timeout_s: float = param(
         300.0,
         "a goal still unfinished after this much sim time is aborted (timeout)",
-        source="doorway-explorer",
+        source="doorway-explorer", gt=0,
     )
     default_dt_s: float = param(
-        0.1, "control period assumed on the first tick of a goal", source="design.md"
+        0.1, "control period assumed on the first tick of a goal",
+        source="docs/architecture.md Time, ticks and determinism"
     )
     obstacle_memory_s: float = param(
         5.0,
@@ -131,22 +126,8 @@ class NavigatorParams:
         "boundary flickers across the "
         "threshold from scan to scan, and a narrow gap beside it opened and shut, so the robot "
         "turned back and forth between two routes for minutes; 0: the map as it is",
-        source="doorway-explorer (issue 12: no stalls)",
+        source="doorway-explorer", ge=0,
     )
-
-    def __post_init__(self) -> None:
-        for name in (
-            "replan_period_s",
-            "goal_tolerance_m",
-            "progress_time_allowance_s",
-            "goal_timeout_s",
-        ):
-            if not getattr(self, name) > 0.0:
-                raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
-        if not self.obstacle_memory_s >= 0.0:
-            raise ValueError(f"obstacle_memory_s must be >= 0, got {self.obstacle_memory_s}")
-        if self.max_recoveries < 0:
-            raise ValueError(f"max_recoveries must be >= 0, got {self.max_recoveries}")
 
 
 @dataclass(frozen=True)

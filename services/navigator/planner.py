@@ -30,7 +30,7 @@ from skimage.draw import line as draw_line
 from skimage.graph import MCP_Geometric
 
 from shared.grid import GridSpec
-from shared.params import param
+from shared.params import Params, param
 
 log = logging.getLogger(__name__)
 
@@ -42,45 +42,29 @@ PLAN_STATUSES = ("ok", "goal_adjusted", "start_blocked", "unreachable")
 
 
 @dataclass(frozen=True)
-class PlannerParams:
+class PlannerParams(Params):
     """Global planner parameters."""
 
     goal_tolerance_search_m: float = param(
         0.5,
         "radius searched for a reachable cell when the goal is blocked or unreachable",
-        source="Nav2 NavFn tolerance",
+        source="Nav2 NavFn tolerance", ge=0,
     )
     start_escape_search_m: float = param(
         0.5,
         "radius searched for a passable cell when the start lies in inflated space",
-        source="doorway-explorer",
+        source="doorway-explorer", ge=0,
     )
     coarse_factor: int = param(
         4,
         "block size (cells) of the coarse search that selects the fine corridor; 1 disables",
-        source="doorway-explorer",
+        source="doorway-explorer", ge=1,
     )
     corridor_halfwidth_blocks: int = param(
         1,
         "coarse blocks added on each side of the coarse path to form the fine corridor",
-        source="doorway-explorer",
+        source="doorway-explorer", ge=0,
     )
-
-    def __post_init__(self) -> None:
-        if not self.goal_tolerance_search_m >= 0.0:
-            raise ValueError(
-                f"goal_tolerance_search_m must be >= 0, got {self.goal_tolerance_search_m}"
-            )
-        if not self.start_escape_search_m >= 0.0:
-            raise ValueError(
-                f"start_escape_search_m must be >= 0, got {self.start_escape_search_m}"
-            )
-        if self.coarse_factor < 1:
-            raise ValueError(f"coarse_factor must be >= 1, got {self.coarse_factor}")
-        if self.corridor_halfwidth_blocks < 0:
-            raise ValueError(
-                f"corridor_halfwidth_blocks must be >= 0, got {self.corridor_halfwidth_blocks}"
-            )
 
 
 @dataclass(frozen=True)

@@ -32,7 +32,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from shared.grid import GridSpec
-from shared.params import param
+from shared.params import Params, param
 from shared.pose import wrap_angle
 from shared.robot import RobotParams
 
@@ -42,13 +42,14 @@ RPP_STATUSES = ("tracking", "rotating_to_heading", "collision_imminent", "no_pat
 
 
 @dataclass(frozen=True)
-class RppParams:
+class RppParams(Params):
     """Regulated Pure Pursuit parameters (Nav2 defaults); the speed limits are the robot's."""
 
     lookahead_time_s: float = param(
         1.5, "lookahead distance = this time * current speed", source="Nav2"
     )
-    min_lookahead_m: float = param(0.3, "lower clamp of the lookahead distance", source="Nav2")
+    min_lookahead_m: float = param(0.3, "lower clamp of the lookahead distance", source="Nav2",
+                                   gt=0)
     max_lookahead_m: float = param(0.9, "upper clamp of the lookahead distance", source="Nav2")
     use_velocity_scaled_lookahead: bool = param(
         True, "scale the lookahead with speed (else always max_lookahead_m)", source="Nav2"
@@ -66,7 +67,7 @@ class RppParams:
         True, "slow down on tight curvature", source="Nav2"
     )
     regulated_linear_scaling_min_radius_m: float = param(
-        0.9, "turning radius below which speed is scaled down", source="Nav2"
+        0.9, "turning radius below which speed is scaled down", source="Nav2", gt=0
     )
     regulated_linear_scaling_min_speed_m_s: float = param(
         0.25, "floor of the regulated speed", source="Nav2"
@@ -75,11 +76,11 @@ class RppParams:
         True, "slow down near obstacles", source="Nav2"
     )
     cost_scaling_dist_m: float = param(
-        0.6, "obstacle distance below which speed is scaled down", source="Nav2"
+        0.6, "obstacle distance below which speed is scaled down", source="Nav2", gt=0
     )
     cost_scaling_gain: float = param(1.0, "gain of the obstacle-distance scaling", source="Nav2")
     approach_velocity_scaling_dist_m: float = param(
-        0.6, "remaining path length below which the robot slows down", source="Nav2"
+        0.6, "remaining path length below which the robot slows down", source="Nav2", ge=0
     )
     min_approach_linear_velocity_m_s: float = param(
         0.05, "lowest speed while approaching the path end", source="Nav2"
@@ -95,16 +96,9 @@ class RppParams:
     )
 
     def __post_init__(self) -> None:
-        if not 0.0 < self.min_lookahead_m <= self.max_lookahead_m:
-            raise ValueError("need 0 < min_lookahead_m <= max_lookahead_m")
-        if not (
-            self.regulated_linear_scaling_min_radius_m > 0.0 and self.cost_scaling_dist_m > 0.0
-        ):
-            raise ValueError(
-                "regulated_linear_scaling_min_radius_m and cost_scaling_dist_m must be > 0"
-            )
-        if not self.approach_velocity_scaling_dist_m >= 0.0:
-            raise ValueError("approach_velocity_scaling_dist_m must be >= 0")
+        if not self.min_lookahead_m <= self.max_lookahead_m:
+            raise ValueError("need min_lookahead_m <= max_lookahead_m, got "
+                             f"{self.min_lookahead_m}, {self.max_lookahead_m}")
 
 
 @dataclass(frozen=True)

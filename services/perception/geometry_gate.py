@@ -76,7 +76,7 @@ class GateParams:
         0.5,
         "smallest s_orient = 1 - |world normal z| = 1 - sin(plane tilt from vertical) "
         "accepted, reason not_vertical; 0 disables it, giving the paper's gate",
-        source="doorway-explorer (issue 6: a floor patch fails on orientation)",
+        source="doorway-explorer: a floor patch fails on orientation",
     )
 
 

@@ -49,7 +49,7 @@ PLANE_CENTROID = "plane_centroid"
 NONE = "none"
 METHODS = (JAMBS, ONE_JAMB, PLANE_CENTROID, NONE)
 
-_SRC = "doorway-explorer (issue 6: recover the doorway's own position)"
+_SRC = "doorway-explorer: recover the doorway's own position"
 
 
 @dataclass(frozen=True)

@@ -41,7 +41,7 @@ import numpy as np
 
 from services.mapping.synthetic_depth import R_MOUNT_CV
 from shared.grid import GridSpec
-from shared.params import param
+from shared.params import Params, param
 from sim_bridge.sensors import SensorParams
 
 # ---------------------------------------------------------------------------- schemas
@@ -559,33 +559,26 @@ def confidence_color(q: float, alpha: float = 1.0) -> dict:
 
 # ---------------------------------------------------------------------------- views
 @dataclass(frozen=True)
-class FoxgloveParams:
+class FoxgloveParams(Params):
     """Which Foxglove views the recorder writes beside the raw bus messages, and how often."""
 
     enabled: bool = param(True, "write the Foxglove JSON views into the log at all (the live "
                                 "server, recorder.live, gets them either way)")
     map_period_s: float = param(
         1.0, "least sim time between two map (and two semantic) grids; a grid equal to the last "
-        "one written is skipped (full grids are large)", source="issue 14")
+        "one written is skipped (full grids are large)", source="doorway-explorer", finite=True, ge=0)
     trajectory_period_s: float = param(
-        1.0, "sim time between snapshots of the travelled trajectory", source="doorway-explorer")
-    jpeg_quality: int = param(80, "JPEG quality of the camera view (0..100)", source="OpenCV")
+        1.0, "sim time between snapshots of the travelled trajectory", source="doorway-explorer",
+        finite=True, ge=0)
+    jpeg_quality: int = param(80, "JPEG quality of the camera view (0..100)", source="OpenCV",
+                              ge=0, le=100)
     depth_period_s: float = param(
         1.0, "least sim time between two depth images (/camera/depth): 16UC1 does not compress "
-        "like JPEG, 28 kB a 160 x 120 frame in the log", source="issue 14, measured in the demo")
+        "like JPEG, 28 kB a 160 x 120 frame in the log", source="doorway-explorer, measured in the demo episode",
+        finite=True, ge=0)
     depth_stride: int = param(
         2, "the depth image keeps every n-th pixel of every n-th row (2: 160 x 120 of 320 x 240)",
-        source="issue 14")
-
-    def __post_init__(self) -> None:
-        if not 0 <= self.jpeg_quality <= 100:
-            raise ValueError(f"jpeg_quality must be in 0..100, got {self.jpeg_quality}")
-        for name in ("map_period_s", "trajectory_period_s", "depth_period_s"):
-            v = getattr(self, name)
-            if not (math.isfinite(v) and v >= 0):
-                raise ValueError(f"{name} must be a finite number >= 0, got {v}")
-        if self.depth_stride < 1:
-            raise ValueError(f"depth_stride must be >= 1, got {self.depth_stride}")
+        source="doorway-explorer", ge=1)
 
 
 View = tuple[str, str, dict]  # (channel topic, schema name, JSON object)

@@ -19,7 +19,7 @@ import logging
 import threading
 from dataclasses import dataclass
 
-from shared.params import param
+from shared.params import Params, param
 
 log = logging.getLogger(__name__)
 
@@ -36,28 +36,24 @@ def is_loopback(host: str) -> bool:
 
 
 @dataclass(frozen=True)
-class LiveParams:
+class LiveParams(Params):
     """The live Foxglove WebSocket server of the recorder."""
 
     enabled: bool = param(False, "serve the Foxglove views live over the Foxglove WebSocket "
-                                 "protocol (foxglove-sdk)", source="issue 14")
+                                 "protocol (foxglove-sdk)", source="doorway-explorer")
     host: str = param("127.0.0.1", "address the live server listens on: a loopback address "
                       "only (127.0.0.1, ::1, localhost), the server has no authentication",
-                      source="issue 14")
+                      source="doorway-explorer")
     port: int = param(8765, "TCP port of the live server; 0 takes a free one (status live_url "
-                      "says which)", source="Foxglove WebSocket default")
+                      "says which)", source="Foxglove WebSocket default", ge=0, le=65535)
     backlog_messages: int = param(
         1024, "messages queued for each viewer; a viewer slower than that loses the oldest",
-        source="foxglove-sdk message_backlog_size")
+        source="foxglove-sdk message_backlog_size", ge=1)
 
     def __post_init__(self) -> None:
         if not is_loopback(self.host):
             raise ValueError(f"live host must be a loopback address (127.0.0.1, ::1, localhost), "
                              f"got {self.host!r}: the live server has no authentication")
-        if isinstance(self.port, bool) or not 0 <= self.port <= 65535:
-            raise ValueError(f"live port must be in 0..65535, got {self.port}")
-        if self.backlog_messages < 1:
-            raise ValueError(f"live backlog_messages must be >= 1, got {self.backlog_messages}")
 
 
 class LiveView:

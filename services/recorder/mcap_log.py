@@ -33,7 +33,7 @@ from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
 from services.recorder import foxglove as fx
-from shared.params import param
+from shared.params import Params, param
 from shared.schema import registered
 
 log = logging.getLogger(__name__)
@@ -49,30 +49,23 @@ _COMPRESSION = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4,
 
 
 @dataclass(frozen=True)
-class McapParams:
+class McapParams(Params):
     """How the episode log is written."""
 
-    compression: str = param("zstd", "chunk compression: zstd, lz4 or none", source="mcap")
+    compression: str = param("zstd", "chunk compression: zstd, lz4 or none", source="mcap",
+                             choices=_COMPRESSION)
     chunk_size_bytes: int = param(
-        1024 * 1024, "a chunk is closed once its records exceed this size", source="mcap Writer")
+        1024 * 1024, "a chunk is closed once its records exceed this size", source="mcap Writer",
+        gt=0)
     flush_period_s: float = param(
         1.0, "sim time between explicit chunk flushes: what a crash may lose at most",
-        source="issue 7")
+        source="doorway-explorer", gt=0)
     exclude_topics: tuple[str, ...] = param(
         (), "bus topics not logged raw, besides those recorder.profile leaves out",
         source="doorway-explorer")
     max_bytes: int = param(
         2**31, "the log takes no more messages once its file holds this many bytes (0: no cap); "
-        "metrics.json's problems then say from when on", source="issue 14")
-
-    def __post_init__(self) -> None:
-        if self.compression not in _COMPRESSION:
-            raise ValueError(f"compression must be one of {sorted(_COMPRESSION)}, "
-                             f"got {self.compression!r}")
-        if self.chunk_size_bytes <= 0 or self.flush_period_s <= 0:
-            raise ValueError("chunk_size_bytes and flush_period_s must be > 0")
-        if self.max_bytes < 0:
-            raise ValueError(f"max_bytes must be >= 0 (0: no cap), got {self.max_bytes}")
+        "metrics.json's problems then say from when on", source="doorway-explorer", ge=0)
 
 
 def sim_time_ns(sim_time_s: float) -> int:

@@ -86,7 +86,7 @@ from services.mapping.semantic import SemanticParams
 from services.scheduler.frontiers import FrontierParams
 from services.scheduler.scheduling import SWITCH_REASONS, switch_reason
 from shared.grid import GridSpec
-from shared.params import param
+from shared.params import Params, param
 
 NORMAL_END_REASONS = ("window", "done")
 INTERRUPTED_END_REASON = "interrupted"  # the runner was stopped by a signal: run it again
@@ -94,23 +94,20 @@ METRICS_SCHEMA = "metrics@1"
 
 
 @dataclass(frozen=True)
-class MetricsParams:
+class MetricsParams(Params):
     """How the recorder scores an episode."""
 
     anchor_match_radius_m: float = param(
         0.5, "an active anchor within this distance of a true doorway centre matches it",
-        source="issue 7")
+        source="doorway-explorer", gt=0)
     coverage_thresholds: tuple[float, ...] = param(
         (0.5, 0.8, 0.9, 0.95), "coverage fractions whose first sim time is reported (t50_s ...)",
-        source="issue 7")
+        source="docs/architecture.md Metrics", nonempty=True, gt=0, le=1)
 
     def __post_init__(self) -> None:
-        if not self.anchor_match_radius_m > 0:
-            raise ValueError(f"anchor_match_radius_m must be > 0, got {self.anchor_match_radius_m}")
-        th = tuple(self.coverage_thresholds)
-        if not th or any(not 0 < t <= 1 for t in th) or list(th) != sorted(set(th)):
-            raise ValueError(f"coverage_thresholds must be increasing fractions in (0, 1], "
-                             f"got {th}")
+        th = list(self.coverage_thresholds)
+        if th != sorted(set(th)):
+            raise ValueError(f"coverage_thresholds must be increasing, got {tuple(th)}")
 
 
 def threshold_key(threshold: float) -> str:

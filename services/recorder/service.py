@@ -65,7 +65,7 @@ from services.recorder.metrics import (
 )
 from shared import codec, keys
 from shared.inbox import Inbox
-from shared.params import param
+from shared.params import Params, param
 from shared.schema import Rejected, decode, for_topic, registered
 from shared.service import LoopTimer, Service, main
 from sim_bridge.sensors import CameraParams, LidarParams, SensorParams
@@ -97,7 +97,7 @@ CAMERA_TOPIC = "sim/rgbd"
 
 
 @dataclass(frozen=True)
-class RecorderParams:
+class RecorderParams(Params):
     """The recorder service: metrics, the episode log and its Foxglove views."""
 
     metrics: MetricsParams = param(MetricsParams(), "how an episode is scored")
@@ -105,7 +105,7 @@ class RecorderParams:
         "default", "what the log keeps: full (every bus message raw, camera frames included: "
         "1.4 MB per sim second), default (every bus message raw but the camera's, which the "
         "views show as JPEG and a depth image), light (default without the camera views)",
-        source="issue 14")
+        source="doorway-explorer", choices=PROFILES)
     mcap: McapParams = param(McapParams(), "the episode log")
     foxglove: FoxgloveParams = param(FoxgloveParams(), "Foxglove views written into the log")
     live: LiveParams = param(LiveParams(), "the Foxglove views served live over WebSocket")
@@ -113,27 +113,21 @@ class RecorderParams:
         10.0, "wall time reset waits for the sim's ground truth", source="doorway-explorer")
     finish_wait_s: float = param(
         10.0, "wall time finish waits at most for the final tick's messages (a finish asking "
-        "for longer waits this long: the recorder answers no query meanwhile)", source="issue 7")
+        "for longer waits this long: the recorder answers no query meanwhile)", source="doorway-explorer")
     status_timeout_s: float = param(
         2.0, "wall time finish waits for each service's status (runtime.json)",
         source="doorway-explorer")
     max_pending_per_topic: int = param(
         4096, "messages of one key the recorder holds unlogged; beyond, the oldest is dropped and "
         "counted (status raw_queue.dropped, and the episode then misses ticks)",
-        source="issue 13")
+        source="doorway-explorer (docs/architecture.md Zenoh topology)")
     slice_s: float = param(
         0.05, "wall time of message processing between two looks at the query queue",
         source="doorway-explorer")
     niceness: int = param(
         10, "CPU niceness the recorder runs at (raised at start, never lowered): it is off "
         "the lockstep's path, so on a busy host the stages the sim waits for go first",
-        source="doorway-explorer")
-
-    def __post_init__(self) -> None:
-        if self.profile not in PROFILES:
-            raise ValueError(f"profile must be one of {list(PROFILES)}, got {self.profile!r}")
-        if not -20 <= self.niceness <= 19:
-            raise ValueError(f"niceness must be in -20..19, got {self.niceness}")
+        source="doorway-explorer", ge=-20, le=19)
 
     @property
     def log_params(self) -> McapParams:

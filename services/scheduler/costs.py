@@ -40,41 +40,29 @@ from skimage.graph import MCP_Geometric
 from services.navigator.costmap import DEFAULT_INSCRIBED_M, CostmapParams, build_costmap
 from services.scheduler.block_graph import BlockGraph
 from shared.grid import GridSpec
-from shared.params import param
+from shared.params import Params, param
 
 
 @dataclass(frozen=True)
-class PathCostParams:
+class PathCostParams(Params):
     """How the cost-distance transform from the robot is computed."""
 
     downsample_cells: int = param(
         4,
         "the transform runs on square blocks this many cells a side (1 = full resolution)",
-        source="doorway-explorer: 10 ms replan budget",
+        source="doorway-explorer: 10 ms replan budget", integer=True, ge=1,
     )
     crop_margin_m: float = param(
         0.5,
         "paths may leave the bounding box of known cells by this much",
-        source="doorway-explorer",
+        source="doorway-explorer", ge=0,
     )
     start_search_radius_m: float = param(
         0.5,
         "if the robot's cell is not traversable, start from the nearest traversable cell "
         "within this radius",
-        source="doorway-explorer",
+        source="doorway-explorer", ge=0,
     )
-
-    def __post_init__(self) -> None:
-        if int(self.downsample_cells) != self.downsample_cells or self.downsample_cells < 1:
-            raise ValueError(
-                f"downsample_cells must be an integer >= 1, got {self.downsample_cells}"
-            )
-        if not self.crop_margin_m >= 0.0:
-            raise ValueError(f"crop_margin_m must be >= 0, got {self.crop_margin_m}")
-        if not self.start_search_radius_m >= 0.0:
-            raise ValueError(
-                f"start_search_radius_m must be >= 0, got {self.start_search_radius_m}"
-            )
 
 
 @dataclass(frozen=True)

@@ -24,50 +24,45 @@ import cv2
 import numpy as np
 
 from shared.grid import GridSpec
-from shared.params import param
+from shared.params import Params, param
 
 _EIGHT_U8 = np.ones((3, 3), dtype=np.uint8)
 
 
 @dataclass(frozen=True)
-class FrontierParams:
+class FrontierParams(Params):
     """How frontier cells and clusters are found."""
 
     min_frontier_size_m: float = param(
         0.75,
         "clusters shorter than this (cell count * resolution) are dropped",
-        source="explore_lite (shipped launch file)",
+        source="explore_lite (shipped launch file)", ge=0,
     )
     free_threshold: int = param(
         25,
         "occupancy values 0..free_threshold count as known free",
-        source="ROS map_saver (threshold_free)",
+        source="ROS map_saver (threshold_free)", ge=0, le=100,
     )
     fallback_min_size_m: float = param(
         0.25,
         "when no cluster reaches min_frontier_size_m, clusters down to this size are the "
         "candidates, and exploration is done only when none of these remains either: a "
         "doorway seen at an angle leaves a frontier shorter than the minimum",
-        source="doorway-explorer (issue 12: no early done)",
+        source="doorway-explorer (docs/architecture.md Scheduling)", ge=0,
     )
     bridge_cells: int = param(
         1,
         "frontier cells join one cluster when the squares around them grown by this many cells "
         "touch, i.e. across gaps of up to twice as many cells (0: plain 8-connectivity)",
         source="doorway-explorer: a lidar's beams at its range limit are 1.2 cells apart",
+        ge=0, le=5,
     )
 
     def __post_init__(self) -> None:
-        if not self.min_frontier_size_m >= 0.0:
-            raise ValueError(f"min_frontier_size_m must be >= 0, got {self.min_frontier_size_m}")
-        if not 0.0 <= self.fallback_min_size_m <= self.min_frontier_size_m:
+        if not self.fallback_min_size_m <= self.min_frontier_size_m:
             raise ValueError(
-                f"fallback_min_size_m must be in [0, min_frontier_size_m], got "
-                f"{self.fallback_min_size_m}")
-        if not 0 <= self.free_threshold <= 100:
-            raise ValueError(f"free_threshold must be in 0..100, got {self.free_threshold}")
-        if not 0 <= self.bridge_cells <= 5:
-            raise ValueError(f"bridge_cells must be in 0..5, got {self.bridge_cells}")
+                f"fallback_min_size_m must be <= min_frontier_size_m, got "
+                f"{self.fallback_min_size_m} > {self.min_frontier_size_m}")
 
 
 @dataclass(frozen=True)

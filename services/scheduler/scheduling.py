@@ -76,7 +76,7 @@ from services.scheduler.utility import (
     validate_anchors,
 )
 from shared.grid import GridSpec
-from shared.params import param
+from shared.params import Params, param
 from shared.robot import RobotParams
 
 log = logging.getLogger(__name__)
@@ -100,22 +100,22 @@ def switch_reason(reason: str) -> str | None:
 
 
 @dataclass(frozen=True)
-class SchedulerParams:
+class SchedulerParams(Params):
     """Scheduling rules plus the parameters of the stages the scheduler runs."""
 
     replan_period_s: float = param(
-        1.0, "sim time between re-evaluations of the current goal", source="issue 5 (1 Hz)"
+        1.0, "sim time between re-evaluations of the current goal", source="docs/architecture.md Scheduling (1 Hz)", ge=0
     )
     switch_ratio: float = param(
         1.3,
         "a re-evaluation switches goals only if the best score beats the current goal's by this "
         "ratio (exceeds_by_ratio)",
-        source="doorway-explorer: explore_lite goals flip before arrival",
+        source="doorway-explorer: explore_lite goals flip before arrival", ge=1,
     )
     goal_match_radius_m: float = param(
         1.0,
         "the current goal has vanished when no candidate goal point lies this close to it",
-        source="doorway-explorer",
+        source="doorway-explorer", ge=0,
     )
     finish_within_m: float = param(
         2.5,
@@ -123,62 +123,62 @@ class SchedulerParams:
         "better one, and driven to the end when its frontier vanishes (the lidar clears a "
         "frontier from metres away, so goals would otherwise seldom complete; finishing costs "
         "seconds, leaving leaves the frontier's corner behind)",
-        source="doorway-explorer (issue 12: goals kept until reached)",
+        source="doorway-explorer (docs/architecture.md Scheduling)", ge=0,
     )
     blacklist_radius_m: float = param(
-        0.5, "no goal point within this distance of an aborted goal", source="issue 5"
+        0.5, "no goal point within this distance of an aborted goal", source="doorway-explorer", ge=0
     )
     stall_blacklist_radius_m: float = param(
         2.0,
         "a goal given up for no progress blacklists this disc (not blacklist_radius_m): a "
         "pocket the robot cannot get into draws it back from every cell of its frontier",
-        source="doorway-explorer (issue 12: no stalls)",
+        source="doorway-explorer (docs/architecture.md Scheduling)", ge=0,
     )
     blacklist_expiry_s: float = param(
         60.0,
         "sim time after which a blacklisted point may be a goal again: an abort is a verdict "
         "about one approach at one time (the map and the route change), not about the "
         "frontier for good (inf: permanent, explore_lite's rule)",
-        source="doorway-explorer (issue 12)",
+        source="doorway-explorer (docs/architecture.md Scheduling)", gt=0,
     )
     retry_blacklisted_before_done: bool = param(
         True,
         "when every remaining frontier is blacklisted, forget the blacklist and try them again "
         "instead of declaring exploration done",
-        source="doorway-explorer (issue 12: no early done)",
+        source="doorway-explorer (docs/architecture.md Scheduling)",
     )
     done_confirm_s: float = param(
         6.0,
         "exploration is done only after no reachable frontier was found at every re-evaluation "
         "for this long (sim time): a map update can break or cut off a frontier for a moment, "
         "and a remembered obstacle (navigator.obstacle_memory_s, 5 s) can shut the way to one",
-        source="doorway-explorer (issue 12: no early done)",
+        source="doorway-explorer (docs/architecture.md Scheduling)", ge=0,
     )
     on_the_way_ratio: float = param(
         1.15,
         "a goal whose frontier vanished is still driven to the end when it lies on the way to "
         "the new best goal: C(goal) + |goal - best| <= this ratio * C(best)",
-        source="doorway-explorer (issue 12: goals kept until reached)",
+        source="doorway-explorer (docs/architecture.md Scheduling)", ge=1,
     )
     progress_window_s: float = param(
         30.0,
         "exploration progress check: a goal held this long (sim time) during which the known "
         "area grew by less than progress_min_gain_m2 and the path cost to the goal fell by less "
         "than progress_min_approach_m is given up (blacklisted, another goal chosen); inf: off",
-        source="doorway-explorer (issue 12; explore_lite progress_timeout 30 s)",
+        source="doorway-explorer (docs/architecture.md Scheduling); explore_lite progress_timeout 30 s", gt=0,
     )
     progress_min_gain_m2: float = param(
         0.5, "known area a goal must add within progress_window_s to count as progress",
-        source="doorway-explorer (issue 12)",
+        source="doorway-explorer (docs/architecture.md Scheduling)", ge=0,
     )
     progress_min_approach_m: float = param(
         0.5, "fall of the path cost to the goal within progress_window_s that counts as progress",
-        source="doorway-explorer (issue 12)",
+        source="doorway-explorer (docs/architecture.md Scheduling)", ge=0,
     )
     blacklist_clear_radius_m: float = param(
         1.5,
         "a succeeded goal clears blacklisted points within this distance of it",
-        source="doorway-explorer",
+        source="doorway-explorer", ge=0,
     )
     hold_anchor_bonus: bool = param(
         True,
@@ -189,27 +189,11 @@ class SchedulerParams:
         source="doorway-explorer: seen in closed-loop episodes",
     )
     return_to_start: bool = param(
-        False, "after exploration is complete, send one goal back to the start", source="issue 5"
+        False, "after exploration is complete, send one goal back to the start", source="doorway-explorer"
     )
     frontier: FrontierParams = param(FrontierParams(), "frontier extraction")
     utility: UtilityParams = param(UtilityParams(), "eq. 13-14 and the strategy")
     path_cost: PathCostParams = param(PathCostParams(), "cost-distance transform")
-
-    def __post_init__(self) -> None:
-        if not self.replan_period_s >= 0.0:
-            raise ValueError(f"replan_period_s must be >= 0, got {self.replan_period_s}")
-        if not self.switch_ratio >= 1.0:
-            raise ValueError(f"switch_ratio must be >= 1, got {self.switch_ratio}")
-        for name in ("goal_match_radius_m", "blacklist_radius_m", "blacklist_clear_radius_m",
-                     "finish_within_m", "stall_blacklist_radius_m",
-                     "done_confirm_s", "progress_min_gain_m2", "progress_min_approach_m"):
-            if not getattr(self, name) >= 0.0:
-                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
-        for name in ("blacklist_expiry_s", "progress_window_s"):
-            if not getattr(self, name) > 0.0:
-                raise ValueError(f"{name} must be > 0 (inf: never), got {getattr(self, name)}")
-        if not self.on_the_way_ratio >= 1.0:
-            raise ValueError(f"on_the_way_ratio must be >= 1, got {self.on_the_way_ratio}")
 
 
 @dataclass(frozen=True)

@@ -49,19 +49,19 @@ import cv2
 import numpy as np
 
 from shared.grid import GridSpec
-from shared.params import param
+from shared.params import Params, param
 
 STRATEGIES = ("doorway", "utility", "nearest", "explore_lite")
 
 
 @dataclass(frozen=True)
-class UtilityParams:
+class UtilityParams(Params):
     """Weights of eq. 13-14, the retain rule and the strategy that ranks frontiers."""
 
     strategy: str = param(
         "doorway",
         "doorway (eq. 13 with anchors) | utility (lambda_A = 0) | nearest | explore_lite",
-        source="doorway-explorer",
+        source="doorway-explorer", choices=STRATEGIES,
     )
     lambda_info: float = param(1.0, "weight of the normalised information gain I", source="Table 1")
     lambda_cost: float = param(0.5, "weight of the normalised path cost C", source="Table 1")
@@ -69,24 +69,24 @@ class UtilityParams:
         3.0, "weight of the anchor attraction A (eq. 13)", source="Table 1"
     )
     tau_d_m: float = param(
-        2.0, "distance scale of the anchor attraction (eq. 14)", source="Table 1"
+        2.0, "distance scale of the anchor attraction (eq. 14)", source="Table 1", gt=0
     )
     sensor_radius_m: float = param(
         3.5,
         "radius around a goal point whose unknown area is its information gain",
-        source="LDS-01 lidar range",
+        source="LDS-01 lidar range", ge=0,
     )
     retain_ratio: float = param(
         1.2,
         "an anchor-chosen target is kept only if its utility beats the geometric reference by "
         "this ratio",
-        source="Table 1",
+        source="Table 1", ge=1,
     )
     ratio_floor: float = param(
         0.05,
         "magnitude below which a reference score counts as this value in ratio tests, so a "
         "reference of 0 still demands a margin",
-        source="doorway-explorer",
+        source="doorway-explorer", gt=0,
     )
     potential_scale: float = param(
         3.0, "explore_lite: weight of the path distance (m)", source="explore_lite"
@@ -94,18 +94,6 @@ class UtilityParams:
     gain_scale: float = param(
         1.0, "explore_lite: weight of the frontier size (m)", source="explore_lite"
     )
-
-    def __post_init__(self) -> None:
-        if self.strategy not in STRATEGIES:
-            raise ValueError(f"strategy must be one of {STRATEGIES}, got {self.strategy!r}")
-        if not self.tau_d_m > 0.0:
-            raise ValueError(f"tau_d_m must be > 0, got {self.tau_d_m}")
-        if not self.sensor_radius_m >= 0.0:
-            raise ValueError(f"sensor_radius_m must be >= 0, got {self.sensor_radius_m}")
-        if not self.retain_ratio >= 1.0:
-            raise ValueError(f"retain_ratio must be >= 1, got {self.retain_ratio}")
-        if not self.ratio_floor > 0.0:
-            raise ValueError(f"ratio_floor must be > 0, got {self.ratio_floor}")
 
 
 @dataclass(frozen=True)

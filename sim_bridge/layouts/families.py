@@ -76,7 +76,7 @@ class FamilyParams:
     """Shape, appearance and clutter of the procedural families."""
 
     house_size_m: tuple[tuple[float, float], tuple[float, float]] = param(
-        ((12.0, 20.0), (8.0, 14.0)), "house outer size ranges (x, y)", source="issue 3"
+        ((12.0, 20.0), (8.0, 14.0)), "house outer size ranges (x, y)", source="doorway-explorer (docs/architecture.md Layouts)"
     )
     apartment_size_m: tuple[tuple[float, float], tuple[float, float]] = param(
         ((8.0, 12.5), (6.0, 9.5)), "apartment outer size ranges (x, y)", source="doorway-explorer"
@@ -84,10 +84,10 @@ class FamilyParams:
     compact_size_m: tuple[tuple[float, float], tuple[float, float]] = param(
         ((5.0, 8.0), (4.5, 6.5)), "compact outer size ranges (x, y)", source="doorway-explorer"
     )
-    house_min_rooms: int = param(8, "fewest rooms of a house, corridor not counted", source="issue 3")
-    apartment_rooms: tuple[int, int] = param((4, 6), "room count range of an apartment", source="issue 3")
-    compact_rooms: tuple[int, int] = param((2, 4), "room count range of a compact layout", source="issue 3")
-    doorway_width_m: tuple[float, float] = param((0.8, 1.2), "clear doorway width range", source="issue 3")
+    house_min_rooms: int = param(8, "fewest rooms of a house, corridor not counted", source="doorway-explorer (docs/architecture.md Layouts)")
+    apartment_rooms: tuple[int, int] = param((4, 6), "room count range of an apartment", source="doorway-explorer (docs/architecture.md Layouts)")
+    compact_rooms: tuple[int, int] = param((2, 4), "room count range of a compact layout", source="doorway-explorer (docs/architecture.md Layouts)")
+    doorway_width_m: tuple[float, float] = param((0.8, 1.2), "clear doorway width range", source="doorway-explorer (docs/architecture.md Layouts)")
     compact_doorway_width_m: tuple[float, float] = param(
         (0.8, 0.95), "clear doorway width range of the compact family", source="doorway-explorer"
     )
@@ -117,15 +117,15 @@ class FamilyParams:
     passage_width_m: float = param(
         0.75, "least clear width of every doorway and of every passage on a room's way in "
         "(corridors, door approaches, between a room's doors)",
-        source="issue 12: a real interior door's clear opening",
+        source="doorway-explorer: a real interior door's clear opening",
     )
     passage_tolerance_m: float = param(
         0.025, "discretisation tolerance of the rasterized passage check: the wide robot's radius is "
-        "passage_width_m / 2 less this (half a 0.05 m ground-truth cell)", source="issue 12",
+        "passage_width_m / 2 less this (half a 0.05 m ground-truth cell)", source="doorway-explorer",
     )
     doorway_clear_slack_m: float = param(
         0.05, "clear width beyond passage_width_m that a swung leaf is drawn to leave, so that its "
-        "slanted cells pass the rasterized check at any grid alignment (one cell)", source="issue 12",
+        "slanted cells pass the rasterized check at any grid alignment (one cell)", source="doorway-explorer",
     )
     door_zone_margin_m: float = param(
         0.15, "keep-out in front of a doorway reaches this far past each jamb", source="doorway-explorer"
@@ -134,7 +134,7 @@ class FamilyParams:
     compact_clutter_per_m2: float = param(0.22, "floor objects per square metre, compact family", source="doorway-explorer")
     divider_gap_m: tuple[float, float] = param(
         (0.8, 1.0), "clear passage a compact-family divider leaves to the opposite wall (>= passage_width_m)",
-        source="issue 12: at least a real interior door's clear opening",
+        source="doorway-explorer: at least a real interior door's clear opening",
     )
     passage_slack_m: float = param(
         0.05, "clearance beyond the robot radius that furniture must leave in passages", source="doorway-explorer"

@@ -38,7 +38,7 @@ _EDGE_EPS_M = 1e-9
 class GroundTruthParams:
     """How the ground-truth grid is built."""
 
-    resolution_m: float = param(0.05, "cell size of the ground-truth grid", source="design.md Conventions")
+    resolution_m: float = param(0.05, "cell size of the ground-truth grid", source="docs/architecture.md Conventions")
     robot_radius_m: float = param(
         RobotParams().footprint_radius_m,
         "radius the robot's centre keeps from obstacles; the sim passes its robot's footprint "
@@ -46,7 +46,7 @@ class GroundTruthParams:
     )
     robot_height_m: float = param(
         0.2, "objects whose bottom face is below this height block the robot",
-        source="design.md Robot (camera height)",
+        source="docs/architecture.md Robot (camera height)",
     )
     margin_m: float = param(0.5, "free border added around the layout bounds", source="doorway-explorer")
     exclude_outside: bool = param(

@@ -43,7 +43,7 @@ class SdfImportParams:
 
     wall_min_height_m: float = param(0.4, "a floor-standing box at least this tall may be a wall", source="doorway-explorer")
     wall_max_thickness_m: float = param(0.3, "a wall's thinner horizontal side is at most this", source="doorway-explorer")
-    doorway_gap_m: tuple[float, float] = param((0.6, 1.6), "gap range between collinear walls that is a doorway", source="issue 3")
+    doorway_gap_m: tuple[float, float] = param((0.6, 1.6), "gap range between collinear walls that is a doorway", source="doorway-explorer (docs/architecture.md Layouts)")
     collinear_offset_m: float = param(0.05, "most a wall's centre line may be off another's line to count as collinear", source="doorway-explorer")
     collinear_angle_rad: float = param(0.02, "most two walls' directions may differ to count as collinear", source="doorway-explorer")
     unresolved_mesh_size_m: tuple[float, float, float] = param(

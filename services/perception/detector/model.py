@@ -56,8 +56,8 @@ _INV_DEPTH_NEAR_M = 0.35
 class ModelParams:
     """Shape of the network; stored with the weights so a checkpoint rebuilds its own net."""
 
-    width_px: int = param(320, "input image width", source="design.md (camera)")
-    height_px: int = param(240, "input image height", source="design.md (camera)")
+    width_px: int = param(320, "input image width", source="sim_bridge CameraParams.width_px")
+    height_px: int = param(240, "input image height", source="sim_bridge CameraParams.height_px")
     channels: tuple[int, ...] = param(
         (24, 48, 96, 128),
         "channels of the stride 4, 8, 16 and 32 stages",
