@@ -39,7 +39,7 @@ SECTIONS: dict[str, str] = {
     "mapping": "services.mapping.service:MappingParams",
     "navigator": "services.navigator.navigator:NavigatorParams",
     "scheduler": "services.scheduler.scheduling:SchedulerParams",
-    "recorder": "services.recorder.service:RecorderParams",
+    "recorder": "services.recorder.params:RecorderParams",
 }
 
 

@@ -143,19 +143,9 @@ class Service:
         assert self.session is not None
 
         def on_sample(sample: zenoh.Sample) -> None:
-            try:
-                msg = decode(sample.payload.to_bytes(), msg_type)
-            except Rejected as exc:
-                self._reject(topic, exc)
-                return
-            except Exception as exc:  # never let anything escape into Zenoh's thread
-                self._reject(topic, Rejected("malformed", repr(exc)))
-                return
-            if msg.header.robot != self.bus.robot:
-                self._reject(topic, Rejected("wrong_robot", f"header.robot {msg.header.robot[:40]!r}, "
-                                                            f"this is {self.bus.robot!r}"))
-                return
-            self._inbox.put(topic, _Item("msg", topic, msg, handler))
+            msg = self.checked(topic, sample.payload.to_bytes(), msg_type)
+            if msg is not None:
+                self._inbox.put(topic, _Item("msg", topic, msg, handler))
 
         self._declared.append(self.session.declare_subscriber(self.key(topic), on_sample))
         self._topics.add(topic)
@@ -268,6 +258,23 @@ class Service:
         if replies[0].ok is None:
             raise ValueError(replies[0].err.payload.to_bytes().decode(errors="replace"))
         return replies[0].ok.payload.to_bytes()
+
+    def checked(self, topic: str, payload: bytes, msg_type: type[M]) -> M | None:
+        """``payload`` on ``topic`` decoded and validated as a ``msg_type`` of this robot, or
+        None: then counted under its reason and dropped. Safe on Zenoh's threads."""
+        try:
+            msg = decode(payload, msg_type)
+        except Rejected as exc:
+            self._reject(topic, exc)
+            return None
+        except Exception as exc:  # never let anything escape into Zenoh's thread
+            self._reject(topic, Rejected("malformed", repr(exc)))
+            return None
+        if msg.header.robot != self.bus.robot:
+            self._reject(topic, Rejected("wrong_robot", f"header.robot {msg.header.robot[:40]!r}, "
+                                                        f"this is {self.bus.robot!r}"))
+            return None
+        return msg
 
     def _reject(self, topic: str, exc: Rejected) -> None:
         with self._lock:

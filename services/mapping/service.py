@@ -46,6 +46,7 @@ from services.mapping.depth_obstacles import (
 from services.mapping.occupancy import OccupancyGrid, OccupancyParams
 from services.mapping.quantise import SEMANTIC_LEVELS, quantise_semantic
 from services.mapping.semantic import SemanticLayer, SemanticParams
+from services.mapping.semantic_pairing import EARLY, LATE, STALE, SemanticPairing
 from shared.grid import GridSpec
 from shared.messages import MapOccupancy, MapSemantic, Observations, SimFrame, SimRgbd
 from shared.params import param
@@ -84,14 +85,7 @@ class MappingService(Service):
         self._semantic_wire: tuple[np.ndarray, int] | None = None  # (grid, active cells)
         self._reset_depth_counters()
         self.depth_timer = LoopTimer()
-        # Occupancy probability of the camera ticks whose scan went in and whose observations
-        # have not come yet, by tick (what their semantic cycle runs against), and observations
-        # that came before their tick's scan went in.
-        self._prob_of_tick: dict[int, np.ndarray] = {}
-        self._early_obs: dict[int, Observations] = {}
-        self.last_semantic_tick = -1
-        self.semantic_late = 0  # observations of a tick whose scan never went in: no cycle
-        self.semantic_stale = 0  # observations of a tick already handled: dropped
+        self.pairing = SemanticPairing()
         if self.params.depth.enabled:
             self.join({"sim/frame": 0, "sim/rgbd": 0}, self.on_tick, requires=self._needs,
                       optional=("sim/rgbd",))
@@ -135,10 +129,8 @@ class MappingService(Service):
         self.depth = DepthObstacleLayer(spec, self.params.depth) if self.params.depth.enabled else None
         self.last_occupancy = None
         self._semantic_wire = None
-        self._prob_of_tick.clear()
-        self._early_obs.clear()
-        self.cycles = self.updates_last = self.semantic_late = self.semantic_stale = 0
-        self.last_semantic_tick = -1
+        self.pairing.reset()
+        self.cycles = self.updates_last = 0
         self._reset_depth_counters()
         reply = {"grid": spec.to_dict()}
         if self.rejoin_tick is not None:
@@ -166,9 +158,7 @@ class MappingService(Service):
             o = obs.get(frame.header.tick)
             self._cycle(o, self.grid.probability() if o is not None and o.camera_tick else None)
         if frames:
-            self.last_semantic_tick = frames[-1].header.tick
-        if frames:
-            self.last_tick = frames[-1].header.tick
+            self.pairing.last_tick = self.last_tick = frames[-1].header.tick
         log.info("mapping: rejoined, rebuilt from %d scans and %d observations of the log (to tick %d)",
                  len(frames), len(obs), self.last_tick)
         return {"from_tick": self.last_tick, "scans": len(frames), "known_cells": self.grid.known_cells()}
@@ -215,7 +205,7 @@ class MappingService(Service):
             self._update_depth(frame, msgs.get("sim/rgbd"))
         self._integrate_scan(frame)
         if frame.camera_tick and self.params.semantic_enabled:
-            self._prob_of_tick[tick] = self.grid.probability()
+            self.pairing.keep(tick, self.grid.probability())
         spec = self.spec
         hdr = self.header(tick, frame.header.sim_time_s)
         grid = self.grid.to_ros()
@@ -225,14 +215,7 @@ class MappingService(Service):
                            grid=grid)
         self.last_occupancy = occ
         self.publish("map/occupancy", occ)
-        # Kept probabilities older than the tick horizon belong to observations that will
-        # not come (a perception that missed them); a cycle never waits on them.
-        for old in [t for t in self._prob_of_tick if t < tick - self.horizon.window]:
-            del self._prob_of_tick[old]
-        for skipped in [t for t in self._early_obs if t < tick]:  # their scan never went in
-            del self._early_obs[skipped]
-            self.semantic_late += 1
-        early = self._early_obs.pop(tick, None)
+        early = self.pairing.occupancy_out(tick, self.horizon.window)
         if early is not None:
             self.on_observations(early)
 
@@ -245,16 +228,12 @@ class MappingService(Service):
             self.other_episode += 1
             return
         tick = obs.header.tick
-        if tick <= self.last_semantic_tick:  # perception sends its ticks in order: a repeat
-            self.semantic_stale += 1
+        occ_tick = self.last_occupancy.header.tick if self.last_occupancy is not None else None
+        verdict, prob = self.pairing.take(tick, obs, occ_tick,
+                                          cycles=obs.camera_tick and self.params.semantic_enabled)
+        if verdict in (STALE, EARLY):
             return
-        if self.last_occupancy is None or tick > self.last_occupancy.header.tick:
-            self._early_obs[tick] = obs
-            return
-        self.last_semantic_tick = tick
-        prob = self._prob_of_tick.pop(tick, None)
-        if prob is None and obs.camera_tick and self.params.semantic_enabled:
-            self.semantic_late += 1  # its scan's probability is gone: no cycle on a guess
+        if verdict == LATE:
             self.updates_last = 0
         else:
             self._cycle(obs, prob)
@@ -331,7 +310,7 @@ class MappingService(Service):
             "semantic_cycles": self.cycles,
             "semantic_updates_total": self.semantic.updates_total,
             "semantic_updates_last": self.updates_last,
-            "semantic_late": self.semantic_late, "semantic_stale": self.semantic_stale,
+            "semantic_late": self.pairing.late, "semantic_stale": self.pairing.stale,
             "active_cells": self.semantic.active_cells(),
             "max_active_cells": self.semantic.max_active_cells,
             "activation_ratio": self.semantic.activation_ratio(),

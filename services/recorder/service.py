@@ -31,24 +31,19 @@ to the live server (``live``, :mod:`services.recorder.live`) when it is enabled.
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import logging
 import os
 import time
 from collections import Counter
-from dataclasses import dataclass
 from pathlib import Path
 
 import zenoh
 
 from services.recorder import episode_files as ef
-from services.recorder import foxglove as fx
-from services.recorder.foxglove import FoxgloveParams, FoxgloveViews
-from services.recorder.live import LiveParams, LiveView
+from services.recorder.finish import finish_request, laggards, runtime_report
 from services.recorder.mcap_log import (
     McapLog,
-    McapParams,
     concat_mcap,
     is_complete,
     read_mcap,
@@ -58,108 +53,26 @@ from services.recorder.mcap_log import (
 from services.recorder.metrics import (
     EpisodeMetrics,
     GroundTruth,
-    MetricsParams,
     episode_problems,
     log_gaps,
     lost_ticks,
 )
+from services.recorder.params import PROFILES, RecorderParams, sensors_from_config
+from services.recorder.recorded import AFTER_FINISH, HOLD_READY, TAKE, Recorded, admission
+from services.recorder.view_sink import ViewSink
 from shared import codec, keys
 from shared.inbox import Inbox
-from shared.params import param
-from shared.schema import Rejected, decode, for_topic, registered
+from shared.schema import Rejected, for_topic, registered
 from shared.service import LoopTimer, Service, main
-from sim_bridge.sensors import CameraParams, LidarParams, SensorParams
 
-RECENT_TICKS = 4  # messages of each topic kept by tick for recorder/latest {"tick": k}
+__all__ = ["RecorderParams", "RecorderService", "sensors_from_config"]
+
 log = logging.getLogger(__name__)
 
 OTHER_KEYS = "<other keys>"  # the queue lane of keys no message schema names
 
 # What ``replay`` answers: the inputs a restarted mapping rebuilds its layers from.
 REPLAY_TOPICS = ("sim/frame", "perception/observations")
-
-# Topics not published on every tick: finish does not wait for them.
-SPARSE_TOPICS = ("sim/rgbd", "sim/episode")
-
-
-@dataclass(frozen=True)
-class Profile:
-    """What a ``recorder.profile`` keeps beyond every per-tick bus message and the views."""
-
-    raw_camera: bool  # sim/rgbd as received (95 % of a full log)
-    camera_views: bool  # /camera/image/compressed, /camera/depth, /camera/calibration
-
-
-PROFILES = {"full": Profile(raw_camera=True, camera_views=True),
-            "default": Profile(raw_camera=False, camera_views=True),
-            "light": Profile(raw_camera=False, camera_views=False)}
-CAMERA_TOPIC = "sim/rgbd"
-
-
-@dataclass(frozen=True)
-class RecorderParams:
-    """The recorder service: metrics, the episode log and its Foxglove views."""
-
-    metrics: MetricsParams = param(MetricsParams(), "how an episode is scored")
-    profile: str = param(
-        "default", "what the log keeps: full (every bus message raw, camera frames included: "
-        "1.4 MB per sim second), default (every bus message raw but the camera's, which the "
-        "views show as JPEG and a depth image), light (default without the camera views)",
-        source="issue 14")
-    mcap: McapParams = param(McapParams(), "the episode log")
-    foxglove: FoxgloveParams = param(FoxgloveParams(), "Foxglove views written into the log")
-    live: LiveParams = param(LiveParams(), "the Foxglove views served live over WebSocket")
-    ground_truth_timeout_s: float = param(
-        10.0, "wall time reset waits for the sim's ground truth", source="doorway-explorer")
-    finish_wait_s: float = param(
-        10.0, "wall time finish waits at most for the final tick's messages (a finish asking "
-        "for longer waits this long: the recorder answers no query meanwhile)", source="issue 7")
-    status_timeout_s: float = param(
-        2.0, "wall time finish waits for each service's status (runtime.json)",
-        source="doorway-explorer")
-    max_pending_per_topic: int = param(
-        4096, "messages of one key the recorder holds unlogged; beyond, the oldest is dropped and "
-        "counted (status raw_queue.dropped, and the episode then misses ticks)",
-        source="issue 13")
-    slice_s: float = param(
-        0.05, "wall time of message processing between two looks at the query queue",
-        source="doorway-explorer")
-    niceness: int = param(
-        10, "CPU niceness the recorder runs at (raised at start, never lowered): it is off "
-        "the lockstep's path, so on a busy host the stages the sim waits for go first",
-        source="doorway-explorer")
-
-    def __post_init__(self) -> None:
-        if self.profile not in PROFILES:
-            raise ValueError(f"profile must be one of {list(PROFILES)}, got {self.profile!r}")
-        if not -20 <= self.niceness <= 19:
-            raise ValueError(f"niceness must be in -20..19, got {self.niceness}")
-
-    @property
-    def log_params(self) -> McapParams:
-        """``mcap`` with the topics ``profile`` leaves out added to ``exclude_topics``."""
-        dropped = () if PROFILES[self.profile].raw_camera else (CAMERA_TOPIC,)
-        keep = tuple(self.mcap.exclude_topics)
-        return dataclasses.replace(self.mcap, exclude_topics=keep + tuple(
-            t for t in dropped if t not in keep))
-
-
-def sensors_from_config(tree: object) -> tuple[SensorParams, str]:
-    """The sim's sensor mounts from an episode's configuration ``tree`` (its ``sim.sensors``;
-    the recorder does not load the sim's section, whose module needs SAPIEN), and where they
-    came from: the defaults where the tree has none or holds what the params refuse."""
-    node = tree.get("sim", {}).get("sensors") if isinstance(tree, dict) and isinstance(
-        tree.get("sim"), dict) else None
-    if not isinstance(node, dict):
-        return SensorParams(), "defaults"
-    try:
-        cam, lidar = node.get("camera", {}), node.get("lidar", {})
-        return SensorParams(camera=dataclasses.replace(CameraParams(), **cam),
-                            lidar=dataclasses.replace(LidarParams(), **lidar)), "config"
-    except (TypeError, ValueError) as exc:
-        log.warning("recorder: sim.sensors of the episode's config refused (%s): /tf_static "
-                    "from the defaults", exc)
-        return SensorParams(), f"defaults ({str(exc)[:120]})"
 
 
 class RecorderService(Service):
@@ -180,13 +93,11 @@ class RecorderService(Service):
         self._raw = Inbox(self.params.max_pending_per_topic)
         self.state = "idle"
         self.metrics: EpisodeMetrics | None = None
-        self.views: FoxgloveViews | None = None
         self.log: McapLog | None = None
         self.out_dir: Path | None = None
         self.window_s: float | None = None
         self.meta: dict = {}
-        self.last_ticks: dict[str, int] = {}
-        self.episode_messages: Counter[str] = Counter()
+        self.recorded = Recorded()
         self.unknown_topics: Counter[str] = Counter()
         self.after_finish = 0
         self.processed = 0
@@ -196,23 +107,9 @@ class RecorderService(Service):
         self._replay_end_ns = 0
         self.message_timer = LoopTimer()
         self._held_ready: tuple[str, bytes] | None = None
-        self._static: list = []  # this episode's static views: /tf_static, the ground truth
-        self._live_ns = 0  # the latest log time sent live: what a resend is stamped with
         self.sensors_from = "defaults"
-        self.views_rejected: Counter[str] = Counter()
-        self.live: LiveView | None = None
-        self.live_error: str | None = None
-        if self.params.live.enabled:
-            try:
-                camera = PROFILES[self.params.profile].camera_views
-                self.live = LiveView(self.params.live, {
-                    topic: (name, fx.schema(name)) for topic, name in fx.TOPICS.items()
-                    if camera or topic not in fx.CAMERA_TOPICS})
-                log.info("recorder: live Foxglove views at %s", self.live.url)
-            except Exception as exc:  # a port taken, say: record on without the live view
-                self.live_error = f"live server on {self.params.live.host}:{self.params.live.port} " \
-                                  f"did not start: {exc}"
-                log.error("recorder: %s", self.live_error)
+        self.sink = ViewSink(self.params.foxglove, PROFILES[self.params.profile].camera_views,
+                             self.params.live)
         selector = f"{self.bus.prefix}/{self.bus.robot}/**"
 
         # One lane per topic a message schema names, one for every other key: made-up keys
@@ -228,15 +125,10 @@ class RecorderService(Service):
         self.queryable("finish", self.on_finish)
         self.queryable("latest", self.on_latest)
         self.queryable("replay", self.on_replay)
-        self.latest: dict[str, bytes] = {}
-        # The last few messages of each topic by tick: a service rejoining at tick k with an
-        # input lagged by d (run.pipeline) needs that input of tick k - d, not the newest.
-        self.recent: dict[str, dict[int, bytes]] = {}
 
     def teardown(self) -> None:
         self._raw_sub.undeclare()
-        if self.live is not None:
-            self.live.close()
+        self.sink.close()
         if self.log is not None and not self.log.closed:
             log.warning("recorder stopping with episode %s unfinished: closing its log",
                         self.episode)
@@ -266,8 +158,7 @@ class RecorderService(Service):
             self.log.close()
         self.state = "resetting"
         self._drain_stale()
-        self.latest = {}
-        self.recent = {}
+        self.recorded = Recorded()
         gt_tree = self._fetch_ground_truth()
         gt = GroundTruth.from_payload(gt_tree)
         sim_episode = str(gt_tree.get("episode", ""))
@@ -277,20 +168,14 @@ class RecorderService(Service):
             raise ValueError(f"the sim holds episode {sim_episode!r}, not {self.episode!r}: "
                              "reset the sim with the same episode first")
         self.metrics = self._episode_metrics(gt)
-        self.views = FoxgloveViews(self.params.foxglove,
-                                   camera=PROFILES[self.params.profile].camera_views)
+        self.sink.new_episode()
         sensors, self.sensors_from = sensors_from_config(request.get("config"))
-        self.views_rejected = Counter()
-        self._live_ns = 0
         window = request.get("window_s")
         self.window_s = float(window) if window is not None else None
         meta = request.get("meta", {})
         if not isinstance(meta, dict):
             raise ValueError("reset meta must be a JSON object")
         self.meta = meta
-        self.last_ticks = {}
-        self.episode_messages = Counter()
-        self.sim_ended = False
         self.after_finish = self.processed = self.max_pending = 0
         self.reset_wall = time.monotonic()
         self.out_dir = out_dir
@@ -312,12 +197,8 @@ class RecorderService(Service):
                                           **{k: json.dumps(v) for k, v in meta.items()}})
         # A rejoining recorder's segment gets the mounts again (at the tick it rejoins, so that
         # the joined log stays in time order); the ground truth is in the first segment.
-        t0 = self._replay_end_ns if earlier else 0
-        self._static = self.views.static(sensors, 0)
-        self._emit(self._static, t0)
-        truth = self.views.ground_truth(gt.spec, gt.reachable, gt.doorway_centres_xy)
-        self._emit(truth, t0, log=not earlier)
-        self._static += truth
+        self.sink.start(self.log, sensors, gt, self._replay_end_ns if earlier else 0,
+                        truth_to_log=not earlier)
         self.state = "recording"
         held, self._held_ready = self._held_ready, None
         if held is not None:
@@ -377,13 +258,7 @@ class RecorderService(Service):
         if tick is not None and (not isinstance(tick, int) or isinstance(tick, bool)):
             raise ValueError(f"latest: tick must be an integer, got {str(tick)[:60]!r}")
         self._process_pending(budget_s=1.0)  # what came before the question counts
-        if topic not in self.latest:
-            raise ValueError(f"no {topic} recorded in episode {self.episode!r} yet")
-        if tick is None:
-            return self.latest[topic]
-        if tick not in self.recent.get(topic, {}):
-            raise ValueError(f"no {topic} of tick {tick} among the last {RECENT_TICKS} recorded")
-        return self.recent[topic][tick]
+        return self.recorded.message(topic, tick, self.episode)
 
     def on_replay(self, request: dict) -> bytes:
         """msgpack ``[[topic, payload], ...]``: every message of this episode on
@@ -405,26 +280,10 @@ class RecorderService(Service):
     def on_finish(self, request: dict) -> dict:
         if self.state != "recording" or self.metrics is None:
             raise ValueError(f"finish in state {self.state!r}: reset an episode first")
-        end_reason = request.get("end_reason")
-        if not isinstance(end_reason, str) or not end_reason:
-            raise ValueError("finish needs end_reason, e.g. \"window\", \"done\", \"timeout\"")
-        final_tick = request.get("final_tick")
-        if final_tick is not None and (isinstance(final_tick, bool)
-                                       or not isinstance(final_tick, int)):
-            raise ValueError(f"final_tick must be an integer, got {final_tick!r}")
-        if final_tick is not None and final_tick < 0:
-            raise ValueError(f"final_tick must be >= 0, got {final_tick}")
-        topics = request.get("topics")
-        if topics is not None and not (isinstance(topics, list)
-                                       and all(isinstance(t, str) for t in topics)):
-            raise ValueError("topics must be a list of topic names")
-        wait_s = request.get("wait_s", self.params.finish_wait_s)
-        if isinstance(wait_s, bool) or not isinstance(wait_s, (int, float)) or not wait_s >= 0:
-            raise ValueError(f"wait_s must be a number >= 0, got {wait_s!r}")
-        # Capped: the loop waits here, and status, latest and every other query wait with it.
-        missing = self._wait_for(final_tick, topics, min(float(wait_s), self.params.finish_wait_s))
-        metrics = self.metrics.final(end_reason, final_tick)
-        sim = request.get("sim") if isinstance(request.get("sim"), dict) else None
+        req = finish_request(request, self.params.finish_wait_s)
+        final_tick, sim = req.final_tick, req.sim
+        missing = self._wait_for(final_tick, req.topics, req.wait_s)
+        metrics = self.metrics.final(req.end_reason, final_tick)
         gaps = log_gaps(metrics, sim, self.run_params.max_lost_ticks)
         lost = lost_ticks(metrics, sim)
         problems = episode_problems(metrics, missing, gaps, self.run_params.max_degraded_ticks)
@@ -438,7 +297,7 @@ class RecorderService(Service):
         metrics.update({"complete": not missing and not gaps and not lost, "lost_ticks": lost,
                         "log_segments": len(segs),
                         "problems": problems, "window_s": self.window_s, "meta": self.meta,
-                        "messages": dict(sorted(self.episode_messages.items()))})
+                        "messages": dict(sorted(self.recorded.messages.items()))})
         runtime = self._runtime(missing)
         files: dict[str, str] = {}
         if self.out_dir is not None:
@@ -474,17 +333,11 @@ class RecorderService(Service):
         deadline = time.monotonic() + max(wait_s, 0.0)
         while True:
             self._process_pending(budget_s=None)
-            want = (list(topics) if topics else
-                    [t for t in self.episode_messages if t not in SPARSE_TOPICS])
-            target = final_tick if final_tick is not None else self.last_ticks.get("sim/frame", -1)
-            missing = {t: self.last_ticks.get(t, -1) for t in sorted(want)
-                       if self.last_ticks.get(t, -1) < target}
-            # The sim announces the end after its last tick; without waiting for it, whether
-            # the log holds it was a race, and identical episodes had different logs.
-            if final_tick is not None and not topics and not self.sim_ended:
-                missing["sim/episode"] = self.last_ticks.get("sim/episode", -1)
+            r = self.recorded
+            missing = laggards(final_tick, topics, r.last_ticks, list(r.messages), r.sim_ended)
             if not missing or time.monotonic() >= deadline:
                 if missing:
+                    target = final_tick if final_tick is not None else r.last_ticks.get("sim/frame", -1)
                     log.warning("finish: gave up waiting for tick %d of %s", target, missing)
                 return missing
             item = self._raw.get(0.02)
@@ -493,29 +346,12 @@ class RecorderService(Service):
 
     def _runtime(self, missing: dict) -> dict:
         statuses = self._service_statuses()
-        stages = {}
-        for name, st in statuses.items():
-            stages[name] = {"loop": st.get("loop"), "handler_errors": st.get("handler_errors"),
-                            "rejected": st.get("rejected"), "sync": st.get("sync")}
-        perception = statuses.get("perception", {}).get("latency", {})
-        sim = statuses.get("sim", {})
-        return {
-            "episode": self.episode,
-            "wall_s": round(time.monotonic() - self.reset_wall, 3),
-            "real_time_factor": sim.get("real_time_factor"),
-            "sim_step_ms": sim.get("step_ms"),
-            "perception_detector_ms": perception.get("detector"),
-            "perception_pipeline_ms": perception.get("pipeline"),
-            "stages": stages,
-            "missing": missing,
-            "recorder": {"processed": self.processed, "max_pending": self.max_pending,
-                         "loop": self.timer.to_dict(), "messages": self.message_timer.to_dict(),
-                         "rejected": dict(self.rejected),
-                         "unknown_topics": dict(self.unknown_topics),
-                         "mcap_messages": dict(self.log.counts) if self.log else {},
-                         "mcap_flushes": self.log.flushes if self.log else 0},
-            "services": statuses,
-        }
+        return runtime_report(self.episode, time.monotonic() - self.reset_wall, statuses, missing, {
+            "processed": self.processed, "max_pending": self.max_pending,
+            "loop": self.timer.to_dict(), "messages": self.message_timer.to_dict(),
+            "rejected": dict(self.rejected), "unknown_topics": dict(self.unknown_topics),
+            "mcap_messages": dict(self.log.counts) if self.log else {},
+            "mcap_flushes": self.log.flushes if self.log else 0})
 
     def _service_statuses(self) -> dict[str, dict]:
         """Every other live service's ``status`` reply, asked all at once.
@@ -549,8 +385,7 @@ class RecorderService(Service):
     # ------------------------------------------------------------------ messages
     def on_idle(self, now_wall_s: float) -> None:
         self._process_pending(budget_s=self.params.slice_s)
-        if self.live is not None and self.views is not None and self.live.resend_due():
-            self._resend(self._live_ns)  # a viewer joined while nothing moves
+        self.sink.idle()
 
     def _process_pending(self, budget_s: float | None) -> None:
         end = time.perf_counter() + budget_s if budget_s is not None else None
@@ -578,50 +413,36 @@ class RecorderService(Service):
         except KeyError:
             self.unknown_topics[topic] += 1
             return
-        try:
-            msg = decode(payload, cls)
-        except Rejected as exc:
-            self._count_reject(topic, exc.reason)
+        msg = self.checked(topic, payload, cls)
+        if msg is None:
             return
-        if msg.header.robot != self.bus.robot:
-            self._count_reject(topic, "wrong_robot")
-            return
-        if msg.header.episode != self.episode or self.state != "recording":
-            # The sim announces an episode at its own reset, just before ours: whether that
-            # reached us before or after our reset was a race, and identical episodes logged
-            # different counts. The latest announcement waits for the reset it precedes.
-            if topic == "sim/episode" and msg.state == "ready":
+        is_episode = topic == "sim/episode"
+        verdict = admission(self.state, self.episode, msg.header.episode, topic,
+                            msg.state if is_episode else None)
+        if verdict != TAKE:
+            if verdict == HOLD_READY:
                 self._held_ready = (key, payload)
-                return
-            if self.state == "finished" and msg.header.episode == self.episode:
+            elif verdict == AFTER_FINISH:
                 self.after_finish += 1
             else:
                 self.other_episode += 1
             return
-        if not replay and not self.horizon.admit(topic, msg.header.tick):  # shared.tick_horizon
-            self._count_reject(topic, "future_tick")
+        tick = msg.header.tick
+        if not replay and not self.horizon.admit(topic, tick):  # shared.tick_horizon
+            self._reject(topic, Rejected("future_tick", f"tick {tick} is past {self.horizon.limit}"))
             return
         t0 = time.perf_counter()
         self.processed += 1
         self.received[topic] += 1
-        self.episode_messages[topic] += 1
-        tick = msg.header.tick
-        self.last_ticks[topic] = max(self.last_ticks.get(topic, -1), tick)
-        self.latest[topic] = payload
-        recent = self.recent.setdefault(topic, {})
-        recent[tick] = payload
-        if len(recent) > RECENT_TICKS:
-            del recent[min(recent)]
-        if topic == "sim/episode" and msg.state == "ended":
-            self.sim_ended = True
+        self.recorded.take(topic, tick, payload, ended=is_episode and msg.state == "ended")
         t_ns = sim_time_ns(msg.header.sim_time_s)
         try:
-            assert self.metrics is not None and self.views is not None
+            assert self.metrics is not None and self.sink.views is not None
             self.metrics.update(topic, msg)
             if not replay:
                 if self.log is not None:
                     self.log.raw(topic, msg.header.schema, t_ns, payload)
-                self._views(topic, msg, t_ns)
+                self.sink.message(topic, msg, t_ns, self.metrics)
                 if self.log is not None and topic == "sim/frame":
                     self.log.tick(msg.header.sim_time_s)
         except Exception:
@@ -631,48 +452,8 @@ class RecorderService(Service):
             self.last_tick = max(self.last_tick, tick)
         self.message_timer.add((time.perf_counter() - t0) * 1e3)
 
-    def _views(self, topic: str, msg, t_ns: int) -> None:
-        """The Foxglove views of one message, into the log and to the live server; the
-        metrics are only read here, never changed."""
-        to_log = self.log is not None and self.params.foxglove.enabled
-        if not to_log and self.live is None:
-            return
-        assert self.views is not None and self.metrics is not None
-        views = self.views.on_message(topic, msg, t_ns)
-        if topic == "map/occupancy":  # coverage moves with the map
-            views += self.views.doorway_metrics(self.metrics.running(), t_ns)
-        if self.live is not None and self.live.resend_due():
-            self._resend(t_ns)
-        self._emit(views, t_ns, log=to_log)
-
-    def _resend(self, t_ns: int) -> None:
-        """What a viewer that just subscribed would otherwise wait for or never get: the
-        static views and the last grids (the protocol latches nothing)."""
-        assert self.views is not None
-        self._emit(self._static + list(self.views.latched.values()), t_ns, log=False)
-
-    def _emit(self, views: list, t_ns: int, log: bool = True) -> None:
-        """Write ``views`` ``[(topic, schema, obj)]`` at log time ``t_ns`` into the log (when
-        ``log`` and views are logged at all) and to the live server; a view JSON cannot carry
-        (a NaN in a message that allows one) is counted by topic and dropped."""
-        log = log and self.log is not None and self.params.foxglove.enabled
-        for topic, schema_name, obj in views:
-            try:
-                data = fx.to_json(obj)
-            except ValueError:
-                self.views_rejected[topic] += 1
-                continue
-            if log:
-                self.log.view(topic, schema_name, t_ns, data)
-            if self.live is not None:
-                self.live.publish(topic, t_ns, data)
-                self._live_ns = max(self._live_ns, t_ns)
-
-    def _count_reject(self, topic: str, reason: str) -> None:
-        self.rejected[reason] += 1
-        self.rejected_by_topic[topic] += 1
-
     def status_extra(self) -> dict:
+        live = self.sink.live
         return {
             "state": self.state,
             "pending": len(self._raw),
@@ -682,7 +463,7 @@ class RecorderService(Service):
             "message_ms": self.message_timer.to_dict(),
             "after_finish_dropped": self.after_finish,
             "unknown_topics": dict(self.unknown_topics),
-            "last_ticks": dict(sorted(self.last_ticks.items())),
+            "last_ticks": dict(sorted(self.recorded.last_ticks.items())),
             "live": self.metrics.live() if self.metrics is not None else None,
             "mcap": ({"path": str(self.log.path), "messages": sum(self.log.counts.values()),
                       "bytes_logged": sum(self.log.bytes.values()), "flushes": self.log.flushes,
@@ -690,10 +471,10 @@ class RecorderService(Service):
                       "closed": self.log.closed} if self.log is not None else None),
             "profile": self.params.profile,
             "tf_static_from": self.sensors_from,
-            "views_rejected": dict(self.views_rejected),
-            "live_url": self.live.url if self.live is not None else None,
-            "live_error": self.live_error,
-            "live_view": self.live.stats() if self.live is not None else None,
+            "views_rejected": dict(self.sink.rejected),
+            "live_url": live.url if live is not None else None,
+            "live_error": self.sink.live_error,
+            "live_view": live.stats() if live is not None else None,
         }
 
 

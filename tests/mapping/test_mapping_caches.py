@@ -352,8 +352,9 @@ def test_the_semantic_layer_is_the_same_whether_observations_come_before_with_or
         runs[name] = [(m.header.tick, m.active_cells, m.updates, m.grid.tobytes())
                       for m in sent if isinstance(m, MapSemantic)]
         assert [t for t, *_ in runs[name]] == list(range(40))
-        assert svc.semantic_late == 0 and not svc._prob_of_tick and not svc._early_obs
+        pairing = svc.pairing
+        assert pairing.late == 0 and not pairing.probability and not pairing.early
         svc.on_observations(inputs[5][1])  # a repeat: dropped and counted, nothing published
-        assert svc.semantic_stale == 1 and len(sent) == 80
+        assert pairing.stale == 1 and len(sent) == 80
     assert runs["with"] == runs["after two"] == runs["before"]
     assert sum(u for _, _, u, _ in runs["with"]) > 0  # cycles that changed the layer

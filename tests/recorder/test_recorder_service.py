@@ -354,7 +354,7 @@ def test_finish_arguments_are_checked_and_its_wait_is_capped(loopback, tmp_path)
 def test_latest_names_the_newest_message_or_one_of_the_last_ticks(loopback, tmp_path):
     """A service rejoining at tick k with an input lagged by d (run.pipeline) asks for that
     input of tick k - d, which need not be the newest."""
-    from services.recorder.service import RECENT_TICKS
+    from services.recorder.recorded import RECENT_TICKS
 
     client = start_recording(loopback, tmp_path, RecorderParams())
     send_ticks(client)
