@@ -31,14 +31,13 @@ import json
 import logging
 import time
 
-import numpy as np
-
-from shared import codec, keys
-from shared.messages import CmdVel, SchedulerGoal, SimEpisode, SimFrame, SimRgbd
+from shared import keys
+from shared.messages import CmdVel, SchedulerGoal, SimEpisode
 from shared.service import Service, main
 from sim_bridge.reset_request import episode_request, resume_state
 from sim_bridge.simulator import Frame, SimParams, Simulator
 from sim_bridge.stepping import StepSchedule
+from sim_bridge.wire import frame_messages, ground_truth_payload
 
 log = logging.getLogger(__name__)
 
@@ -180,13 +179,7 @@ class SimBridgeService(Service):
         return {"state": self.state, "tick": self.sim.tick if self.layout else -1}
 
     def on_ground_truth(self, request: dict) -> bytes:
-        gt = self.sim.ground_truth()
-        return codec.pack({
-            "episode": self.episode, "spec": gt.spec.to_dict(),
-            "reachable": gt.reachable.astype(np.uint8), "occupied": gt.occupied.astype(np.uint8),
-            "doorway_centres_xy": gt.doorway_centres_xy, "doorway_widths_m": gt.doorway_widths_m,
-            "doorway_directions_rad": gt.doorway_directions_rad, "doorway_styles": list(gt.doorway_styles),
-        })
+        return ground_truth_payload(self.episode, self.sim.ground_truth())
 
     def on_cmd(self, msg: CmdVel) -> None:
         if self.state != "running" or msg.header.episode != self.episode:
@@ -224,18 +217,8 @@ class SimBridgeService(Service):
 
     def _publish(self, f: Frame, degraded: bool) -> None:
         self.last_tick = f.tick
-        lidar = self.params.sensors.lidar
-        if f.camera is not None:
-            c = f.camera
-            self.publish("sim/rgbd", SimRgbd(header=self.header(f.tick, f.sim_time_s, "camera"),
-                                              rgb=c.rgb, depth_m=c.depth_m, K=c.K, T_world_cam=c.T_world_cam))
-        self.publish("sim/frame", SimFrame(
-            header=self.header(f.tick, f.sim_time_s), pose_xyyaw=f.pose_xyyaw,
-            odom_xyyaw=f.odom_xyyaw, velocity_vw=f.velocity,
-            scan_m=f.scan, scan_angle_min_rad=lidar.angle_min_rad,
-            scan_angle_increment_rad=lidar.angle_increment_rad, scan_range_min_m=lidar.range_min_m,
-            scan_range_max_m=lidar.range_max_m, collided=f.collided, collisions=f.collisions,
-            degraded=degraded, camera_tick=f.camera is not None))
+        for topic, msg in frame_messages(f, self.header, self.params.sensors.lidar, degraded):
+            self.publish(topic, msg)
         self.schedule.published(time.monotonic(), self.state == "running")
 
     def _announce(self, state: str) -> None:

@@ -9,10 +9,13 @@ while a restarted recorder records, :func:`segments`).
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from services.recorder.mcap_log import McapParams, concat_mcap, is_complete, recover_mcap
 
 METRICS_FILE = "metrics.json"
 COVERAGE_FILE = "coverage.csv"
@@ -35,6 +38,26 @@ def segments(out_dir: str | Path) -> list[Path]:
     while (p := segment_path(out_dir, len(paths))).exists():
         paths.append(p)
     return paths
+
+
+def make_whole(path: Path, params: McapParams) -> None:
+    """A segment its killed writer left without a summary, rewritten whole in place."""
+    if not is_complete(path):
+        tmp = path.with_name(path.name + ".recovering")
+        recover_mcap(path, tmp, params)
+        os.replace(tmp, path)
+
+
+def join_segments(out_dir: Path, segs: list[Path], params: McapParams) -> Path:
+    """One ``episode.mcap`` from the segments of a recorder that restarted; the segments are
+    removed once it is written (a kill meanwhile leaves them as they were)."""
+    dest = Path(out_dir) / MCAP_FILE
+    tmp = dest.with_name(dest.name + ".joining")
+    concat_mcap(segs, tmp, params)
+    os.replace(tmp, dest)
+    for seg in segs[1:]:
+        seg.unlink()
+    return dest
 
 
 def write_json(path: str | Path, obj: Any) -> Path:

@@ -41,22 +41,10 @@ from pathlib import Path
 import zenoh
 
 from services.recorder import episode_files as ef
+from services.recorder import metrics as em
 from services.recorder.finish import finish_request, laggards, runtime_report
-from services.recorder.mcap_log import (
-    McapLog,
-    concat_mcap,
-    is_complete,
-    read_mcap,
-    recover_mcap,
-    sim_time_ns,
-)
-from services.recorder.metrics import (
-    EpisodeMetrics,
-    GroundTruth,
-    episode_problems,
-    log_gaps,
-    lost_ticks,
-)
+from services.recorder.mcap_log import McapLog, read_mcap, sim_time_ns
+from services.recorder.metrics import EpisodeMetrics, GroundTruth
 from services.recorder.params import PROFILES, RecorderParams, sensors_from_config
 from services.recorder.recorded import AFTER_FINISH, HOLD_READY, TAKE, Recorded, admission
 from services.recorder.view_sink import ViewSink
@@ -221,10 +209,7 @@ class RecorderService(Service):
         prefix = f"{self.bus.prefix}/{self.bus.robot}"
         known = registered()
         for path in paths:
-            if not is_complete(path):
-                tmp = path.with_name(path.name + ".recovering")
-                recover_mcap(path, tmp, self.params.mcap)
-                os.replace(tmp, path)
+            ef.make_whole(path, self.params.mcap)
             for m in read_mcap(path):
                 if m.schema in known:
                     self._process(f"{prefix}/{m.topic}", m.data, replay=True)
@@ -284,9 +269,9 @@ class RecorderService(Service):
         final_tick, sim = req.final_tick, req.sim
         missing = self._wait_for(final_tick, req.topics, req.wait_s)
         metrics = self.metrics.final(req.end_reason, final_tick)
-        gaps = log_gaps(metrics, sim, self.run_params.max_lost_ticks)
-        lost = lost_ticks(metrics, sim)
-        problems = episode_problems(metrics, missing, gaps, self.run_params.max_degraded_ticks)
+        gaps = em.log_gaps(metrics, sim, self.run_params.max_lost_ticks)
+        lost = em.lost_ticks(metrics, sim)
+        problems = em.episode_problems(metrics, missing, gaps, self.run_params.max_degraded_ticks)
         if self.log is not None and self.log.capped:
             problems.append(
                 f"the log reached recorder.mcap.max_bytes ({self.log.params.max_bytes} bytes) at "
@@ -306,7 +291,7 @@ class RecorderService(Service):
             files["coverage"] = str(ef.write_coverage_csv(self.out_dir / ef.COVERAGE_FILE, t, c))
         if self.log is not None:
             self.log.close()
-            path = self._join_segments(segs) if len(segs) > 1 else self.log.path
+            path = ef.join_segments(self.out_dir, segs, self.params.mcap) if len(segs) > 1 else self.log.path
             files["mcap"] = str(path)
             runtime["recorder"]["mcap_bytes"] = path.stat().st_size
         if self.out_dir is not None:
@@ -314,18 +299,6 @@ class RecorderService(Service):
         self.state = "finished"
         return {"metrics": metrics, "missing": missing, "files": files,
                 "runtime": {k: v for k, v in runtime.items() if k != "services"}}
-
-    def _join_segments(self, segs: list[Path]) -> Path:
-        """One ``episode.mcap`` from the segments of a recorder that restarted; the segments
-        are removed once it is written (a kill meanwhile leaves them as they were)."""
-        assert self.out_dir is not None
-        dest = self.out_dir / ef.MCAP_FILE
-        tmp = dest.with_name(dest.name + ".joining")
-        concat_mcap(segs, tmp, self.params.mcap)
-        os.replace(tmp, dest)
-        for seg in segs[1:]:
-            seg.unlink()
-        return dest
 
     def _wait_for(self, final_tick: int | None, topics: list | None, wait_s: float) -> dict:
         """Process messages until every expected topic reached ``final_tick``; returns the
