@@ -34,7 +34,7 @@ AUTO_PORT = 0
 _ENDPOINT = re.compile(r"^(tcp|udp|tls|quic)/(?:\[([0-9a-fA-F:.]+)\]|([^\s:/\[\]]+)):(\d+)(?:#.*)?$")
 # Control queries (status, reset, finish, ...) and their replies (which take the query's QoS)
 # travel on their own priority lane, ahead of any data flood in Zenoh's transmission queues
-# (issue 13: status within 100 ms under a flood; tests/shared/test_flood.py).
+# (status within 100 ms under a flood: tests/shared/test_flood.py).
 CONTROL_PRIORITY = zenoh.Priority.INTERACTIVE_HIGH
 CONNECT_RETRY = {"period_init_ms": 100, "period_max_ms": 1000, "period_increase_factor": 2}
 # A client session (the secure profile's mode) cannot open without its router: it tries for

@@ -220,14 +220,15 @@ def cmd_up(args: argparse.Namespace) -> int:
     # unless the configuration names another folder.
     root = Path(conf["run"].out_root).resolve() if conf["run"].out_root else run
     conf = conf.with_section("run", dataclasses.replace(conf["run"], out_root=str(root)))
+    progs = supervisor.select(supervisor.programs(), args.only.split(",") if args.only else None)
     try:  # before anything is written: a live stack's folder and a taken port stay as they are
+        supervisor.check_modules(progs)
         supervisor.check_can_start(run, conf["bus"].router_listen)
-    except supervisor.StackBusy as exc:
+    except (supervisor.MissingModule, supervisor.StackBusy) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 1
     run.mkdir(parents=True, exist_ok=True)
     (run / "config.yaml").write_text(conf.to_yaml())
-    progs = supervisor.select(supervisor.programs(), args.only.split(",") if args.only else None)
     supervisor.render(run, progs, robot)
     supervisor.start(run)
     if not args.run_dir:  # a folder the user named is theirs; runs/latest is for the default ones
@@ -235,12 +236,10 @@ def cmd_up(args: argparse.Namespace) -> int:
         if LATEST.is_symlink() or LATEST.exists():
             LATEST.unlink()
         LATEST.symlink_to(run)
-    built = [p.service_name for p in progs if p.built()]
-    missing = wait_alive(conf["bus"], built, args.timeout)
+    missing = wait_alive(conf["bus"], [p.service_name for p in progs], args.timeout)
     print(f"stack up in {run}, router on {', '.join(conf['bus'].router_listen)}")
     for p in progs:
-        state = "not built yet" if not p.built() else ("alive" if p.service_name not in missing else "NOT ALIVE")
-        print(f"  {p.service_name:<12} {state}")
+        print(f"  {p.service_name:<12} {'NOT ALIVE' if p.service_name in missing else 'alive'}")
     if missing:
         print(f"error: {', '.join(missing)} never came alive; see {run / 'logs'}", file=sys.stderr)
         return 1
@@ -279,7 +278,7 @@ def cmd_down(args: argparse.Namespace) -> int:
 
 
 def expected_services(run: Path | None) -> list[str]:
-    """The services a stack should have alive: the built programs its supervisord runs, or
+    """The services a stack should have alive: the programs its supervisord runs, or
     the default stack's when it does not answer (a stack named by its port)."""
     import xmlrpc.client
 
@@ -291,7 +290,7 @@ def expected_services(run: Path | None) -> list[str]:
     except (OSError, xmlrpc.client.Error):
         running = None
     chosen = [p for p in progs if p.name in running] if running else supervisor.select(progs, None)
-    return [p.service_name for p in chosen if p.built()]
+    return [p.service_name for p in chosen]
 
 
 def cmd_status(args: argparse.Namespace) -> int:

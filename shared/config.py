@@ -85,6 +85,10 @@ def _merge(base: dict, overlay: Mapping, cls: type, path: str) -> dict:
     return out
 
 
+# Apart from shared.schema's checkers on purpose: a configuration takes inf (a check that is
+# off, a blacklist for good) and its errors name a key for a person; the wire refuses
+# non-finite numbers, bounds every size and answers reason codes, from checkers compiled once
+# per type for its hot path. One walker would have to carry both policies in every branch.
 def _coerce(value: Any, hint: Any, where: str) -> Any:
     origin = typing.get_origin(hint)
     args = typing.get_args(hint)

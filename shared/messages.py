@@ -89,13 +89,16 @@ class NavStatus(Message):
     canceled_total: int = 0
 
 
-@message("perception/detections", 1)
+# Version 2: ``heuristic`` became ``screen_outcomes``, the name of what it holds.
+@message("perception/detections", 2)
 class Detections(Message):
-    """Every detector candidate of a camera frame, with its heuristic outcome."""
+    """Every detector candidate of a camera frame, with the outcome of its screening."""
 
     boxes_xyxy: np.ndarray = array(F32, (None, 4))
     scores: np.ndarray = array(F32, (None,))
-    heuristic: list[str]
+    # Per candidate: "ok" when the image heuristics passed it, else the reason it was not
+    # passed (a heuristic's, or low_confidence / over_capacity when it was never screened).
+    screen_outcomes: list[str]
     camera_tick: bool = False
 
 

@@ -4,7 +4,7 @@ The sim collides the footprint with the scene and limits the commanded velocity;
 plans with the footprint plus the clearance, checks its commands for collisions with the
 footprint and commands no speed beyond the limits (its controller cruises at the top speed); the scheduler prices paths on the navigator's costmap; the ground truth's reachable
 area is where the footprint plus the clearance fits. Every one of them takes these values from
-this section, so changing the robot changes all of them together (issue 12).
+this section, so changing the robot changes all of them together (docs/architecture.md, Robot).
 """
 
 from __future__ import annotations

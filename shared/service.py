@@ -603,7 +603,7 @@ def add_common_args(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--config", help="YAML configuration file (default: none, the params' defaults)")
     parser.add_argument("--variant", help="named overlay from deploy/config/variants.yaml")
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                        help="override one key, e.g. scheduler.lambda_anchor=0")
+                        help="override one key, e.g. scheduler.utility.lambda_anchor=0")
     parser.add_argument("--log-level", default="INFO")
 
 

@@ -2,8 +2,9 @@
 
 A run folder holds everything of one stack: ``config.yaml`` (the fully resolved
 configuration every process reads), ``supervisord.conf``, the control socket (mode 0700) and
-``logs/``. Programs come from ``deploy/stack.yaml``; one whose module has no ``__main__`` yet
-runs :mod:`shared.placeholder` instead.
+``logs/``. Programs come from ``deploy/stack.yaml``; one whose module cannot run is an error
+before anything starts (:func:`check_modules`), so a renamed module never becomes a process
+that exits 0.
 
 Every process of a stack names its run folder on its command line (``-c <run>/supervisord.conf``,
 ``--config <run>/config.yaml``), so :func:`stack_processes` finds them in ``/proc`` even when
@@ -42,7 +43,6 @@ class Program:
     name: str
     module: str
     priority: int
-    issue: int | None = None
     optional: bool = False
     service: str = ""  # the name its liveliness token and queryables use, if not ``name``
 
@@ -50,8 +50,8 @@ class Program:
     def service_name(self) -> str:
         return self.service or self.name
 
-    def built(self) -> bool:
-        """Whether the module can run: a plain module, or a package with ``__main__``."""
+    def runnable(self) -> bool:
+        """Whether ``python -m <module>`` can run: a plain module, or a package with ``__main__``."""
         try:
             spec = importlib.util.find_spec(self.module)
             if spec is None:
@@ -61,6 +61,18 @@ class Program:
             return importlib.util.find_spec(f"{self.module}.__main__") is not None
         except ModuleNotFoundError:
             return False
+
+
+class MissingModule(ValueError):
+    """A program of ``deploy/stack.yaml`` names a module that ``python -m`` cannot run."""
+
+
+def check_modules(progs: list[Program]) -> None:
+    """Raise :class:`MissingModule` (one line) naming every program whose module cannot run."""
+    missing = [f"{p.name} ({p.module})" for p in progs if not p.runnable()]
+    if missing:
+        raise MissingModule(f"no runnable module for program(s) {', '.join(missing)} of {STACK_FILE.name}: "
+                            "python -m <module> needs a module or a package with __main__")
 
 
 def programs(path: Path = STACK_FILE) -> list[Program]:
@@ -86,7 +98,9 @@ def select(progs: list[Program], only: list[str] | None) -> list[Program]:
 
 
 def render(run_dir: Path, progs: list[Program], robot: str) -> Path:
-    """Write ``supervisord.conf`` for ``progs`` into ``run_dir``; returns its path."""
+    """Write ``supervisord.conf`` for ``progs`` into ``run_dir``; returns its path. Raises
+    :class:`MissingModule` before writing anything when a program's module cannot run."""
+    check_modules(progs)
     run_dir = Path(run_dir).resolve()
     (run_dir / "logs").mkdir(parents=True, exist_ok=True)
     head = (DEPLOY_DIR / "supervisord.conf.tmpl").read_text()
@@ -94,15 +108,8 @@ def render(run_dir: Path, progs: list[Program], robot: str) -> Path:
     config = run_dir / "config.yaml"
     parts = [head.format(run_dir=run_dir, repo=REPO_ROOT, robot=robot)]
     for p in progs:
-        if p.built():
-            command = f"{sys.executable} -m {p.module} --config {config}"
-            autorestart, startsecs = "true", 1
-        else:
-            issue = f" --issue {p.issue}" if p.issue else ""
-            command = f"{sys.executable} -m shared.placeholder --name {p.name} --module {p.module}{issue}"
-            autorestart, startsecs = "false", 0
-        parts.append(block.format(name=p.name, command=command, priority=p.priority,
-                                  autorestart=autorestart, startsecs=startsecs, run_dir=run_dir))
+        command = f"{sys.executable} -m {p.module} --config {config}"
+        parts.append(block.format(name=p.name, command=command, priority=p.priority, run_dir=run_dir))
     conf = run_dir / "supervisord.conf"
     conf.write_text("".join(parts))
     return conf

@@ -2,8 +2,8 @@
 
 Milliseconds per call, medians over repeated runs on a house layout: camera rendering (RGB,
 depth and segmentation) at 320x240 and 640x480, a lidar scan, a kinematic step with its
-collision check, and whole :meth:`Simulator.step` calls on camera and non-camera ticks. The
-last line printed is one JSON object of the figures.
+collision check, and whole :meth:`Simulator.step` calls on camera and non-camera ticks, in the
+report of :func:`shared.bench.print_report`.
 
 Budget on the 2-core development machine: <= 12 ms per camera tick at 320x240 and <= 2 ms
 per lidar scan. Other processes on the machine inflate every figure (lavapipe renders on the
@@ -18,9 +18,7 @@ publish cost this way) that are merged into the table and the JSON line.
 from __future__ import annotations
 
 import argparse
-import json
 import math
-import os
 import statistics
 import time
 from collections.abc import Callable
@@ -28,6 +26,7 @@ from dataclasses import replace
 
 import numpy as np
 
+from shared.bench import print_report
 from sim_bridge.layouts.model import Box, Doorway, Layout, Wall
 from sim_bridge.robot import RobotParams, limit_velocity
 from sim_bridge.scene import Scene
@@ -129,7 +128,6 @@ def measure(layout: Layout | None = None, repeats: int = 40, seed: int = 0) -> d
     t0 = time.perf_counter()
     with Scene(layout, seed=seed + 1):
         figures["scene_build_s"] = time.perf_counter() - t0
-    figures["load_average_1min"] = os.getloadavg()[0]
     return figures
 
 
@@ -148,13 +146,9 @@ def _wander(scan: np.ndarray, p: SimParams, robot: RobotParams) -> tuple[float, 
 BUDGETS = {"step_camera_tick_ms": 12.0, "lidar_ms": 2.0}
 
 
-def _table(figures: dict[str, float]) -> str:
-    rows = ["figure                         value     budget"]
-    for name, value in figures.items():
-        budget = BUDGETS.get(name)
-        mark = "" if budget is None else f"<= {budget:g}  {'ok' if value <= budget else 'OVER'}"
-        rows.append(f"{name:<28} {value:>9.3f}   {mark}")
-    return "\n".join(rows)
+def _budget(name: str, value: float) -> str:
+    budget = BUDGETS.get(name)
+    return "" if budget is None else f"<= {budget:g} {'ok' if value <= budget else 'OVER'}"
 
 
 def main(argv: list[str] | None = None,
@@ -165,16 +159,17 @@ def main(argv: list[str] | None = None,
     ap.add_argument("--repeats", type=int, default=40)
     args = ap.parse_args(argv)
     layout = house_layout(args.family, args.seed)
-    print(f"layout {layout.name!r}: {len(layout.walls)} walls, {len(layout.doorways)} doorways, "
-          f"{len(layout.furniture) + len(layout.cylinders)} furniture, {len(layout.distractors)} distractors")
     figures = measure(layout, args.repeats)
     if extra is not None:
         sim = Simulator(SimParams())
         sim.reset(layout, 0, 0)
         figures.update(extra(sim))
         sim.close()
-    print(_table(figures))
-    print(json.dumps({k: round(v, 3) for k, v in figures.items()}))
+    print_report(f"sim bench, layout {layout.name!r}: {len(layout.walls)} walls, {len(layout.doorways)} "
+                 f"doorways, {len(layout.furniture) + len(layout.cylinders)} furniture, "
+                 f"{len(layout.distractors)} distractors, median of {args.repeats} runs",
+                 ("value", "budget"), [(k, v, _budget(k, v)) for k, v in figures.items()],
+                 {k: round(v, 3) for k, v in figures.items()})
     return figures
 
 

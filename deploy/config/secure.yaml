@@ -1,4 +1,4 @@
-# The secure profile (issue 15; README "Deploying across hosts"): every process a Zenoh client
+# The secure profile (README "Deploying across hosts"): every process a Zenoh client
 # of the stack's router over mutual TLS, each with its own identity's certificate from
 # `doorway certs --out certs`, and the router's access-control list (shared.security.GRANTS).
 # Use it as the configuration file: `doorway run --config deploy/config/secure.yaml ...`;

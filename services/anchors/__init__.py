@@ -1,1 +1,1 @@
-"""Temporal doorway anchors fused from verified observations (eq. 7-12, issue 6)."""
+"""Temporal doorway anchors fused from verified observations (the paper's eq. 7-12)."""

@@ -6,19 +6,15 @@ depth-camera obstacle layer update (a 320 x 240 depth image with the sim's noise
 floor, a 3 cm plate and a wall, every 4th pixel) and the merge of both layers into
 ``map/occupancy``; then whole ticks as the service runs them (:func:`house_ticks`): a robot
 driving through a house on the same grid, its scan every tick, on every second tick a depth
-image and a semantic cycle, and both published grids every tick. Prints a table, then one JSON
-line of medians in milliseconds.
+image and a semantic cycle, and both published grids every tick. Prints the report of
+:func:`shared.bench.print_report`: medians in milliseconds.
 """
 
 from __future__ import annotations
 
-import argparse
-import json
-import os
-
 import numpy as np
 
-from shared.bench import measure_ms
+from shared.bench import measure_ms, print_report, seeded_args
 from shared.grid import GridSpec
 
 from .depth_obstacles import (
@@ -36,18 +32,8 @@ BEAMS = 360
 RANGE_MIN_M, RANGE_MAX_M = 0.12, 3.5
 
 
-def _time_ms(fn, repeats: int) -> tuple[float, float]:
-    """(median, fastest) milliseconds of ``repeats`` calls."""
-    t = measure_ms(fn, repeats, warmup=0)
-    return t.median_ms, t.min_ms
-
-
 def main(argv: list[str] | None = None) -> dict:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--repeats", type=int, default=200)
-    ap.add_argument("--seed", type=int, default=0)
-    args = ap.parse_args(argv)
-    rng = np.random.default_rng(args.seed)
+    args, rng = seeded_args(__doc__, argv, repeats=200)
 
     params = OccupancyParams()
     spec = GridSpec((-10.0, -10.0), params.resolution_m, (400, 400))
@@ -65,8 +51,8 @@ def main(argv: list[str] | None = None) -> dict:
 
     for _ in range(len(scans)):
         update()
-    update_ms = _time_ms(update, args.repeats)
-    to_ros_ms = _time_ms(grid.to_ros, args.repeats // 4 or 1)
+    update_ms = measure_ms(update, args.repeats, warmup=0)
+    to_ros_ms = measure_ms(grid.to_ros, args.repeats // 4 or 1, warmup=0)
 
     layer = SemanticLayer(spec, SemanticParams())
     prob = grid.probability()
@@ -74,8 +60,8 @@ def main(argv: list[str] | None = None) -> dict:
     def semantic():
         layer.step(rng.uniform(-9.0, 9.0, (8, 2)), prob)
 
-    semantic_ms = _time_ms(semantic, args.repeats)
-    quantise_ms = _time_ms(lambda: quantise_semantic(layer.support), args.repeats // 4 or 1)
+    semantic_ms = measure_ms(semantic, args.repeats, warmup=0)
+    quantise_ms = measure_ms(lambda: quantise_semantic(layer.support), args.repeats // 4 or 1, warmup=0)
 
     from sim_bridge.sensors import CameraParams, apply_depth_noise
 
@@ -101,11 +87,11 @@ def main(argv: list[str] | None = None) -> dict:
 
     for _ in range(len(views)):
         depth_update()
-    depth_ms = _time_ms(depth_update, args.repeats)
-    combine_ms = _time_ms(lambda: combine_indices(grid.to_ros(), depth_layer.occupied_indices()),
-                          args.repeats // 4 or 1)
+    depth_ms = measure_ms(depth_update, args.repeats, warmup=0)
+    combine_ms = measure_ms(lambda: combine_indices(grid.to_ros(), depth_layer.occupied_indices()),
+                            args.repeats // 4 or 1, warmup=0)
     tick, n_ticks = house_ticks(spec, K, cam, rng)
-    tick_ms = _time_ms(tick, n_ticks)
+    tick_ms = measure_ms(tick, n_ticks, warmup=0)
 
     rows = [
         ("occupancy update (360 beams, 3.5 m)", update_ms),
@@ -116,22 +102,17 @@ def main(argv: list[str] | None = None) -> dict:
         ("map/occupancy: to_ros + depth layer merge", combine_ms),
         ("whole tick in a house (service's sequence)", tick_ms),
     ]
-    print(f"mapping bench on a {spec.rows} x {spec.cols} grid, median of {args.repeats} runs")
-    # Timings on a shared machine depend on its load: print it beside them.
-    print(f"load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} CPUs")
-    print(f"{'stage':<46}{'median ms':>10}{'min ms':>10}")
-    for name, (median, best) in rows:
-        print(f"{name:<46}{median:>10.3f}{best:>10.3f}")
     figures = {
-        "map_update_ms": round(update_ms[0], 3),
-        "map_to_ros_ms": round(to_ros_ms[0], 3),
-        "semantic_step_ms": round(semantic_ms[0], 3),
-        "semantic_quantise_ms": round(quantise_ms[0], 3),
-        "depth_update_ms": round(depth_ms[0], 3),
-        "map_combined_ms": round(combine_ms[0], 3),
-        "map_tick_ms": round(tick_ms[0], 3),
+        "map_update_ms": round(update_ms.median_ms, 3),
+        "map_to_ros_ms": round(to_ros_ms.median_ms, 3),
+        "semantic_step_ms": round(semantic_ms.median_ms, 3),
+        "semantic_quantise_ms": round(quantise_ms.median_ms, 3),
+        "depth_update_ms": round(depth_ms.median_ms, 3),
+        "map_combined_ms": round(combine_ms.median_ms, 3),
+        "map_tick_ms": round(tick_ms.median_ms, 3),
     }
-    print(json.dumps(figures))
+    figures = print_report(f"mapping bench on a {spec.rows} x {spec.cols} grid, median of {args.repeats} runs",
+                           ("median ms", "min ms"), [(n, t.median_ms, t.min_ms) for n, t in rows], figures)
     return figures
 
 

@@ -3,19 +3,16 @@
 On a seeded 400 x 400 house-like map (rooms off a grid of walls with doorways, furniture boxes,
 an unexplored band) it times the costmap build, a global plan across the whole map, a short
 plan (a typical frontier goal a few metres away), and one Regulated Pure Pursuit step along
-the long plan. Prints a table, then one JSON line of medians in milliseconds.
+the long plan. Prints the report of :func:`shared.bench.print_report`: medians in milliseconds.
 """
 
 from __future__ import annotations
 
-import argparse
-import json
-import os
 import time
 
 import numpy as np
 
-from shared.bench import measure_ms
+from shared.bench import measure_ms, print_report, seeded_args
 from shared.grid import GridSpec
 
 from .costmap import CostmapParams, build_layers
@@ -50,22 +47,12 @@ def house(rng: np.random.Generator) -> tuple[np.ndarray, GridSpec]:
     return occ, spec
 
 
-def _time_ms(fn, repeats: int) -> tuple[float, float]:
-    """(median, fastest) milliseconds of ``repeats`` calls."""
-    t = measure_ms(fn, repeats, warmup=0)
-    return t.median_ms, t.min_ms
-
-
 def main(argv: list[str] | None = None) -> dict:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--repeats", type=int, default=30)
-    ap.add_argument("--seed", type=int, default=0)
-    args = ap.parse_args(argv)
-    rng = np.random.default_rng(args.seed)
+    args, rng = seeded_args(__doc__, argv, repeats=30)
     occ, spec = house(rng)
     cparams, pparams = CostmapParams(), PlannerParams()
 
-    costmap_ms = _time_ms(lambda: build_layers(occ, RES_M, cparams), args.repeats)
+    costmap_ms = measure_ms(lambda: build_layers(occ, RES_M, cparams), args.repeats, warmup=0)
     layers = build_layers(occ, RES_M, cparams)
 
     free = np.argwhere(np.isfinite(layers.cost))
@@ -74,9 +61,9 @@ def main(argv: list[str] | None = None) -> dict:
     long_plan = plan(layers.cost, start, goal, pparams, spec)
     if not long_plan.found:
         raise RuntimeError(f"benchmark map has no path from {start} to {goal}: {long_plan.status}")
-    plan_ms = _time_ms(lambda: plan(layers.cost, start, goal, pparams, spec), args.repeats)
+    plan_ms = measure_ms(lambda: plan(layers.cost, start, goal, pparams, spec), args.repeats, warmup=0)
     near = free[np.argmin(np.abs(np.hypot(*(free - start).T) * RES_M - 3.0))]
-    short_ms = _time_ms(lambda: plan(layers.cost, start, near, pparams, spec), args.repeats)
+    short_ms = measure_ms(lambda: plan(layers.cost, start, near, pparams, spec), args.repeats, warmup=0)
 
     # Controller steps along the long plan, as the robot would meet them, slightly off the path.
     ctrl = RegulatedPurePursuit(RppParams(), cparams)
@@ -90,27 +77,22 @@ def main(argv: list[str] | None = None) -> dict:
             t0 = time.perf_counter()
             ctrl.compute(pose, (0.2, 0.0), layers, spec, 0.1)
             times.append(time.perf_counter() - t0)
-    step_ms = float(np.median(times) * 1e3), float(np.min(times) * 1e3)
+    step_ms = float(np.median(times) * 1e3)
 
     rows = [
-        ("costmap build (inflation + costs)", costmap_ms),
-        (f"plan across the map ({long_plan.length_m:.1f} m)", plan_ms),
-        ("global plan to a goal 3 m away", short_ms),
-        ("controller step (RPP + collision check)", step_ms),
+        ("costmap build (inflation + costs)", costmap_ms.median_ms, costmap_ms.min_ms),
+        (f"plan across the map ({long_plan.length_m:.1f} m)", plan_ms.median_ms, plan_ms.min_ms),
+        ("global plan to a goal 3 m away", short_ms.median_ms, short_ms.min_ms),
+        ("controller step (RPP + collision check)", step_ms, float(np.min(times) * 1e3)),
     ]
-    print(f"navigator bench on a {spec.rows} x {spec.cols} grid, medians")
-    # Timings on a shared machine depend on its load: print it beside them.
-    print(f"load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} CPUs")
-    print(f"{'stage':<46}{'median ms':>10}{'min ms':>10}")
-    for name, (median, best) in rows:
-        print(f"{name:<46}{median:>10.3f}{best:>10.3f}")
     figures = {
-        "costmap_build_ms": round(costmap_ms[0], 3),
-        "plan_ms": round(plan_ms[0], 3),
-        "plan_short_ms": round(short_ms[0], 3),
-        "controller_step_ms": round(step_ms[0], 3),
+        "costmap_build_ms": round(costmap_ms.median_ms, 3),
+        "plan_ms": round(plan_ms.median_ms, 3),
+        "plan_short_ms": round(short_ms.median_ms, 3),
+        "controller_step_ms": round(step_ms, 3),
     }
-    print(json.dumps(figures))
+    figures = print_report(f"navigator bench on a {spec.rows} x {spec.cols} grid, medians",
+                           ("median ms", "min ms"), rows, figures)
     return figures
 
 

@@ -1,2 +1,2 @@
 """Perception: doorway candidates from RGB-D frames, screened by image heuristics and the
-depth/plane geometry gate, located in the world frame (issue 6)."""
+depth/plane geometry gate, located in the world frame."""

@@ -5,7 +5,7 @@ heuristics, the geometry gate and the position core, and the whole ``process_fra
 detector when ``services.perception.detector`` exposes ``load_detector()`` returning a callable
 ``(rgb (H, W, 3) uint8, depth_m (H, W) float32) -> (boxes (N, 4), scores (N,))`` (or an
 object with such a ``detect``), timed on colour and depth as the service runs it.
-Prints a table and, as the last line, the figures as JSON. Issue 6's target: detector +
+Prints the report of :func:`shared.bench.print_report`. The budget: detector +
 heuristics + gate <= 12 ms per frame.
 """
 
@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import argparse
 import importlib
-import json
 import sys
 from collections.abc import Callable
 
@@ -24,7 +23,7 @@ from services.perception import geometry_gate, heuristics, position
 from services.perception.camera import camera_to_world, intrinsics_from_hfov
 from services.perception.pipeline import PerceptionParams, process_frame
 from services.perception.synthetic import DoorwayScene, doorway_box, render_depth
-from shared.bench import measure_ms
+from shared.bench import measure_ms, print_report
 from shared.config import REFERENCE_FILE
 
 # The default stack's camera, so the bench times the frames the stack really sees. Read from
@@ -109,7 +108,7 @@ def bench_figures(detector: Detector | None = None, repeats: int = 200) -> dict:
     }
     if detector is not None:
         if "torch" in sys.modules:
-            sys.modules["torch"].set_num_threads(1)  # the issue's budget is for one CPU thread
+            sys.modules["torch"].set_num_threads(1)  # the budget is for one CPU thread
         figures["detector_ms"] = median_ms(
             lambda: detector(f["rgb"], f["depth_m"]), max(repeats // 4, 20)
         )
@@ -127,11 +126,6 @@ def main(argv: list[str] | None = None) -> None:
     if not args.no_detector:
         detector, note = load_detector()
     fig = bench_figures(detector, repeats=args.repeats)
-    print(f"perception bench: 320x240 analytic frame, {fig['candidates']} candidates "
-          f"({fig['gated']} past heuristics, {fig['verified']} verified), "
-          f"median of {args.repeats} runs")
-    print(f"detector: {note}")
-    print(f"{'stage':<28}{'ms':>10}")
     rows = [
         ("heuristics", fig["heuristics_ms"]),
         ("geometry gate (all gated)", fig["gate_ms"]),
@@ -140,10 +134,11 @@ def main(argv: list[str] | None = None) -> None:
         ("detector", fig["detector_ms"]),
         ("frame total", fig["frame_total_ms"]),
     ]
-    for name, ms in rows:
-        print(f"{name:<28}{'n/a' if ms is None else f'{ms:.3f}':>10}")
-    print(json.dumps({k: (round(v, 4) if isinstance(v, float) else v) for k, v in fig.items()}))
-
+    print_report(f"perception bench: 320x240 analytic frame, {fig['candidates']} candidates "
+                 f"({fig['gated']} past heuristics, {fig['verified']} verified), "
+                 f"median of {args.repeats} runs", ("median ms",), rows,
+                 {k: (round(v, 4) if isinstance(v, float) else v) for k, v in fig.items()},
+                 notes=[f"detector: {note}"])
 
 if __name__ == "__main__":
     main()

@@ -66,7 +66,7 @@ class Candidate:
 
 
 @dataclass(frozen=True)
-class Observations:
+class VerifiedObservations:
     """Verified observations of one frame, M rows."""
 
     label: list[str]  # (M,) class names, "doorway"
@@ -90,7 +90,7 @@ class FrameResult:
     """Everything perception concluded about one frame."""
 
     candidates: list[Candidate]
-    observations: Observations
+    observations: VerifiedObservations
     counts: dict[str, int]  # candidates by final reason ("ok" = verified)
 
 
@@ -150,7 +150,7 @@ def process_frame(
         candidates.append(Candidate(box, score, heuristics.OK, g, p, reason))
 
     verified = [c for c in candidates if c.verified]
-    obs = Observations(
+    obs = VerifiedObservations(
         label=[DOORWAY] * len(verified),
         p_xy=np.array([c.position.p_xy for c in verified], dtype=np.float64).reshape(-1, 2),
         s_det=np.array([c.score for c in verified], dtype=np.float64),

@@ -70,7 +70,7 @@ class PerceptionService(Service):
             header=hdr, camera_tick=True,
             boxes_xyxy=np.array([c.box for c in cands], F32).reshape(-1, 4),
             scores=np.array([c.score for c in cands], F32),
-            heuristic=[c.heuristic or c.reason for c in cands]))
+            screen_outcomes=[c.heuristic or c.reason for c in cands]))
         obs = res.observations
         self.verified_total += len(obs)
         rejected = [c for c in cands if not c.verified]
@@ -86,7 +86,7 @@ class PerceptionService(Service):
         none4 = np.zeros((0, 4), F32)
         none = np.zeros(0, F32)
         self.publish("perception/detections", Detections(
-            header=hdr, boxes_xyxy=none4, scores=none, heuristic=[], camera_tick=False))
+            header=hdr, boxes_xyxy=none4, scores=none, screen_outcomes=[], camera_tick=False))
         self.publish("perception/observations", Observations(
             header=hdr, points_xy=np.zeros((0, 2)), s_det=none, s_geo=none, r_depth=none,
             r_plane=none, rejected_boxes_xyxy=none4, rejected_reasons=[], camera_tick=False))

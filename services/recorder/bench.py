@@ -5,15 +5,12 @@ cells, so that its cost per tick can be compared with the tick (it must keep up 
 decoding, the metrics update, the raw MCAP write and the Foxglove views (the camera's views
 with a depth image every time, the worst case), then the views of every tick one by one (a
 360-beam scan with its transforms, frontiers, a trajectory of 1000 points, each with its JSON)
-and the semantic layer's recount. Prints a table, then one JSON line of medians in
-milliseconds.
+and the semantic layer's recount. Prints the report of :func:`shared.bench.print_report`:
+medians in milliseconds.
 """
 
 from __future__ import annotations
 
-import argparse
-import json
-import os
 import tempfile
 from pathlib import Path
 
@@ -23,7 +20,7 @@ from services.recorder import foxglove as fx
 from services.recorder.foxglove import FoxgloveParams, FoxgloveViews
 from services.recorder.mcap_log import McapLog, sim_time_ns
 from services.recorder.metrics import EpisodeMetrics, GroundTruth
-from shared.bench import measure_ms
+from shared.bench import measure_ms, print_report, seeded_args
 from shared.grid import GridSpec
 from shared.messages import (
     AnchorsState,
@@ -44,11 +41,7 @@ def _time_ms(fn, repeats: int) -> float:
 
 
 def main(argv: list[str] | None = None) -> dict:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--repeats", type=int, default=100)
-    ap.add_argument("--seed", type=int, default=0)
-    args = ap.parse_args(argv)
-    rng = np.random.default_rng(args.seed)
+    args, rng = seeded_args(__doc__, argv, repeats=100)
     reach = np.zeros(SPEC.shape, np.uint8)
     reach[50:350, 50:250] = 1
     gt = GroundTruth.of(SPEC, reach, rng.uniform(-8, 8, (12, 2)))
@@ -163,17 +156,11 @@ def main(argv: list[str] | None = None) -> dict:
                 lambda: metrics.update("map/semantic", semantic_msg), args.repeats)),
         ]
         log.close()
-    print(f"recorder bench, {gt.reachable_cells} reachable cells, median of {args.repeats} runs")
-    print(f"load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} CPUs")
-    print(f"{'step':<50} {'ms':>9}")
-    for name, ms in rows:
-        print(f"{name:<50} {ms:9.3f}")
     keys = ["decode_frame_ms", "decode_map_ms", "decode_rgbd_ms", "coverage_ms", "anchors_ms",
             "fox_map_ms", "fox_camera_ms", "sim_second_ms", "final_ms", "fox_scan_ms",
             "fox_trajectory_ms", "fox_frontiers_ms", "semantic_ms"]
-    out = {k: round(ms, 3) for k, (_, ms) in zip(keys, rows)}
-    print(json.dumps(out))
-    return out
+    return print_report(f"recorder bench, {gt.reachable_cells} reachable cells, median of {args.repeats} runs",
+                        ("median ms",), rows, {k: round(ms, 3) for k, (_, ms) in zip(keys, rows, strict=True)})
 
 
 if __name__ == "__main__":

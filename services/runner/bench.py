@@ -1,8 +1,8 @@
-"""The loop benchmark (issue 16): one fixed episode, stepped with the default (pipelined)
+"""The loop benchmark: one fixed episode, stepped with the default (pipelined)
 schedule and with the strict one (every ``run.pipeline`` lag 0), on one stack started once.
 
-Prints a line per schedule and, as its last line, JSON: per schedule the real-time factor, the
-wall time per tick (mean, median, 95th percentile: the sim's period from frame to frame),
+Prints the report of :func:`shared.bench.print_report`, its JSON line holding per schedule the
+real-time factor, the wall time per tick (mean, median, 95th percentile: the sim's period from frame to frame),
 each stage's share of the episode's wall time (the time its handlers took during the episode,
 and the sim's stepping, over the wall time: shares over 1 in sum mean stages ran side by side),
 the machine's idle CPU while the episode ran (from ``/proc/stat``), and each process's CPU
@@ -31,6 +31,7 @@ from pathlib import Path
 from services.runner.episode import run_episode, start_stack
 from shared import config as cfg
 from shared import supervisor
+from shared.bench import print_report
 from sim_bridge.layouts.families import FamilyParams, generate
 
 STRICT = ["run.pipeline.map_to_navigator_ticks=0", "run.pipeline.goal_to_navigator_ticks=0",
@@ -158,10 +159,8 @@ def main(argv: list[str] | None = None) -> int:
             cpu = {n: cpu1[n] - cpu0[n] for n in cpu1 if n in cpu0}
             runtime = json.loads((ep.out_dir / "runtime.json").read_text())
             results[name] = summarise(runtime, before, (idle1 - idle0) / max(total1 - total0, 1.0), cpu)
-            r = results[name]
-            print(f"{name:<10} real-time factor {r['real_time_factor']}, ms per tick "
-                  f"{(r['ms_per_tick'] or {}).get('mean')} (p95 {(r['ms_per_tick'] or {}).get('p95')}), "
-                  f"idle CPU {r['idle_cpu']:.0%}, episode {time.monotonic() - t0:.1f} s; coverage "
+            # Progress, on stderr: the report comes once every episode has run.
+            print(f"{name}: episode {time.monotonic() - t0:.1f} s, coverage "
                   f"{ep.metrics.get('coverage_final', 0):.3f}", file=sys.stderr)
         for factor in areas:
             path = scaled_layout(args.family, args.seed, factor, stack_dir / "layouts" / f"area{factor:g}.json")
@@ -169,14 +168,25 @@ def main(argv: list[str] | None = None) -> int:
                              stack_dir / f"area{factor:g}", attach=stack_dir, progress=False)
             row = area_row(json.loads((ep.out_dir / "runtime.json").read_text()), factor, path, ep.metrics)
             growth.append(row)
-            print(f"area x{factor:g}: {row['grid_cells']} cells, {row['known_cells']} known at the end, "
-                  f"ms per tick {(row['ms_per_tick'] or {}).get('mean')} (p95 "
-                  f"{(row['ms_per_tick'] or {}).get('p95')})", file=sys.stderr)
+            print(f"area x{factor:g}: {row['grid_cells']} cells, {row['known_cells']} known at the end",
+                  file=sys.stderr)
     finally:
         supervisor.stop(stack_dir)
-    print(json.dumps({"layout": f"{args.family}{args.seed}", "window_s": args.window,
-                      "bus": conf["bus"].router_listen, "schedules": results, "area_growth": growth}))
+    print_report(f"loop bench, {args.family}{args.seed}, {args.window:g} s sim window",
+                 ("real-time", "ms/tick", "p95 ms", "idle CPU"), report_rows(results, growth),
+                 {"layout": f"{args.family}{args.seed}", "window_s": args.window,
+                  "bus": conf["bus"].router_listen, "schedules": results, "area_growth": growth})
     return 0
+
+
+def report_rows(results: dict[str, dict], growth: list[dict]) -> list[tuple]:
+    """The report's table: a row per schedule, then one per point of the cost-growth row."""
+    def row(name: str, r: dict, idle: float | None) -> tuple:
+        tick = r.get("ms_per_tick") or {}
+        return name, r.get("real_time_factor"), tick.get("mean"), tick.get("p95"), idle
+
+    return ([row(name, r, r["idle_cpu"]) for name, r in results.items()]
+            + [row(f"area x{g['area_factor']:g}", g, None) for g in growth])
 
 
 if __name__ == "__main__":

@@ -93,12 +93,10 @@ def start_stack(conf: cfg.Config, run_dir: Path, timeout_s: float = 60.0,
     configuration the stack runs with: its router on a free port where ``conf`` leaves the
     port to be chosen (:func:`shared.bus.resolve_router_port`), and ``run.out_root``, the only
     folder its services write episodes into or read layouts from: ``out_root`` (an experiment's
-    folder), else the configuration's own, else ``run_dir``. Raises :class:`EpisodeError` naming the services that never
-    came alive."""
+    folder), else the configuration's own, else ``run_dir``. Raises :class:`EpisodeError` (one
+    line) before anything is written where :func:`check_can_start` refuses, and naming the
+    services that never came alive."""
     progs = supervisor.select(supervisor.programs(), None)
-    missing_code = [p.name for p in progs if not p.built()]
-    if missing_code:
-        raise EpisodeError(f"services not built yet: {', '.join(missing_code)}")
     check_identities(conf, [p.service_name for p in progs])
     conf = conf.with_section("bus", resolve_router_port(conf["bus"]))
     root = out_root or conf["run"].out_root or run_dir  # a configured root is kept
@@ -150,11 +148,13 @@ def attached_bus(run_dir: Path, out_dir: Path | None = None) -> BusParams:
 
 
 def check_can_start(conf: cfg.Config, run_dir: Path) -> None:
-    """:class:`EpisodeError` (one line) when a stack for ``run_dir`` must not start: one runs
+    """:class:`EpisodeError` (one line) when a stack for ``run_dir`` must not start: a program
+    of the stack has no runnable module (:func:`shared.supervisor.check_modules`), one runs
     there already, or the router's endpoint is taken (:func:`shared.supervisor.check_can_start`)."""
     try:
+        supervisor.check_modules(supervisor.select(supervisor.programs(), None))
         supervisor.check_can_start(run_dir, conf["bus"].router_listen)
-    except supervisor.StackBusy as exc:
+    except (supervisor.MissingModule, supervisor.StackBusy) as exc:
         raise EpisodeError(str(exc)) from exc
 
 
@@ -164,7 +164,7 @@ LAYOUT_DIR = "layout"
 def check_layout(family: str, layout_file: str) -> None:
     """:class:`shared.config.ConfigError` (one line; the CLI exits 2) for a layout that cannot
     run, before anything starts: an unknown family, or a layout file that is missing or does
-    not load (issue 14, item 2)."""
+    not load."""
     from sim_bridge.layouts.cli import load_layout_arg
     from sim_bridge.layouts.families import FAMILIES
 

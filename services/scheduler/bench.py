@@ -17,15 +17,12 @@ every replan rebuilds the blocks those cells touch. ``replan_cold`` is a fresh s
 replan, which builds the whole graph. Each figure is the median over repeated runs, as
 wall-clock and as process CPU time (on a shared machine the CPU time is the steadier of the
 two). The block transform's error against the exact one is given at the frontier goal cells,
-with whether both lead to the same goal. The last line is JSON.
+with whether both lead to the same goal. Prints the report of :func:`shared.bench.print_report`.
 """
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
-import json
-import os
 
 import numpy as np
 from scipy import ndimage
@@ -42,7 +39,7 @@ from services.scheduler.utility import (
     information_gain,
     score_candidates,
 )
-from shared.bench import measure_ms
+from shared.bench import measure_ms, print_report, seeded_args
 from shared.grid import FREE, OCCUPIED, UNKNOWN, GridSpec
 
 RES_M = 0.05
@@ -199,11 +196,7 @@ def measure(
 
 
 def main(argv: list[str] | None = None) -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--repeats", type=int, default=30)
-    ap.add_argument("--seed", type=int, default=0)
-    args = ap.parse_args(argv)
-    rng = np.random.default_rng(args.seed)
+    args, rng = seeded_args(__doc__, argv, repeats=30)
     truth = synthetic_house(rng)
     start_rc = (SIZE_CELLS // 2, SIZE_CELLS // 2)
     while truth[start_rc] != FREE:
@@ -218,37 +211,22 @@ def main(argv: list[str] | None = None) -> None:
         "late": partial_map(truth, start_rc, 16.0, 30, rng),
     }
     changed = {name: local_changes(occ, start_rc, 3, rng) for name, occ in scenarios.items()}
-    load = os.getloadavg()[0]
     results = {
         name: measure(occ, changed[name], robot_xy, anchors, args.repeats)
         for name, occ in scenarios.items()
     }
-    print(
-        f"scheduler replan, {SIZE_CELLS} x {SIZE_CELLS} grid at {RES_M} m, 20 anchors, "
-        f"median of {args.repeats} runs, {os.cpu_count()} CPUs, load average {load:.2f}"
-    )
-    print(f"{'figure':<28}" + "".join(f"{n:>12}" for n in results))
-    for k in results["mid"]:
-        cells = [results[n][k] for n in results]
-        if isinstance(cells[0], bool):
-            row = "".join(f"{str(v):>12}" for v in cells)
-        elif isinstance(cells[0], int):
-            row = "".join(f"{v:>12d}" for v in cells)
-        else:
-            row = "".join(f"{v:>12.3f}" for v in cells)
-        print(f"{k:<28}{row}")
     verdict = "within" if results["mid"]["replan_ms"] <= BUDGET_MS else "OVER"
     cold = "within" if results["mid"]["replan_cold_ms"] <= BUDGET_MS else "over"
-    print(
-        f"budget {BUDGET_MS:.0f} ms per replan (mid): {verdict}; "
-        f"an episode's first replan (cold): {cold}"
-    )
     figures = dict(results["mid"])
     figures.update({f"late_{k}": v for k, v in results["late"].items()})
     figures["downsample_cells"] = PathCostParams().downsample_cells
-    figures["load_average_1min"] = load
-    print(json.dumps(figures))
-
+    print_report(
+        f"scheduler replan, {SIZE_CELLS} x {SIZE_CELLS} grid at {RES_M} m, 20 anchors, "
+        f"median of {args.repeats} runs",
+        list(results), [(k, *(results[n][k] for n in results)) for k in results["mid"]], figures,
+        notes=[f"budget {BUDGET_MS:.0f} ms per replan (mid): {verdict}; "
+               f"an episode's first replan (cold): {cold}"],
+    )
 
 if __name__ == "__main__":
     main()

@@ -14,7 +14,7 @@ Everything random comes from ``numpy.random.default_rng(seed)``, so one family a
 layout, bit for bit. A candidate that fails the final check (:func:`layout_problem`) is discarded
 and the generator draws again from the same stream.
 
-Passages a TurtleBot3 can live in (issue 12). With ``W = passage_width_m`` (0.75 m, a real
+Passages a TurtleBot3 can live in. With ``W = passage_width_m`` (0.75 m, a real
 interior door's clear opening), every layout of every family satisfies:
 
 1. *Doorways*: every doorway's clear opening, measured on the actual geometry, is at least

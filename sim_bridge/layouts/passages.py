@@ -1,4 +1,4 @@
-"""Passage widths of a layout: doorway clear openings and the wide-robot passage rule (issue 12).
+"""Passage widths of a layout: doorway clear openings and the wide-robot passage rule.
 
 A passage is at least ``W`` wide when a disc of diameter ``W`` can travel it. On the ground-truth
 grid (cells of ``resolution_m``) that is a *wide robot* of radius ``W / 2 - tolerance``; the

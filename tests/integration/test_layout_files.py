@@ -49,7 +49,7 @@ def test_a_layout_file_that_cannot_run_is_an_error_before_anything_starts(tmp_pa
     bad.write_text("{not json")
     res = doorway("run", "--layout", str(bad), "--window", "5", "--out", str(tmp_path / "x"),
                   timeout=60)
-    # exit 2, one line, nothing written (issue 14: validate first)
+    # exit 2, one line, nothing written: validated before anything starts
     assert res.returncode == 2 and len(res.stderr.strip().splitlines()) == 1, res.stderr
     assert res.stderr.strip().startswith(f"error: cannot run layout {bad}")
     assert not (tmp_path / "x").exists()

@@ -82,7 +82,7 @@ def test_lockstep_degraded_ticks_queryables_and_reset(loopback):
     assert again.header.tick == 0 and not again.degraded
     np.testing.assert_array_equal(again.scan_m, first.scan_m)
     np.testing.assert_array_equal(again.pose_xyyaw, first.pose_xyyaw)
-    # A command stamped far past the sim's own tick is refused and counted (issue 13).
+    # A command stamped far past the sim's own tick is refused and counted.
     client.put("doorway/tb3/nav/cmd_vel", encode(CmdVel(
         header=Header(tick=10**9, episode=EP + "b"), v_mps=0.2, w_rps=0.0, goal_id=1)))
     deadline = time.monotonic() + 5
@@ -153,7 +153,7 @@ def test_pipelined_lockstep_steps_on_the_decision_of_the_tick_before(loopback):
 
 
 def test_killed_services_hold_the_episode_and_a_reset_resumes_it(loopback):
-    """Issue 13: while a stage's liveliness token is gone the lockstep sim steps nothing until
+    """While a stage's liveliness token is gone the lockstep sim steps nothing until
     ``start`` releases it; a reset with ``resume`` goes on at the given tick and pose."""
     run = RunParams(lockstep_timeout_s=0.3)
     loopback.add(SimBridgeService(SimParams(), loopback.bus, run=run))

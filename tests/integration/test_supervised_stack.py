@@ -97,15 +97,38 @@ def test_exchange_status_kill_and_restart(up):
         client.close()
 
 
-def test_placeholder_for_unbuilt_services_and_cli_help(tmp_path):
+def test_cli_help_and_rendered_programs(tmp_path):
     res = doorway("--help")
     for cmd in ("up", "down", "status", "state"):
         assert cmd in res.stdout
     progs = supervisor.programs()
     assert {p.name for p in progs} >= {"router", "sim_bridge", "perception", "anchors", "mapping",
                                         "scheduler", "navigator", "recorder"}
+    assert all(p.runnable() for p in progs)
     conf = supervisor.render(tmp_path, [p for p in progs if p.name in ("router", "recorder")], "tb3")
     text = conf.read_text()
     assert "stopasgroup=true" in text and "killasgroup=true" in text and "chmod=0700" in text
-    recorder = supervisor.Program("recorder", "services.not_built_yet", 50, issue=7)
-    assert not recorder.built()
+
+
+def test_a_missing_module_is_a_start_up_error(tmp_path, monkeypatch, capsys):
+    from services.runner.episode import EpisodeError, run_episode, start_stack
+    from shared import cli
+    from shared import config as cfg
+
+    # A renamed module: before anything is written or started, one line naming it.
+    renamed = supervisor.Program("recorder", "services.recorder_renamed", 50)
+    assert not renamed.runnable()
+    monkeypatch.setattr(supervisor, "programs", lambda path=None: [
+        supervisor.Program("router", "shared.router", 10), renamed])
+    run = tmp_path / "run"
+    assert cli.main(["up", "--run-dir", str(run)]) == 1
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "recorder (services.recorder_renamed)" in err, err
+    assert not run.exists()
+    for start in (lambda: start_stack(cfg.load(None), run),
+                  lambda: run_episode(cfg.load(None), run, progress=False)):
+        with pytest.raises(EpisodeError, match=r"recorder \(services.recorder_renamed\)"):
+            start()
+        assert not run.exists()
+    with pytest.raises(supervisor.MissingModule):
+        supervisor.render(run, [renamed], "tb3")

@@ -1,4 +1,4 @@
-"""Passages a TurtleBot3 can live in (issue 12): doorway clear openings and the way into rooms.
+"""Passages a TurtleBot3 can live in: doorway clear openings and the way into rooms.
 
 A passage is at least 0.75 m wide when a disc of diameter 0.75 m can travel it. On the 0.05 m
 ground-truth grid that disc is a "wide robot" of radius 0.75 / 2 - 0.025 = 0.35 m: half a cell of
@@ -57,7 +57,7 @@ def _rooms(layout: Layout, spec) -> tuple[np.ndarray, int]:
 
 
 def _wide_robot_problem(layout: Layout, spec, occ: np.ndarray) -> str | None:
-    """The issue's check, written out on its own: with the wide robot, every room is reachable
+    """The passage check, written out on its own: with the wide robot, every room is reachable
     from the first start pose, every doorway on both sides, and the wide robot's reachable
     region of each room (its largest part there) comes to each of the room's doors."""
     reach = gtm.reachable_from_occupancy(layout, occ, spec, WIDE)

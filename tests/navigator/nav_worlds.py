@@ -24,6 +24,19 @@ def box(occ: np.ndarray, spec: GridSpec, x0: float, y0: float, x1: float, y1: fl
     occ[max(r0, 0) : r1 + 1, max(c0, 0) : c1 + 1] = 100
 
 
+def closed_room() -> tuple[np.ndarray, GridSpec]:
+    """A 6 x 6 m room holding a closed 2 x 2 m room (walls 0.2 m thick) around (4.5, 4.5)."""
+    occ, spec = room(6.0, 6.0)
+    for x0, y0, x1, y1 in [
+        (3.5, 3.5, 5.5, 3.7),
+        (3.5, 3.5, 3.7, 5.5),
+        (3.5, 5.3, 5.5, 5.5),
+        (5.3, 3.5, 5.5, 5.5),
+    ]:
+        box(occ, spec, x0, y0, x1, y1)
+    return occ, spec
+
+
 def clearance_m(occ: np.ndarray, spec: GridSpec, xy: np.ndarray) -> float:
     """Distance from ``xy`` to the nearest occupied cell centre."""
     rr, cc = np.nonzero(occ >= 65)

@@ -1,4 +1,4 @@
-"""The navigator passes every gap the ground truth calls reachable (issue 12): gaps of 0.60,
+"""The navigator passes every gap the ground truth calls reachable: gaps of 0.60,
 0.75 and 0.90 m between obstacle faces, driven straight through and with a 90-degree turn into
 them, on the truth's own occupancy, with the configured robot (footprint plus clearance)."""
 

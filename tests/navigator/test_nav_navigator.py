@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from nav_worlds import box, clearance_m, drive, room
+from nav_worlds import box, clearance_m, closed_room, drive, room
 
 from services.navigator.navigator import Navigator, NavigatorParams
 from shared.robot import RobotParams
@@ -19,18 +19,6 @@ def _cluttered():
     box(occ, spec, 3.2, 2.5, 3.5, 6.0)
     box(occ, spec, 4.3, 1.0, 4.8, 1.6)
     box(occ, spec, 2.2, 4.2, 2.6, 4.6)
-    return occ, spec
-
-
-def _closed_room():
-    occ, spec = room(6.0, 6.0)
-    for x0, y0, x1, y1 in [
-        (3.5, 3.5, 5.5, 3.7),
-        (3.5, 3.5, 3.7, 5.5),
-        (3.5, 5.3, 5.5, 5.5),
-        (5.3, 3.5, 5.5, 5.5),
-    ]:
-        box(occ, spec, x0, y0, x1, y1)
     return occ, spec
 
 
@@ -78,7 +66,7 @@ def test_status_reports_path_and_distance_remaining():
 
 
 def test_unreachable_goal_aborts_at_once():
-    occ, spec = _closed_room()
+    occ, spec = closed_room()
     nav = Navigator()
     nav.set_goal("u", (4.5, 4.5))
     outs, _ = drive(nav, np.array([1.0, 1.0, 0.0]), lambda t: occ, spec, P.goal_timeout_s)
@@ -282,7 +270,7 @@ def test_a_robot_that_cut_a_corner_to_within_its_footprint_drives_away_from_it()
 
 
 def test_a_resumed_goal_follows_the_path_it_was_given_and_replans_when_that_is_blocked():
-    """Issue 13: a restarted navigator takes up its predecessor's goal and path (nav/status)
+    """A restarted navigator takes up its predecessor's goal and path (nav/status)
     instead of planning anew; a path blocked on its costmap is planned anew."""
     occ, spec = _cluttered()
     first = Navigator()

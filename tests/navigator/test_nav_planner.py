@@ -6,7 +6,7 @@ import dataclasses
 
 import numpy as np
 import pytest
-from nav_worlds import RES_M, box, room
+from nav_worlds import RES_M, box, closed_room, room
 
 from services.navigator.costmap import CostmapParams, build_costmap, build_layers
 from services.navigator.planner import PlannerParams, path_blocked, plan
@@ -75,14 +75,7 @@ def test_goal_in_a_wall_moves_to_the_nearest_reachable_cell():
 
 
 def test_goal_in_a_closed_room_is_unreachable():
-    occ, spec = room(6.0, 6.0)
-    for x0, y0, x1, y1 in [
-        (3.5, 3.5, 5.5, 3.7),
-        (3.5, 3.5, 3.7, 5.5),
-        (3.5, 5.3, 5.5, 5.5),
-        (5.3, 3.5, 5.5, 5.5),
-    ]:
-        box(occ, spec, x0, y0, x1, y1)
+    occ, spec = closed_room()
     r, _ = _plan_xy(occ, spec, (1.0, 1.0), (4.5, 4.5))
     assert r.status == "unreachable" and not r.found and len(r.path_rc) == 0
 

@@ -78,7 +78,7 @@ def test_noisy_depth_and_imprecise_box_stay_within_the_target() -> None:
         depth = render_depth(scene, K, T, (H, W), noise_sigma_m=0.02, rng=rng)
         box = exact + rng.uniform(-4.0, 4.0, 4).astype(np.float32)
         errors.append(error_m(locate(box, depth, K, T, P, RANGE), scene))
-    assert max(errors) < 0.3  # the target radius, for every trial
+    assert max(errors) < 0.3  # the target radius, for every trial
 
 
 def test_one_jamb_fallback() -> None:

@@ -50,7 +50,7 @@ def test_finish_writes_metrics_that_agree_with_the_mcap(loopback, tmp_path, prof
         for topic, msg in tick_messages(k):
             client.put(f"doorway/tb3/{topic}", encode(msg))
             sent[topic] += 1
-        if k == 3:  # probes of issue 13: a forged far-future frame, another robot's frame
+        if k == 3:  # probes: a forged far-future frame, another robot's frame
             forged, other = tick_messages(k)[0][1], tick_messages(k)[0][1]
             forged.header.tick = 10**9
             other.header.robot = "intruder"
@@ -244,7 +244,7 @@ def test_reset_without_a_sim_fails_with_a_clear_message(loopback, tmp_path):
 
 
 def test_a_restarted_recorder_replays_its_log_and_finishes_over_both_segments(loopback, tmp_path):
-    """Issue 13: a recorder killed mid-episode leaves a log without summary; the restarted one,
+    """A recorder killed mid-episode leaves a log without summary; the restarted one,
     reset with ``rejoin_tick``, makes it whole, replays it into the metrics, records on in a
     second segment, and ``finish`` joins both into one ``episode.mcap``."""
     from mcap.reader import make_reader
@@ -305,7 +305,7 @@ def test_a_restarted_recorder_replays_its_log_and_finishes_over_both_segments(lo
 
 
 def test_the_recorder_writes_only_inside_its_stacks_folder(loopback, tmp_path):
-    """Issue 15, item 2: a reset naming a folder outside run.out_root (directly, by '..', or
+    """A reset naming a folder outside run.out_root (directly, by '..', or
     through a symbolic link inside it) is refused, and nothing is written there; the recorder
     keeps serving."""
     root, outside = tmp_path / "stack", tmp_path / "elsewhere"

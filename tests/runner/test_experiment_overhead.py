@@ -1,4 +1,4 @@
-"""What an experiment prints of each episode's time beyond stepping (issue 16, item 3)."""
+"""What an experiment prints of each episode's time beyond stepping."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""A crash costs ticks, not the episode (issue 13): faults injected into a real stack under
+"""A crash costs ticks, not the episode: faults injected into a real stack under
 supervisord on loopback while ``doorway run --attach`` drives short episodes on it.
 
 One stack serves the whole module (a stack start costs more than an episode): first an

@@ -1,4 +1,4 @@
-"""Across hosts (issue 15, item 3): the stack split over three Linux network namespaces, each a
+"""Across hosts (README "Deploying across hosts"): the stack split over three Linux network namespaces, each a
 "host" with its own interface, joined by veth pairs to a bridge in the router's namespace:
 
     dwR (router, 10.77.N.1 on the bridge)  <- veth ->  dwS (sim bridge, recorder: 10.77.N.2)
@@ -123,7 +123,7 @@ def _metrics(folder: Path) -> dict:
 
 class Rogue:
     """Forged messages and queries from this test's namespace while the episode runs: what
-    an attacker holding the perception's certificate would send (issue 15's exploits)."""
+    an attacker holding the perception's certificate would send."""
 
     def __init__(self, bus, episode: str):
         from shared.bus import open_session

@@ -1,4 +1,4 @@
-"""Stacks side by side (issue 14, item 1): every stack takes a free router port unless one is
+"""Stacks side by side: every stack takes a free router port unless one is
 named, records it in its run folder, and every command naming a folder talks to that folder's
 stack; a folder without a live stack is one line and a non-zero exit. Real processes."""
 

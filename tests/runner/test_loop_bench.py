@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from services.runner.bench import area_row, busy_ms, scaled_layout, summarise
+from services.runner.bench import area_row, busy_ms, report_rows, scaled_layout, summarise
 from sim_bridge.layouts.model import Layout
 
 
@@ -43,3 +43,10 @@ def test_area_row_counts_cells_from_the_mapping_status(tmp_path):
     row = area_row(runtime, 2.0, tmp_path / "area2.json", {"coverage_final": 0.61234})
     assert row["grid_cells"] == 60_000 and row["known_cells"] == 20_000  # 50 m2 / 0.0025 m2
     assert row["coverage"] == 0.612 and row["ms_per_tick"]["mean"] == 20.0
+
+
+def test_the_report_has_a_row_per_schedule_and_area():
+    sched = {"real_time_factor": 5.9, "ms_per_tick": {"mean": 16.6, "p95": 34.0}, "idle_cpu": 0.23}
+    area = {"area_factor": 2.0, "real_time_factor": 5.1, "ms_per_tick": None}
+    assert report_rows({"pipelined": sched}, [area]) == [
+        ("pipelined", 5.9, 16.6, 34.0, 0.23), ("area x2", 5.1, None, None, None)]

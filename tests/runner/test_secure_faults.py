@@ -1,4 +1,4 @@
-"""A router restart in the secure profile costs a second, not the episode (issue 15).
+"""A router restart in the secure profile costs a second, not the episode.
 
 In the secure profile every process is a client of the router, so when the router is killed
 every link goes with it: the sim holds for every service of ``run.hold_for`` and the runner's

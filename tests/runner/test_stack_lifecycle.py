@@ -1,4 +1,4 @@
-"""Stacks that start only where they may and end completely (issue 13, item 6): ``up`` refuses a
+"""Stacks that start only where they may and end completely: ``up`` refuses a
 taken port or a live run folder before it starts anything; a killed supervisord leaves no
 service behind; ``down`` ends a stack whose supervisord is gone; SIGTERM ends ``doorway run``
 like Ctrl-C, with the metrics of what ran and nothing left running. Real processes throughout."""

@@ -1,4 +1,4 @@
-"""Bad arguments are one line and exit 2 before anything starts (issue 14, item 2): the runner
+"""Bad arguments are one line and exit 2 before anything starts: the runner
 checks the configuration and the layout before it writes a run folder or starts a process."""
 
 from __future__ import annotations

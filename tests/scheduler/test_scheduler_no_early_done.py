@@ -1,4 +1,4 @@
-"""The scheduler's remedies against an early "done", goal flipping and stalls (issue 12), on
+"""The scheduler's remedies against an early "done", goal flipping and stalls (docs/architecture.md, Scheduling), on
 hand-built grids: confirmed done, expiring blacklist, retried blacklist, progress check, goals
 kept on the way, switches counted by reason, and frontiers broken up by the lidar's range arc."""
 

@@ -93,6 +93,23 @@ def test_shipped_files_are_valid_and_current():
         cfg.load(variant=name)  # every overlay names only real keys with valid values
 
 
+def test_the_set_examples_name_real_keys():
+    import argparse
+    import re
+
+    from shared.service import add_common_args
+
+    parser = argparse.ArgumentParser()
+    add_common_args(parser)
+    (example,) = re.findall(r"e\.g\.\s+(\S+=\S+)", parser.format_help())
+    key, value = example.split("=")
+    section, *path = key.split(".")
+    got = cfg.load(None, sets=[example])[section]
+    for name in path:
+        got = getattr(got, name)
+    assert got == float(value)
+
+
 def test_a_changed_default_is_what_a_loaded_config_sees_without_regenerating(monkeypatch, capsys):
     """default.yaml is generated for reference, not a layer: a default edited in its dataclass
     is what every process and command loads, before anyone runs ``python -m shared.docs``."""

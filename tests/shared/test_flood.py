@@ -1,5 +1,5 @@
 """A flood on one topic costs bounded memory, is counted, and never delays ``status`` much
-(issue 13, item 5): 10,000 pings of 200 kB from another process at a real echo process, which
+: 10,000 pings of 200 kB from another process at a real echo process, which
 answers each with a pong of the same size, far slower than the flood comes in; ``status`` is
 asked on the control priority lane (shared.bus.CONTROL_PRIORITY) as every control query is."""
 
@@ -108,7 +108,7 @@ def test_a_flood_is_bounded_counted_and_status_keeps_answering(free_port):
         assert got + dropped <= n and st["queue"]["high_water"] <= RunParams().queue_max_per_topic + 2
         # Bounded: the queue holds at most 64 pings of 200 kB (13 MB; the peak above that is
         # Zenoh's and the decoders' buffers in flight), and what the flood added is given back
-        # (issue 13: within 20 %; with Zenoh's shared memory on, every flooding process left
+        # (within 20 %; with Zenoh's shared memory on, every flooding process left
         # its 16 MB pool locked in the echo, shared.bus.BusParams.shared_memory). Latency and
         # the peak are printed, not asserted beyond "it answered": CI machines are loaded.
         assert after < before * 1.2 + 5

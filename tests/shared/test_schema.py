@@ -92,13 +92,13 @@ def test_ticks_and_lengths_at_their_caps_pass_and_one_past_is_refused():
     def dets(labels):
         n = len(labels)
         return Detections(header=Header(), boxes_xyxy=np.zeros((n, 4), np.float32),
-                          scores=np.zeros(n, np.float32), heuristic=labels)
+                          scores=np.zeros(n, np.float32), screen_outcomes=labels)
 
-    assert len(decode(encode(dets(["x"] * MAX_LIST_ITEMS)), Detections).heuristic) == MAX_LIST_ITEMS
+    assert len(decode(encode(dets(["x"] * MAX_LIST_ITEMS)), Detections).screen_outcomes) == MAX_LIST_ITEMS
     assert reason(encode(dets(["x"] * (MAX_LIST_ITEMS + 1)))) == "too_long"
-    assert decode(encode(dets(["s" * MAX_STRING_CHARS])), Detections).heuristic[0] == "s" * MAX_STRING_CHARS
+    assert decode(encode(dets(["s" * MAX_STRING_CHARS])), Detections).screen_outcomes[0] == "s" * MAX_STRING_CHARS
     assert reason(encode(dets(["s" * (MAX_STRING_CHARS + 1)]))) == "too_long"
-    assert reason(encode(dets(["s" * 15_000_000]))) == "too_long"  # the 15 MB string of issue 13
+    assert reason(encode(dets(["s" * 15_000_000]))) == "too_long"  # a forged 15 MB string
 
 
 def test_non_finite_scalar_and_bool_as_int_are_refused():
@@ -117,3 +117,16 @@ def test_grid_shape_limits():
     ok = MapOccupancy(header=Header(), origin_xy_m=(0.0, 0.0), resolution_m=0.05,
                       grid=np.full((40, 30), -1, np.int8))
     assert decode(encode(ok), MapOccupancy).grid.shape == (40, 30)
+
+
+def test_a_renamed_field_is_a_new_version():
+    # perception/detections@2 renamed heuristic to screen_outcomes: a payload of version 1 is
+    # refused by name, never read as version 2 with a field missing.
+    msg = Detections(header=Header(), boxes_xyxy=np.zeros((1, 4), np.float32),
+                     scores=np.zeros(1, np.float32), screen_outcomes=["ok"])
+    assert Detections.SCHEMA == "perception/detections@2"
+    tree = codec.unpack(encode(msg))
+    tree["header"]["schema"] = "perception/detections@1"
+    tree["heuristic"] = tree.pop("screen_outcomes")
+    assert reason(codec.pack(tree)) == "unknown_schema"
+    assert reason(codec.pack(tree), Detections) == "unknown_schema"

@@ -1,4 +1,4 @@
-"""The secure profile over real Zenoh on loopback (issue 15): the router and the echo service
+"""The secure profile over real Zenoh on loopback: the router and the echo service
 as real processes (``python -m ... --config``) with their own certificates, and test sessions
 as other identities. A client without a valid certificate gets no session; a client holding
 another service's certificate cannot put the navigator's, the scheduler's or the sim's topics,

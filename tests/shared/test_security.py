@@ -1,4 +1,4 @@
-"""The secure profile's cores (issue 15): the access-control table and the Zenoh settings it
+"""The secure profile's cores: the access-control table and the Zenoh settings it
 yields, the certificates ``doorway certs`` makes, and the configuration rules (no
 non-loopback endpoint without the profile; the profile only as clients over TLS)."""
 

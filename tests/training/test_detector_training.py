@@ -1,5 +1,5 @@
 """The doorway detector's training and evaluation: metrics, targets, augmentation, the label
-rule on real renders, the shipped weights on held-out layouts (issue 6, item 8), the training
+rule on real renders, the shipped weights on held-out layouts, the training
 loop's calibration and epochs, the data splits."""
 
 from __future__ import annotations
@@ -251,7 +251,7 @@ def test_doorway_seen_edge_on_or_too_close_is_difficult(atlas_scene) -> None:
 # ---------------------------------------------------------------- the shipped detector
 
 
-SHIPPED_RECALL_FLOOR = 0.8  # issue 6
+SHIPPED_RECALL_FLOOR = 0.8  # on held-out layouts, at the shipped confidence threshold
 
 
 def test_shipped_detector_recall_on_held_out_layouts(atlas_scene) -> None:
@@ -272,7 +272,7 @@ def test_shipped_detector_recall_on_held_out_layouts(atlas_scene) -> None:
             assert np.all(scores >= det.thresholds.confidence)
             tally.add(boxes, scores, gt, diff)
     # Four layouts of the test split: on the first two alone, one doorway more or less moved
-    # recall across the issue's line.
+    # recall across this floor.
     assert tally.n_gt >= 60
     assert tally.at(det.thresholds.confidence)["recall"] >= SHIPPED_RECALL_FLOOR
 
