@@ -37,7 +37,7 @@ from shared.service import Service, main
 from sim_bridge.reset_request import episode_request, resume_state
 from sim_bridge.simulator import Frame, SimParams, Simulator
 from sim_bridge.stepping import StepSchedule
-from sim_bridge.wire import frame_messages, ground_truth_payload
+from sim_bridge.wire import frame_messages, ground_truth_payload, rgbd_message
 
 log = logging.getLogger(__name__)
 
@@ -203,10 +203,16 @@ class SimBridgeService(Service):
             self._end(act.reason)
         elif act.action == "step":
             t0 = time.perf_counter()
-            frame = self.sim.step(act.v, act.w)
+            # The frame goes out while its image renders: the navigator's command, which the
+            # next step waits on, needs the frame only (docs/architecture.md "Time, ticks and
+            # determinism"); perception and mapping wait for the image that follows.
+            frame = self.sim.step(act.v, act.w, camera_later=True)
+            self._publish(frame, act.degraded)
+            if frame.camera_pending:
+                camera = self.sim.finish_camera()
+                self.publish(*rgbd_message(frame.tick, frame.sim_time_s, camera, self.header))
             self.step_ms = (time.perf_counter() - t0) * 1e3
             self.step_ms_total += self.step_ms
-            self._publish(frame, act.degraded)
             if frame.sim_time_s >= self.window_s - 1e-9:
                 self._end("window")
 

@@ -62,7 +62,8 @@ class Frame:
     pose_xyyaw, odom_xyyaw ``(3,)`` float64 (x_m, y_m, yaw_rad; odometry starts at the start pose,
     in the world frame); velocity ``(2,)`` float64 (v_mps, w_rps); scan ``(beams,)`` float32
     metres (conventions in :mod:`sim_bridge.sensors`); collided: this tick's motion was blocked;
-    collisions: blocked ticks so far in the episode; camera: a noisy frame on camera ticks.
+    collisions: blocked ticks so far in the episode; camera: a noisy frame on camera ticks
+    (None while ``camera_pending``: the image is still being rendered, :meth:`Simulator.finish_camera`).
     """
 
     tick: int
@@ -74,6 +75,12 @@ class Frame:
     collided: bool
     collisions: int
     camera: CameraFrame | None
+    camera_pending: bool = False
+
+    @property
+    def camera_tick(self) -> bool:
+        """Whether this tick has an image (made or still being rendered)."""
+        return self.camera is not None or self.camera_pending
 
 
 @dataclass(frozen=True)
@@ -180,11 +187,16 @@ class Simulator:
         self._collisions = int(collisions)
         self.frame = self._sense(collided=False)
 
-    def step(self, cmd_v_mps: float, cmd_w_rps: float) -> Frame:
+    def step(self, cmd_v_mps: float, cmd_w_rps: float, camera_later: bool = False) -> Frame:
         """Advance one tick under the velocity command; returns (and keeps in :attr:`frame`)
-        the new tick's frame. Raises ``ValueError`` for a non-finite command."""
+        the new tick's frame. ``camera_later``: a camera tick's frame comes back while its image
+        is still being rendered (``camera_pending``), and :meth:`finish_camera` gives the image,
+        the same as without. Raises ``ValueError`` for a non-finite command."""
         if self._scene is None or self.frame is None:
             raise RuntimeError("Simulator.step() before reset()")
+        if self.frame.camera_pending:
+            raise RuntimeError(f"Simulator.step() while the image of tick {self.frame.tick} is "
+                               "pending: finish_camera() first")
         v_cmd, w_cmd = float(cmd_v_mps), float(cmd_w_rps)
         if not (math.isfinite(v_cmd) and math.isfinite(w_cmd)):
             raise ValueError(f"velocity command must be finite, got v={cmd_v_mps}, w={cmd_w_rps}")
@@ -201,8 +213,22 @@ class Simulator:
         else:
             self._odom = self._state.pose_xyyaw
         self._tick += 1
-        self.frame = self._sense(collided=blocked)
+        self.frame = self._sense(collided=blocked, camera_later=camera_later)
         return self.frame
+
+    def finish_camera(self) -> CameraFrame:
+        """The image of a frame :meth:`step` returned with ``camera_pending``: waits for the
+        renderer, adds the depth noise (drawn meanwhile), and keeps it in :attr:`frame`."""
+        if self.frame is None or not self.frame.camera_pending:
+            raise RuntimeError("finish_camera() without a pending camera frame")
+        cam_p = self.params.sensors.camera
+        try:
+            unit = unit_noise((cam_p.height_px, cam_p.width_px), self._depth_rng)
+        finally:
+            camera = self._scene.finish_render()
+        camera.depth_m = noisy_depth(camera.depth_m, cam_p, unit)
+        self.frame = replace(self.frame, camera=camera, camera_pending=False)
+        return camera
 
     def _move(self, s: RobotState, v: float, w: float) -> tuple[float, float, float, bool]:
         """Pose after a tick at ``(v, w)`` from ``s``, stopped before a collision."""
@@ -219,11 +245,21 @@ class Simulator:
             return s.x_m, s.y_m, s.yaw_rad, True
         return float(xs[k - 1]), float(ys[k - 1]), float(yaws[k - 1]), True
 
-    def _sense(self, collided: bool) -> Frame:
+    def _sense(self, collided: bool, camera_later: bool = False) -> Frame:
         pose = self._state.pose_xyyaw
         cam_p = self.params.sensors.camera
         camera = None
-        if self._tick % cam_p.every_n_ticks == 0:
+        pending = camera_later and self._tick % cam_p.every_n_ticks == 0
+        if pending:
+            # The renderer draws while the frame goes out (finish_camera): the lidar's ray
+            # casts and the depth noise draws use their own generators, so the order is free.
+            self._scene.start_render(pose)
+            try:
+                scan = self._scene.lidar(pose, self._lidar_rng)
+            except BaseException:
+                self._scene.finish_render()
+                raise
+        elif self._tick % cam_p.every_n_ticks == 0:
             # The lidar's ray casts and the depth noise draws run while the renderer draws.
             self._scene.start_render(pose)
             try:
@@ -244,6 +280,7 @@ class Simulator:
             collided=collided,
             collisions=self._collisions,
             camera=camera,
+            camera_pending=pending,
         )
 
     # -- read-outs --------------------------------------------------------------------------

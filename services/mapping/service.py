@@ -12,7 +12,7 @@ returns the latest ``map/occupancy`` message (for ``doorway map export``).
 
 The two grids go out on their own schedules. ``map/occupancy`` of tick k needs only the frame
 (and image) of tick k, so it goes out without waiting for perception, which the navigator and
-the scheduler would otherwise wait for on every camera tick (docs/architecture.md "Lockstep").
+the scheduler would otherwise wait for on every camera tick (docs/architecture.md "Time, ticks and determinism").
 ``map/semantic`` of tick k goes out when perception's observations of tick k come: the cycle
 runs against the occupancy probability of tick k, kept from when that tick's scan went in, so
 its content is what it would be had it waited (the scans of later ticks do not reach it). The
@@ -20,12 +20,12 @@ semantic grid changes only with a cycle, so its wire form is kept between cycles
 layers keep their own exports current where a frame changed them).
 
 The join needs ``sim/rgbd`` only on the ticks ``sim/frame`` announces as camera ticks (as
-perception's does), and only while the camera is live: from the episode's first image on (the
-sim publishes a tick's image before its frame, so the first camera tick already has it). So in
-lockstep every camera frame is integrated on its own tick, bit for bit the same in every run. A
-camera tick whose image never comes is handled without it after the sync timeout, and the
-service stops waiting for images until the next one arrives: a stack without a camera, or with
-a dead one, must not hold up the map (which the navigator waits for) on every camera tick.
+perception's does), and only while the camera is live: from the episode's start (the sim
+publishes a tick's image just after its frame) and again from any image on. So in lockstep every
+camera frame is integrated on its own tick, bit for bit the same in every run. A camera tick
+whose image never comes is handled without it after the sync timeout, and the service stops
+waiting for images until the next one arrives: a stack without a camera, or with a dead one,
+holds up the map (which the navigator waits for) on one camera tick, not on every one.
 """
 
 from __future__ import annotations
@@ -95,7 +95,7 @@ class MappingService(Service):
         self.queryable("map", self.on_map)
 
     def _reset_depth_counters(self) -> None:
-        self.camera_live = False  # images are arriving: camera ticks wait for theirs
+        self.camera_live = True  # images are arriving (or the episode starts): camera ticks wait
         self.depth_frames_missed = 0
         self.depth_frames_rejected = 0
 

@@ -2,9 +2,8 @@
 
 The test plays the sim and perception: a robot stands in a rectangular room (analytic lidar
 scan) in front of a 3 cm plate the scan plane passes over; camera ticks carry a synthetic depth
-image. The first image comes before its frame, as the sim publishes them; later ones are
-published *after* the frame and the observations of their tick, so the map of a camera tick
-shows the plate only if the join waited for it.
+image, published *after* the frame and the observations of its tick (the sim sends it just
+after the frame), so the map of a camera tick shows the plate only if the join waited for it.
 """
 
 from __future__ import annotations
@@ -89,11 +88,11 @@ def put_tick(client, tick, camera_tick, image=True, image_first=False):
 def test_camera_ticks_wait_for_the_image_and_the_plate_is_mapped(loopback):
     client, maps = start(loopback, MappingParams())
     for tick in range(6):
-        put_tick(client, tick, camera_tick=tick % 2 == 0, image_first=tick == 0)
+        put_tick(client, tick, camera_tick=tick % 2 == 0)  # each image after its frame
         maps.wait(tick + 1)
     m = maps.wait(6)
     assert [x.header.tick for x in m] == list(range(6))
-    # Every map holds the plate (tick 0's image was the first); the lidar's clearing does not
+    # Every map holds the plate (tick 0 waited for its image); the lidar's clearing does not
     # undo it.
     for x in m:
         cells = plate_cells(x)
@@ -125,17 +124,23 @@ def test_camera_ticks_wait_for_the_image_and_the_plate_is_mapped(loopback):
     maps.close()
 
 
-def test_without_any_image_camera_ticks_do_not_wait(loopback):
-    """A stack without a camera (or a test that plays none): no tick waits for an image."""
+def test_without_any_image_only_the_first_camera_tick_waits(loopback):
+    """A stack without a camera (or a test that plays none): the episode's first camera tick
+    waits for its image for the sync timeout, as the sim sends it just after the frame; no
+    later tick waits."""
     client, maps = start(loopback, MappingParams())
     t0 = time.monotonic()
-    for tick in range(6):
+    put_tick(client, 0, camera_tick=True, image=False)
+    maps.wait(1)
+    assert time.monotonic() - t0 >= SYNC_S * 0.9
+    t0 = time.monotonic()
+    for tick in range(1, 6):
         put_tick(client, tick, camera_tick=tick % 2 == 0, image=False)
         maps.wait(tick + 1)
     assert time.monotonic() - t0 < SYNC_S  # a tick that waited would take SYNC_S alone
     st = loopback.query("doorway/tb3/mapping/status")
     assert st["depth"]["frames"] == 0 and st["depth"]["frames_missed"] == 3
-    assert st["sync"]["partial"] == 0 and st["sync"]["gaps"] == {}
+    assert st["sync"]["partial"] == 1 and not st["depth"]["camera_live"]
     maps.close()
 
 

@@ -86,6 +86,34 @@ def test_two_simulators_with_one_seed_give_byte_identical_frames(sim):
         other.close()
 
 
+def test_a_frame_sent_before_its_image_is_rendered_is_the_same_frame(sim):
+    # The sim bridge publishes a camera tick's frame while its image renders (camera_later):
+    # the frame, then the image finish_camera gives, are bit for bit those of a plain step.
+    layout = door_room()
+    other = Simulator()
+    try:
+        sim.reset(layout, 0, seed=5)
+        other.reset(layout, 0, seed=5)
+        pending = 0
+        for cmd in COMMANDS * 2:
+            plain, later = sim.step(*cmd), other.step(*cmd, camera_later=True)
+            assert later.camera is None and later.camera_pending == (plain.camera is not None)
+            assert later.camera_tick == plain.camera_tick
+            if later.camera_pending:
+                pending += 1
+                with pytest.raises(RuntimeError, match="pending"):
+                    other.step(*cmd)  # the image first
+                camera = other.finish_camera()
+                assert other.frame.camera is camera and not other.frame.camera_pending
+                later = other.frame
+            _same(plain, later)
+        assert pending == 7  # every second tick of 14
+        with pytest.raises(RuntimeError, match="without a pending camera frame"):
+            other.finish_camera()
+    finally:
+        other.close()
+
+
 def test_a_reset_mid_episode_starts_clean(sim):
     layout = door_room()
     fresh = Simulator()
