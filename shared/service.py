@@ -93,6 +93,9 @@ class Service:
     HORIZON_FROM_FRAMES: ClassVar[bool] = True
     EXTRA_SECTIONS: ClassVar[tuple[str, ...]] = ()  # other config sections this service reads
     idle_period_s: float = 0.05
+    # Set by main(): the service is its own process, not one of a test's threads, so what it
+    # sets for its process (the recorder's niceness) is its own to set.
+    own_process: bool = False
 
     def __init__(self, params: Any, bus: BusParams, config_tree: dict | None = None,
                  run: RunParams | None = None, extra_params: dict[str, Any] | None = None):
@@ -685,6 +688,7 @@ def main(cls: type[Service], section: str | None = None, argv: list[str] | None 
         print(f"error: {exc}", file=sys.stderr)
         return 2
     service = from_config(cls, conf, section)
+    service.own_process = True
     die_with_parent()
     # Zenoh's threads take the GIL for every message they enqueue, and a query waits behind
     # the messages received before it: at Python's 5 ms the loop held them off long enough

@@ -60,8 +60,8 @@ class RecorderParams(Params):
         0.05, "wall time of message processing between two looks at the query queue",
         source="doorway-explorer")
     niceness: int = param(
-        10, "CPU niceness of the recorder's loop, which logs, scores and draws the views "
-        "(raised at start, never lowered; its Zenoh threads keep theirs): it is off the "
+        10, "CPU niceness of the recorder process's loop, which logs, scores and draws the "
+        "views (raised at start, never lowered; its Zenoh threads keep theirs): it is off the "
         "lockstep's path, so on a busy host the stages the sim waits for go first",
         source="doorway-explorer", ge=-20, le=19)
 

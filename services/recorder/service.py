@@ -74,8 +74,8 @@ class RecorderService(Service):
     def setup(self) -> None:
         assert self.session is not None
         current = os.nice(0)
-        if self.params.niceness > current:
-            os.nice(self.params.niceness - current)
+        if self.own_process and self.params.niceness > current:
+            os.nice(self.params.niceness - current)  # this thread, the loop: Zenoh's keep theirs
         # Bounded by key like every service's inbox, but far deeper: the sim does not wait for
         # the recorder, and in a normal episode it must lag without losing a message.
         self._raw = Inbox(self.params.max_pending_per_topic)

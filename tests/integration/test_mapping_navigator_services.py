@@ -14,6 +14,7 @@ import numpy as np
 import yaml
 from conftest import Collector, rect_room_scan
 
+from services.mapping.depth_obstacles import DepthObstacleParams
 from services.mapping.service import MappingParams, MappingService
 from services.navigator.navigator import NavigatorParams
 from services.navigator.service import NavigatorService
@@ -60,7 +61,9 @@ def goal(tick, xy):
 
 
 def test_drive_across_a_room_in_lockstep(loopback, tmp_path):
-    loopback.add(MappingService(MappingParams(), loopback.bus))
+    # The test plays no camera: the depth layer, whose camera ticks would wait for images, is
+    # off (tests/mapping/test_mapping_depth_service.py has it).
+    loopback.add(MappingService(MappingParams(depth=DepthObstacleParams(enabled=False)), loopback.bus))
     loopback.add(NavigatorService(NavigatorParams(), loopback.bus))
     client = loopback.connect()
     reset = {"episode": EP, "bounds_m": list(ROOM)}
