@@ -207,11 +207,14 @@ class SimBridgeService(Service):
             # next step waits on, needs the frame only (docs/architecture.md "Time, ticks and
             # determinism"); perception and mapping wait for the image that follows.
             frame = self.sim.step(act.v, act.w, camera_later=True)
+            step_s = time.perf_counter() - t0
             self._publish(frame, act.degraded)
             if frame.camera_pending:
+                t1 = time.perf_counter()
                 camera = self.sim.finish_camera()
+                step_s += time.perf_counter() - t1
                 self.publish(*rgbd_message(frame.tick, frame.sim_time_s, camera, self.header))
-            self.step_ms = (time.perf_counter() - t0) * 1e3
+            self.step_ms = step_s * 1e3  # physics, sensing and rendering, not the publishing
             self.step_ms_total += self.step_ms
             if frame.sim_time_s >= self.window_s - 1e-9:
                 self._end("window")
