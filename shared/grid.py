@@ -36,6 +36,12 @@ class GridSpec:
         rows = int(np.ceil((ymax - ymin) / resolution_m))
         return cls((float(xmin), float(ymin)), float(resolution_m), (rows, cols))
 
+    @classmethod
+    def of(cls, msg) -> GridSpec:
+        """The placement a grid message states (``origin_xy_m``, ``resolution_m``, ``grid``:
+        ``map/occupancy``, ``map/semantic``)."""
+        return cls(tuple(msg.origin_xy_m), msg.resolution_m, tuple(msg.grid.shape))
+
     @property
     def rows(self) -> int:
         return self.shape[0]

@@ -246,31 +246,22 @@ class Simulator:
         return float(xs[k - 1]), float(ys[k - 1]), float(yaws[k - 1]), True
 
     def _sense(self, collided: bool, camera_later: bool = False) -> Frame:
+        """The frame of the tick just reached; on a camera tick its image is rendered while the
+        lidar casts (and the depth noise is drawn) and, unless ``camera_later``, finished here
+        (:meth:`finish_camera`). The lidar's and the depth noise's draws use generators of
+        their own, so when each is drawn changes neither."""
         pose = self._state.pose_xyyaw
-        cam_p = self.params.sensors.camera
-        camera = None
-        pending = camera_later and self._tick % cam_p.every_n_ticks == 0
+        pending = self._tick % self.params.sensors.camera.every_n_ticks == 0
         if pending:
-            # The renderer draws while the frame goes out (finish_camera): the lidar's ray
-            # casts and the depth noise draws use their own generators, so the order is free.
             self._scene.start_render(pose)
             try:
                 scan = self._scene.lidar(pose, self._lidar_rng)
             except BaseException:
                 self._scene.finish_render()
                 raise
-        elif self._tick % cam_p.every_n_ticks == 0:
-            # The lidar's ray casts and the depth noise draws run while the renderer draws.
-            self._scene.start_render(pose)
-            try:
-                scan = self._scene.lidar(pose, self._lidar_rng)
-                unit = unit_noise((cam_p.height_px, cam_p.width_px), self._depth_rng)
-            finally:
-                camera = self._scene.finish_render()
-            camera.depth_m = noisy_depth(camera.depth_m, cam_p, unit)
         else:
             scan = self._scene.lidar(pose, self._lidar_rng)
-        return Frame(
+        self.frame = Frame(
             tick=self._tick,
             sim_time_s=self._tick * self.params.tick_s,
             pose_xyyaw=pose,
@@ -279,9 +270,12 @@ class Simulator:
             scan=scan,
             collided=collided,
             collisions=self._collisions,
-            camera=camera,
+            camera=None,
             camera_pending=pending,
         )
+        if pending and not camera_later:
+            self.finish_camera()
+        return self.frame
 
     # -- read-outs --------------------------------------------------------------------------
 

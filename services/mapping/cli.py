@@ -36,7 +36,7 @@ def cmd_export(args: argparse.Namespace) -> int:
     except Rejected as exc:
         print(f"error: the map reply was not a map: {exc}", file=sys.stderr)
         return 1
-    spec = GridSpec(tuple(occ.origin_xy_m), occ.resolution_m, occ.grid.shape)
+    spec = GridSpec.of(occ)
     pgm, yml = export_map_yaml(occ.grid, spec, Path(args.out), name=args.name)
     result = {"pgm": str(pgm), "yaml": str(yml), "shape": list(spec.shape),
               "resolution_m": spec.resolution_m, "tick": occ.header.tick}

@@ -272,12 +272,12 @@ class MappingService(Service):
         self.grid.update(frame.odom_xyyaw, frame.scan_m, frame.scan_angle_min_rad,
                          frame.scan_angle_increment_rad, frame.scan_range_min_m, frame.scan_range_max_m)
 
-    def _cycle(self, obs: Observations | None, probability: np.ndarray | None) -> None:
+    def _cycle(self, obs: Observations, probability: np.ndarray | None) -> None:
         """A tick's verified observations (camera ticks) into the semantic layer against the
         occupancy ``probability`` of the same tick (eq. 15-16)."""
         assert self.semantic is not None
         self.updates_last = 0
-        if obs is not None and obs.camera_tick and self.params.semantic_enabled:
+        if obs.camera_tick and self.params.semantic_enabled:
             assert probability is not None
             result = self.semantic.step(np.asarray(obs.points_xy), probability)
             self._set_semantic_wire(result.active_cells)  # the layer's count after the cycle

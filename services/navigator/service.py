@@ -107,14 +107,10 @@ class NavigatorService(Service):
                 and msg.header.tick == self.last_tick + 1 - self._sync.topics[topic]):
             # The map the next tick takes (not one a later tick will): its costmap now.
             try:
-                self.nav.set_map(np.asarray(msg.grid), self._spec(msg), msg.header.sim_time_s)
+                self.nav.set_map(np.asarray(msg.grid), GridSpec.of(msg), msg.header.sim_time_s)
             except ValueError:
                 return  # on_tick meets it again and says why
             self._prepared = msg
-
-    @staticmethod
-    def _spec(occ: MapOccupancy) -> GridSpec:
-        return GridSpec(tuple(occ.origin_xy_m), occ.resolution_m, occ.grid.shape)
 
     def on_tick(self, tick: int, msgs: dict) -> None:
         goal: SchedulerGoal | None = msgs.get("scheduler/goal")  # absent: keep the current goal
@@ -132,7 +128,7 @@ class NavigatorService(Service):
             self.maps_on_arrival += 1
         else:
             out = self.nav.tick(frame.header.sim_time_s, frame.odom_xyyaw, np.asarray(occ.grid),
-                                self._spec(occ), map_t_s=occ.header.sim_time_s)
+                                GridSpec.of(occ), map_t_s=occ.header.sim_time_s)
             self.maps_on_tick += 1
         self._prepared = None
         was = self.last_status.get("state")

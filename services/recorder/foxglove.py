@@ -709,7 +709,7 @@ class FoxgloveViews:
     def _map_occupancy(self, msg: Any, t_ns: int) -> list[View]:
         if not self._grid_due(MAP, self._map, msg):
             return []
-        spec = GridSpec(tuple(msg.origin_xy_m), msg.resolution_m, tuple(msg.grid.shape))
+        spec = GridSpec.of(msg)
         self.latched[MAP] = (MAP, TOPICS[MAP], grid(occupancy_cells(np.asarray(msg.grid)), spec,
                                                     t_ns, OCCUPANCY_FIELDS))
         return [self.latched[MAP]]
@@ -717,7 +717,7 @@ class FoxgloveViews:
     def _map_semantic(self, msg: Any, t_ns: int) -> list[View]:
         if not self._grid_due(SEMANTIC, self._semantic, msg):
             return []
-        spec = GridSpec(tuple(msg.origin_xy_m), msg.resolution_m, tuple(msg.grid.shape))
+        spec = GridSpec.of(msg)
         self.latched[SEMANTIC] = (SEMANTIC, TOPICS[SEMANTIC],
                                   grid(np.asarray(msg.grid), spec, t_ns, "support"))
         return [self.latched[SEMANTIC]]

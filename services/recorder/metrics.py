@@ -348,7 +348,7 @@ class EpisodeMetrics:
             ok = self.on_frame(h.tick, h.sim_time_s, msg.pose_xyyaw, msg.collisions, msg.degraded,
                                msg.camera_tick)
         elif topic == "map/occupancy":
-            spec = GridSpec(tuple(msg.origin_xy_m), msg.resolution_m, tuple(msg.grid.shape))
+            spec = GridSpec.of(msg)
             ok = self.on_occupancy(h.tick, h.sim_time_s, msg.grid, spec)
         elif topic == "map/semantic":
             ok = self.on_semantic(h.tick, msg.active_cells, msg.updates, msg.grid, msg.scale)

@@ -531,7 +531,7 @@ def _export_map(bus: Bus, out_dir: Path) -> None:
     from sim_bridge.layouts.map_import import export_map_yaml
 
     occ = decode(bus.ask("mapping", "map"), MapOccupancy)
-    export_map_yaml(occ.grid, GridSpec(tuple(occ.origin_xy_m), occ.resolution_m, occ.grid.shape), out_dir)
+    export_map_yaml(occ.grid, GridSpec.of(occ), out_dir)
 
 
 def _log_sizes(run_dir: Path) -> dict[str, int]:

@@ -89,7 +89,7 @@ class SchedulerService(Service):
         anchors: AnchorsState | None = msgs.get("anchors/state")
         frame: SimFrame = msgs["sim/frame"]
         nav: NavStatus | None = msgs.get("nav/status")
-        spec = GridSpec(tuple(occ.origin_xy_m), occ.resolution_m, occ.grid.shape)
+        spec = GridSpec.of(occ)
         # Activity is the anchors' own flag (eq. 12): one threshold, anchors.active_q, for both.
         anchor_rows = (np.zeros((0, 3)) if anchors is None else
                        np.column_stack([np.asarray(anchors.p_xy).reshape(-1, 2),
