@@ -288,6 +288,15 @@ scheduler:
     ratio_floor: 0.05
     potential_scale: 3.0
     gain_scale: 1.0
+  rooms:
+    doorway_min_q: 0.4
+    merge_radius_m: 0.5
+    cut_radius_m: 0.8
+    cut_clearance_m: 0.55
+    core_clearance_m: 0.5
+    min_room_m2: 1.0
+    tour_exact_max: 7
+    room_rank_step: 10.0
   path_cost:
     downsample_cells: 4
     crop_margin_m: 0.5

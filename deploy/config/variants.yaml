@@ -30,3 +30,10 @@ nearest:
   scheduler: {utility: {strategy: nearest}}
 explore_lite:     # its published rule: an aborted or stalled goal is blacklisted for good
   scheduler: {utility: {strategy: explore_lite}, blacklist_expiry_s: .inf, retry_blacklisted_before_done: false}
+
+# Our own strategy (services/scheduler/rooms.py): rooms cut at remembered doorways, finished one
+# at a time in tour order; and its ablation, rooms from the map's geometry alone.
+rooms:
+  scheduler: {utility: {strategy: rooms}}
+rooms_geometric:
+  scheduler: {utility: {strategy: rooms_geometric}}

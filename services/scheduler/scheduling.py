@@ -65,7 +65,15 @@ from services.navigator.navigator import NavigatorParams
 from services.scheduler import block_graph
 from services.scheduler.costs import PathCostCache, PathCostParams, path_costs
 from services.scheduler.frontiers import FrontierParams, Frontiers, extract_frontiers
+from services.scheduler.rooms import (
+    DoorwayMemory,
+    RoomsParams,
+    rank_candidates,
+    room_scores,
+    segment_rooms,
+)
 from services.scheduler.utility import (
+    ROOM_STRATEGIES,
     CandidateTerms,
     UtilityParams,
     anchor_attraction,
@@ -193,6 +201,7 @@ class SchedulerParams(Params):
     )
     frontier: FrontierParams = param(FrontierParams(), "frontier extraction")
     utility: UtilityParams = param(UtilityParams(), "eq. 13-14 and the strategy")
+    rooms: RoomsParams = param(RoomsParams(), "doorway memory, rooms and their order (rooms strategies)")
     path_cost: PathCostParams = param(PathCostParams(), "cost-distance transform")
 
 
@@ -213,7 +222,7 @@ class Decision:
     ``new_goal:no_progress``.
     ``choice`` says how the goal's frontier won among the candidates (``geometric``,
     ``anchor_bonus_retained``, ``anchor_bonus_below_retain_ratio``, ``nearest``,
-    ``explore_lite``; ``""`` without a frontier goal). The terms (``info_m2`` .. ``utility``) are
+    ``explore_lite``, ``room``; ``""`` without a frontier goal). The terms (``info_m2`` .. ``utility``) are
     the current goal's frontier's at the last evaluation (NaN without one); ``reference_utility``
     is the geometric-only best utility among the candidates. Frontier ids number the candidates
     of one evaluation (``frontiers``, ``terms``); they are not stable across evaluations.
@@ -304,13 +313,16 @@ class Scheduler:
         self.robot = robot if robot is not None else RobotParams()
         memory = NavigatorParams().obstacle_memory_s if obstacle_memory_s is None else obstacle_memory_s
         self._memory = ObstacleMemory(memory, self.costmap.occupied_threshold)
+        self.doorways = DoorwayMemory(self.params.rooms)
         block_graph.prepare(self.params.path_cost.downsample_cells)
         self.reset()
 
     def reset(self) -> None:
         """Forget the goal, the blacklist, the start pose, the goal-id counter and the
-        remembered obstacles."""
+        remembered obstacles and doorways."""
         self._memory.reset()
+        self.doorways.reset()
+        self._rooms = 0  # rooms found at the last evaluation (rooms strategies)
         self._goal: _Goal | None = None
         self._next_id = 1
         # Blacklist rows [x_m, y_m, sim time listed (s), radius (m)].
@@ -345,8 +357,11 @@ class Scheduler:
 
     def status(self) -> dict:
         """Counters, switches by reason, blacklist size and the last decision, for the
-        service's ``status``."""
-        return {
+        service's ``status``; the rooms strategies add the doorways remembered and the rooms
+        of the last evaluation."""
+        rooms = ({"doorways": int(self.doorways.xyq.shape[0]), "rooms": self._rooms}
+                 if self.params.utility.strategy in ROOM_STRATEGIES else {})
+        return {**rooms,
             "strategy": self.params.utility.strategy,
             "counters": dict(self.counters),
             "switches": dict(self.switches),
@@ -373,6 +388,7 @@ class Scheduler:
         robot_xyyaw: np.ndarray,
         anchors: np.ndarray,
         nav_status: dict | None,
+        all_anchors: np.ndarray | None = None,
     ) -> Decision:
         """One control tick.
 
@@ -381,6 +397,8 @@ class Scheduler:
         ``[x_m, y_m, q]`` of the anchors flagged active (``anchors/state``); ``nav_status``:
         ``{"goal_id": int, "state": one of NAV_STATES}`` (the fields of ``nav/status@1``) or
         ``None``. A status for another goal id than the current one is stale and ignored.
+        ``all_anchors``: ``(K, 3)`` rows of every anchor, active or not, for the doorway memory
+        of the rooms strategies (None: none this tick).
         """
         t_s = float(t_s)
         if not math.isfinite(t_s):
@@ -395,6 +413,8 @@ class Scheduler:
                 f"occupancy shape {occupancy.shape} differs from the grid spec {tuple(spec.shape)}"
             )
         anchors = validate_anchors(anchors)
+        if all_anchors is not None:
+            self.doorways.update(validate_anchors(all_anchors))
         # Fed every tick, as the navigator's is, so both remember the same obstacles.
         planned = self._memory.apply(occupancy, t_s)
         self.counters["ticks"] += 1
@@ -625,6 +645,8 @@ class Scheduler:
         info = information_gain(occupancy < 0, spec, fr.goal_rc, p.utility.sensor_radius_m)
         attraction = anchor_attraction(fr.goal_xy_m, anchors, p.utility.tau_d_m)
         terms = score_candidates(info, fr.goal_cost_m, fr.size_m, attraction, p.utility)
+        if p.utility.strategy in ROOM_STRATEGIES:
+            terms = self._by_room(terms, fr, occupancy, spec, robot_xy)
         idx, ref, choice = choose_target(terms, p.utility)
         base.update(frontiers=fr, terms=terms, reference_utility=float(terms.utility_geo[ref]))
 
@@ -671,6 +693,22 @@ class Scheduler:
             self._issue(fr.goal_xy_m[idx], anchor=float(terms.anchor[idx]))
             return self._decision(base, "hysteresis_switch", idx, idx, choice)
         return self._decision(base, "hysteresis_keep", match, idx, choice)
+
+    def _by_room(self, terms: CandidateTerms, fr: Frontiers, occupancy: np.ndarray,
+                 spec: GridSpec, robot_xy: np.ndarray) -> CandidateTerms:
+        """``terms`` scored by room (services.scheduler.rooms): rooms cut at the remembered
+        doorways (``rooms``) or from the map alone (``rooms_geometric``)."""
+        p = self.params
+        free = (occupancy >= 0) & (occupancy <= p.frontier.free_threshold)
+        lethal = occupancy >= self.costmap.occupied_threshold
+        doorways = (spec.world_to_cell(self.doorways.xyq[:, :2])
+                    if p.utility.strategy == "rooms" else None)
+        labels = segment_rooms(free, lethal, spec.resolution_m, doorways, p.rooms)
+        ranking = rank_candidates(labels, fr.goal_rc, spec.world_to_cell(robot_xy),
+                                  terms.utility_geo, fr.goal_xy_m, fr.goal_cost_m, p.rooms)
+        self._rooms = ranking.rooms
+        return dataclasses.replace(terms, score=room_scores(
+            terms.utility_geo, ranking.candidate_rank, p.rooms.room_rank_step))
 
     def _finish(self, base: dict) -> Decision:
         """No reachable frontier: exploration is complete (or returning to the start)."""

@@ -90,13 +90,14 @@ class SchedulerService(Service):
         frame: SimFrame = msgs["sim/frame"]
         nav: NavStatus | None = msgs.get("nav/status")
         spec = GridSpec.of(occ)
+        rows = (np.zeros((0, 3)) if anchors is None else
+                np.column_stack([np.asarray(anchors.p_xy).reshape(-1, 2), np.asarray(anchors.q)]))
         # Activity is the anchors' own flag (eq. 12): one threshold, anchors.active_q, for both.
-        anchor_rows = (np.zeros((0, 3)) if anchors is None else
-                       np.column_stack([np.asarray(anchors.p_xy).reshape(-1, 2),
-                                        np.asarray(anchors.q)])[np.asarray(anchors.active, bool)])
+        active = rows if anchors is None else rows[np.asarray(anchors.active, bool)]
         nav_status = None if nav is None else {"goal_id": nav.goal_id, "state": nav.state}
         d = self.core.tick(frame.header.sim_time_s, np.asarray(occ.grid), spec, frame.odom_xyyaw,
-                           anchor_rows, nav_status)
+                           active, nav_status,
+                           all_anchors=rows if self.params.utility.strategy == "rooms" else None)
         t = frame.header.sim_time_s
         goal_xy = d.goal_xy_m if d.goal_xy_m is not None else (0.0, 0.0)
         self.publish("scheduler/goal", SchedulerGoal(

@@ -21,6 +21,8 @@ Strategies (``UtilityParams.strategy``), each ranking candidates by a *score*, h
 * ``doorway``: eq. 13 with the anchor term, under the retain rule (:func:`choose_target`);
 * ``utility``: eq. 13 with ``lambda_A = 0``, the paper's baseline;
 * ``nearest``: Yamauchi's closest frontier, score ``-C`` (m);
+* ``rooms`` and ``rooms_geometric``: eq. 13 with ``lambda_A = 0`` within rooms, rooms in the
+  order of :mod:`services.scheduler.rooms` (the score is set there, by the scheduler);
 * ``explore_lite``: explore_lite's cost ``potential_scale * C - gain_scale * size_m``,
   minimised (score = minus that cost). explore_lite computes
   ``potential_scale * min_distance * resolution - gain_scale * size * resolution`` where
@@ -51,7 +53,9 @@ import numpy as np
 from shared.grid import GridSpec
 from shared.params import Params, param
 
-STRATEGIES = ("doorway", "utility", "nearest", "explore_lite")
+STRATEGIES = ("doorway", "utility", "nearest", "explore_lite", "rooms", "rooms_geometric")
+# Strategies that rank eq. 13's geometric utility within rooms (services.scheduler.rooms).
+ROOM_STRATEGIES = ("rooms", "rooms_geometric")
 
 
 @dataclass(frozen=True)
@@ -60,7 +64,9 @@ class UtilityParams(Params):
 
     strategy: str = param(
         "doorway",
-        "doorway (eq. 13 with anchors) | utility (lambda_A = 0) | nearest | explore_lite",
+        "doorway (eq. 13 with anchors) | utility (lambda_A = 0) | nearest | explore_lite | "
+        "rooms (eq. 13 within rooms cut at remembered doorways, rooms in tour order) | "
+        "rooms_geometric (the same, rooms from the map's geometry alone)",
         source="doorway-explorer", choices=STRATEGIES,
     )
     lambda_info: float = param(1.0, "weight of the normalised information gain I", source="Table 1")
@@ -222,7 +228,7 @@ def score_candidates(
     lam_a = params.lambda_anchor if params.strategy == "doorway" else 0.0
     u_geo = frontier_utility(i_n, c_n, anchor, params.lambda_info, params.lambda_cost, 0.0)
     u = frontier_utility(i_n, c_n, anchor, params.lambda_info, params.lambda_cost, lam_a)
-    if params.strategy in ("doorway", "utility"):
+    if params.strategy in ("doorway", "utility", *ROOM_STRATEGIES):
         score = u
     elif params.strategy == "nearest":
         score = -cost_m
@@ -251,6 +257,8 @@ def choose_target(terms: CandidateTerms, params: UtilityParams) -> tuple[int, in
         return best, ref, "nearest"
     if params.strategy == "explore_lite":
         return best, ref, "explore_lite"
+    if params.strategy in ROOM_STRATEGIES:
+        return best, ref, "room"
     if params.strategy == "utility" or terms.score[best] <= terms.score[ref]:
         return ref, ref, "geometric"
     u_ref = float(terms.utility_geo[ref])

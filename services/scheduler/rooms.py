@@ -1,0 +1,283 @@
+"""Rooms: the house's structure for the ``rooms`` strategies (docs/architecture.md Scheduling).
+
+The anchors forget a doorway seconds after it leaves the camera's view (eq. 11-12); a room's
+doorway does not go away. Three pieces turn the doorways into a schedule:
+
+* :class:`DoorwayMemory` keeps every anchor whose confidence ``q`` once reached
+  ``doorway_min_q``, merged within ``merge_radius_m``, at the position it had at its highest
+  ``q``, for the rest of the episode.
+* :func:`segment_rooms` labels the known free space by room. With doorways (``rooms``), a room is
+  a 4-connected component of the free cells left after cutting each doorway: the cells within
+  ``cut_radius_m`` of it whose clearance (distance to the nearest obstacle) is at most
+  ``cut_clearance_m``, i.e. the opening between its jambs and not the middle of a wider corridor
+  beside it. Without doorways (``rooms_geometric``, the ablation), a room is a component of the
+  free cells at least ``core_clearance_m`` from every obstacle, the classic distance-transform
+  segmentation: every passage narrower than twice that separates rooms, a doorway or not.
+  Either way components smaller than ``min_room_m2`` are no room, and every other free cell
+  joins the room that reaches it in the fewest steps through free cells
+  (:func:`grow_labels`), so the cut cells go to one side of their doorway.
+* :func:`room_order` ranks the rooms holding candidate frontiers: the robot's own room first
+  (it is finished before a doorway is crossed: a frontier seen through a doorway lies in the
+  room beyond it, and waits for that room's turn), then the order of the shortest open tour
+  over the rooms' representative goal points (exact over every order up to ``tour_exact_max``
+  rooms, nearest-neighbour beyond), not the greedy nearest room. The first leg is the
+  costmap path cost from the robot, the others straight lines between the points.
+
+:func:`room_scores` makes the ranking a score: eq. 13's geometric utility (``lambda_A = 0``)
+minus ``room_rank_step`` per rank, so every candidate of an earlier room outranks every one of
+a later room, and eq. 13 orders the candidates within a room.
+"""
+
+from __future__ import annotations
+
+import itertools
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from shared.params import Params, param
+
+_CROSS = cv2.getStructuringElement(cv2.MORPH_CROSS, (3, 3))
+
+
+@dataclass(frozen=True)
+class RoomsParams(Params):
+    """Doorway memory, room segmentation and room order of the ``rooms`` strategies."""
+
+    doorway_min_q: float = param(
+        0.4,
+        "an anchor whose q (eq. 9-11) reaches this is remembered as a doorway for the episode: "
+        "q = 0.4 takes two consistent detections (beta = 0.3 at creation, eq. 10)",
+        source="doorway-explorer", ge=0, le=1,
+    )
+    merge_radius_m: float = param(
+        0.5, "anchors this close to a remembered doorway are that doorway (the anchors' tau_m)",
+        source="Table 1 (tau_m)", gt=0,
+    )
+    cut_radius_m: float = param(
+        0.8,
+        "a doorway cuts free cells within this distance of it: half a 0.9 m opening plus "
+        "0.35 m of the anchor's position error",
+        source="doorway-explorer", gt=0,
+    )
+    cut_clearance_m: float = param(
+        0.55,
+        "a doorway cuts only cells at most this far from an obstacle: every cell of an opening "
+        "up to 1.1 m wide, not the middle of a wider corridor it opens onto",
+        source="doorway-explorer", gt=0,
+    )
+    core_clearance_m: float = param(
+        0.5,
+        "rooms_geometric: rooms are the free cells at least this far from every obstacle, so "
+        "every passage narrower than twice this separates rooms",
+        source="distance-transform room segmentation", gt=0,
+    )
+    min_room_m2: float = param(
+        1.0, "a component of free cells smaller than this is no room of its own",
+        source="doorway-explorer", ge=0,
+    )
+    tour_exact_max: int = param(
+        7, "rooms beyond the robot's ordered exactly over every order up to this many; "
+        "nearest-neighbour order beyond", source="doorway-explorer", ge=1, le=8, integer=True,
+    )
+    room_rank_step: float = param(
+        10.0,
+        "score given up per room rank: more than the spread of eq. 13 over candidates "
+        "(lambda_I + lambda_C), so an earlier room's candidates outrank a later room's",
+        source="doorway-explorer", gt=0,
+    )
+
+
+class DoorwayMemory:
+    """Doorways seen during an episode: ``(D, 3)`` float64 rows ``[x_m, y_m, q_max]``."""
+
+    def __init__(self, params: RoomsParams) -> None:
+        self.params = params
+        self.xyq = np.zeros((0, 3))
+
+    def reset(self) -> None:
+        self.xyq = np.zeros((0, 3))
+
+    def update(self, anchors: np.ndarray) -> None:
+        """Remember the confident ones of ``anchors`` ``(K, 3)`` ``[x_m, y_m, q]`` (every
+        anchor, active or not). A row within ``merge_radius_m`` of a remembered doorway updates
+        it when its ``q`` is higher (the doorway moves to where its anchor stands at its highest
+        confidence); others are new doorways, in the order given."""
+        a = np.asarray(anchors, dtype=np.float64).reshape(-1, 3)
+        if not np.all(np.isfinite(a)):
+            raise ValueError("doorway anchors contain non-finite values")
+        for x, y, q in a[a[:, 2] >= self.params.doorway_min_q]:
+            if self.xyq.shape[0]:
+                d = np.hypot(self.xyq[:, 0] - x, self.xyq[:, 1] - y)
+                k = int(np.argmin(d))
+                if d[k] <= self.params.merge_radius_m:
+                    if q > self.xyq[k, 2]:
+                        self.xyq[k] = (x, y, q)
+                    continue
+            self.xyq = np.vstack([self.xyq, [(x, y, q)]])
+
+
+def clearance_m(lethal: np.ndarray, resolution_m: float) -> np.ndarray:
+    """``(rows, cols)`` float32 distance (m) from each cell centre to the nearest ``lethal``
+    cell's centre (0 on one; a grid without any reads a large value everywhere)."""
+    return cv2.distanceTransform(
+        (~np.asarray(lethal, bool)).view(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE
+    ) * np.float32(resolution_m)
+
+
+def segment_rooms(
+    free: np.ndarray,
+    lethal: np.ndarray,
+    resolution_m: float,
+    doorways_rc: np.ndarray | None,
+    params: RoomsParams,
+) -> np.ndarray:
+    """``(rows, cols)`` int32 room labels: ``1..n`` on free cells, 0 elsewhere and on free
+    cells no room reaches.
+
+    ``free``, ``lethal``: ``(rows, cols)`` bool (known free; obstacle); ``doorways_rc``:
+    ``(D, 2)`` int cells of the doorways (rows outside the grid are ignored), or None for the
+    doorway-free segmentation. Rooms are numbered in raster order of their first core cell.
+    """
+    free = np.asarray(free, bool)
+    lethal = np.asarray(lethal, bool)
+    if free.shape != lethal.shape or free.ndim != 2:
+        raise ValueError(f"free {free.shape} and lethal {lethal.shape} must be one 2-D shape")
+    clear = clearance_m(lethal, resolution_m)
+    if doorways_rc is None:
+        core = free & (clear >= params.core_clearance_m)
+    else:
+        rc = np.asarray(doorways_rc, dtype=np.int64).reshape(-1, 2)
+        rc = rc[(rc[:, 0] >= 0) & (rc[:, 0] < free.shape[0]) & (rc[:, 1] >= 0) & (rc[:, 1] < free.shape[1])]
+        points = np.ones(free.shape, np.uint8)
+        points[rc[:, 0], rc[:, 1]] = 0
+        near = cv2.distanceTransform(points, cv2.DIST_L2, cv2.DIST_MASK_PRECISE) * resolution_m
+        cut = (near <= params.cut_radius_m) & (clear <= params.cut_clearance_m)
+        core = free & ~cut
+    n, comp = cv2.connectedComponents(core.view(np.uint8), connectivity=4, ltype=cv2.CV_32S)
+    sizes = np.bincount(comp.ravel(), minlength=n).astype(np.float64) * resolution_m**2
+    keep = sizes >= params.min_room_m2
+    keep[0] = False
+    number = np.zeros(n, np.int32)
+    number[keep] = np.arange(1, int(keep.sum()) + 1, dtype=np.int32)
+    return grow_labels(number[comp], free)
+
+
+def grow_labels(labels: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """``labels`` ``(rows, cols)`` int32 (0: none) grown one 4-neighbour step at a time
+    into the unlabelled cells of ``mask`` until none is reachable: every cell takes the room
+    that reaches it in the fewest steps through ``mask`` (the higher label on a tie), never a
+    room on the far side of a wall. Labels above 65535 are refused (cv2 dilates 16 bits)."""
+    if labels.size and int(labels.max()) > np.iinfo(np.uint16).max:
+        raise ValueError("more than 65535 rooms")
+    lab = labels.astype(np.uint16)
+    open_ = np.asarray(mask, bool) & (lab == 0)
+    while True:
+        reach = cv2.dilate(lab, _CROSS)
+        step = open_ & (reach > 0)
+        if not step.any():
+            return lab.astype(np.int32)
+        lab[step] = reach[step]
+        open_ &= ~step
+
+
+def room_order(
+    robot_room: int,
+    rooms: np.ndarray,
+    rep_xy_m: np.ndarray,
+    rep_cost_m: np.ndarray,
+    params: RoomsParams,
+) -> np.ndarray:
+    """``(n,)`` int64 rank of each of ``rooms`` ``(n,)`` (distinct labels) in the visiting
+    order: the robot's room (``robot_room``, when among them) 0, then the shortest open tour.
+
+    ``rep_xy_m`` ``(n, 2)``: each room's representative goal point; ``rep_cost_m`` ``(n,)``: the
+    path cost (m) from the robot to it, the tour's first leg when the robot's room is not
+    among ``rooms``. Legs between rooms are straight lines. Ties go to the lexicographically
+    first order of room index.
+    """
+    rooms = np.asarray(rooms).reshape(-1)
+    n = rooms.shape[0]
+    xy = np.asarray(rep_xy_m, dtype=np.float64).reshape(n, 2)
+    first_leg = np.asarray(rep_cost_m, dtype=np.float64).reshape(n)
+    rank = np.zeros(n, np.int64)
+    if n == 0:
+        return rank
+    legs = np.linalg.norm(xy[:, None, :] - xy[None, :, :], axis=-1)
+    here = np.flatnonzero(rooms == robot_room)
+    order: list[int] = []
+    if here.size:
+        order.append(int(here[0]))
+        start = legs[here[0]]
+    else:
+        start = first_leg
+    rest = [i for i in range(n) if i not in order]
+    if len(rest) <= params.tour_exact_max:
+        order += _best_open_tour(start, legs, rest)
+    else:
+        order += _nearest_neighbour_tour(start, legs, rest)
+    rank[np.asarray(order)] = np.arange(n)
+    return rank
+
+
+def _best_open_tour(start: np.ndarray, legs: np.ndarray, rest: list[int]) -> list[int]:
+    if not rest:
+        return []
+    perms = np.asarray(list(itertools.permutations(rest)), dtype=np.int64)  # lexicographic
+    length = start[perms[:, 0]] + legs[perms[:, :-1], perms[:, 1:]].sum(axis=1)
+    return [int(i) for i in perms[int(np.argmin(length))]]
+
+
+def _nearest_neighbour_tour(start: np.ndarray, legs: np.ndarray, rest: list[int]) -> list[int]:
+    left, order, cost = list(rest), [], start
+    while left:
+        k = min(left, key=lambda i: (cost[i], i))
+        order.append(k)
+        left.remove(k)
+        cost = legs[k]
+    return order
+
+
+def room_scores(utility_geo: np.ndarray, rank: np.ndarray, step: float) -> np.ndarray:
+    """``(n,)`` float64 scores of candidates: eq. 13's geometric utility ``utility_geo`` minus
+    ``step`` times the rank of the candidate's room (``rank`` ``(n,)``)."""
+    return np.asarray(utility_geo, np.float64) - float(step) * np.asarray(rank, np.float64)
+
+
+@dataclass(frozen=True)
+class RoomRanking:
+    """The rooms of one evaluation: candidate ``i`` lies in room ``candidate_room[i]`` (0: none)
+    at rank ``candidate_rank[i]``; ``robot_room`` the robot's (0: none); ``rooms`` how many."""
+
+    candidate_room: np.ndarray  # (n,) int32
+    candidate_rank: np.ndarray  # (n,) int64
+    robot_room: int
+    rooms: int
+
+
+def rank_candidates(
+    labels: np.ndarray,
+    goal_rc: np.ndarray,
+    robot_rc: np.ndarray,
+    utility_geo: np.ndarray,
+    goal_xy_m: np.ndarray,
+    cost_m: np.ndarray,
+    params: RoomsParams,
+) -> RoomRanking:
+    """Rooms of the ``n`` candidates (goal cells ``goal_rc`` ``(n, 2)`` on ``labels``) and their
+    ranks by :func:`room_order`; a room's representative is its candidate of highest
+    ``utility_geo`` (first on ties). Candidates outside every room form one room, label 0.
+    ``robot_rc`` ``(2,)``: the robot's cell (outside the grid: in no room)."""
+    goal_rc = np.asarray(goal_rc, dtype=np.int64).reshape(-1, 2)
+    room = labels[goal_rc[:, 0], goal_rc[:, 1]].astype(np.int32)
+    r, c = (int(v) for v in robot_rc)
+    inside = 0 <= r < labels.shape[0] and 0 <= c < labels.shape[1]
+    robot_room = int(labels[r, c]) if inside else 0
+    rooms, inverse = np.unique(room, return_inverse=True)
+    u = np.asarray(utility_geo, np.float64)
+    reps = np.array([int(np.flatnonzero(inverse == k)[np.argmax(u[inverse == k])])
+                     for k in range(rooms.shape[0])], dtype=np.int64)
+    rank = room_order(robot_room if robot_room else -1, rooms, np.asarray(goal_xy_m)[reps],
+                      np.asarray(cost_m)[reps], params)
+    return RoomRanking(room, rank[inverse], robot_room, int(np.count_nonzero(rooms)))

@@ -1,0 +1,192 @@
+"""The rooms strategies' core (services/scheduler/rooms.py) on hand-built grids, and the
+scheduler's choice with them."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+from scheduler_grids import RES, cell_xy, spec_for
+
+from services.scheduler.rooms import (
+    DoorwayMemory,
+    RoomsParams,
+    grow_labels,
+    rank_candidates,
+    room_order,
+    room_scores,
+    segment_rooms,
+)
+from services.scheduler.scheduling import Scheduler, SchedulerParams
+from shared.grid import FREE, OCCUPIED, UNKNOWN
+
+P = RoomsParams()
+NO_ANCHORS = np.zeros((0, 3))
+
+
+def two_rooms(door_rows=(41, 59)):
+    """Rows 1..98 free between walls on rows 0 and 99; walls on cols 0 and 180; a wall on col
+    90 with an opening on rows ``door_rows`` (half-open): 18 cells = 0.9 m by default."""
+    occ = np.zeros((100, 181), np.int8)
+    occ[[0, 99], :] = OCCUPIED
+    occ[:, [0, 180]] = OCCUPIED
+    occ[:, 90] = OCCUPIED
+    occ[door_rows[0]:door_rows[1], 90] = FREE
+    return occ
+
+
+def masks(occ):
+    return (occ >= 0) & (occ <= 25), occ >= 65
+
+
+def test_a_doorway_splits_the_free_space_into_its_two_rooms_and_every_free_cell_is_labelled():
+    occ = two_rooms()
+    free, lethal = masks(occ)
+    lab = segment_rooms(free, lethal, RES, np.array([[50, 90]]), P)
+    assert sorted(np.unique(lab)) == [0, 1, 2]
+    assert np.array_equal(lab > 0, free)
+    # Left room: rows 1..98 x cols 1..89; right: cols 91..179 plus the opening's 18 cells,
+    # which reach both rooms in the same number of steps and go to the higher label.
+    assert (lab == 1).sum() == 98 * 89
+    assert (lab == 2).sum() == 98 * 89 + 18
+    assert lab[50, 10] == 1 and lab[50, 170] == 2
+
+
+def test_without_doorways_the_connected_free_space_is_one_room():
+    free, lethal = masks(two_rooms())
+    for none in (np.zeros((0, 2)), np.array([[-5, 400]])):  # no doorway; one off the grid
+        lab = segment_rooms(free, lethal, RES, none, P)
+        assert sorted(np.unique(lab)) == [0, 1]
+
+
+def test_a_doorway_anchor_off_its_opening_by_the_anchors_error_still_cuts_it():
+    free, lethal = masks(two_rooms())
+    for rc in ([50, 84], [50, 96], [45, 90], [55, 93]):  # 0.3 m along the normal, 0.25 m along
+        assert segment_rooms(free, lethal, RES, np.array([rc]), P).max() == 2, rc
+
+
+def test_a_false_doorway_in_the_middle_of_a_room_or_a_wide_opening_cuts_nothing():
+    free, lethal = masks(two_rooms(door_rows=(30, 70)))  # a 2 m opening: no doorway of ours
+    assert segment_rooms(free, lethal, RES, np.array([[50, 90]]), P).max() == 1
+    free, lethal = masks(two_rooms())
+    lab = segment_rooms(free, lethal, RES, np.array([[50, 45]]), P)  # mid-room
+    assert lab.max() == 1  # the opening stays: one room; the cut in the middle joins it too
+    assert np.array_equal(lab > 0, free)
+
+
+def test_geometric_rooms_split_at_a_narrow_opening_and_not_at_a_wide_one():
+    free, lethal = masks(two_rooms())  # clearance 0.45 m mid-opening < core_clearance 0.5 m
+    assert segment_rooms(free, lethal, RES, None, P).max() == 2
+    free, lethal = masks(two_rooms(door_rows=(30, 70)))
+    assert segment_rooms(free, lethal, RES, None, P).max() == 1
+
+
+def test_components_under_the_minimum_area_are_no_room():
+    occ = np.full((60, 60), OCCUPIED, np.int8)
+    occ[1:15, 1:15] = FREE  # 0.7 x 0.7 m = 0.49 m^2: under min_room_m2
+    occ[20:59, 20:59] = FREE
+    free, lethal = masks(occ)
+    lab = segment_rooms(free, lethal, RES, None, dataclasses.replace(P, core_clearance_m=0.05))
+    assert lab[5, 5] == 0 and lab[40, 40] == 1 and lab.max() == 1
+
+
+def test_grow_labels_stops_at_walls_and_takes_the_fewest_steps():
+    mask = np.ones((5, 9), bool)
+    mask[:, 4] = False  # a wall
+    labels = np.zeros((5, 9), np.int32)
+    labels[2, 0] = 1
+    labels[2, 8] = 3
+    out = grow_labels(labels, mask)
+    assert (out[:, :4] == 1).all() and (out[:, 5:] == 3).all() and (out[:, 4] == 0).all()
+    mask[2, 4] = True  # an opening: its cell is 4 steps from both, the higher label wins
+    assert grow_labels(labels, mask)[2, 4] == 3
+
+
+def test_room_order_puts_the_robots_room_first_whatever_its_distance():
+    rank = room_order(7, np.array([3, 7, 9]), np.array([[1.0, 0], [20.0, 0], [2.0, 0]]),
+                      np.array([1.0, 20.0, 2.0]), P)
+    # Robot's room 7 first; from its point (20, 0): room 9 (18 m) then room 3 (1 m more).
+    assert rank.tolist() == [2, 0, 1]
+
+
+def test_room_order_is_the_shortest_open_tour_not_the_greedy_one():
+    # Robot at x = 0; rooms at x = -1 (A), +0.9 (B), +5 (C). Greedy goes to B first:
+    # 0.9 + 1.9 + 6 = 8.8 m; A first: 1 + 1.9 + 4.1 = 7.0 m.
+    xy = np.array([[-1.0, 0.0], [0.9, 0.0], [5.0, 0.0]])
+    rank = room_order(-1, np.array([1, 2, 3]), xy, np.abs(xy[:, 0]), P)
+    assert rank.tolist() == [0, 1, 2]
+    greedy = room_order(-1, np.array([1, 2, 3]), xy, np.abs(xy[:, 0]),
+                        dataclasses.replace(P, tour_exact_max=1))
+    assert greedy.tolist() == [1, 0, 2]  # nearest-neighbour beyond tour_exact_max
+
+
+def test_room_scores_rank_every_candidate_of_an_earlier_room_first():
+    s = room_scores(np.array([-0.5, 1.0, 0.2]), np.array([0, 1, 0]), P.room_rank_step)
+    assert s.tolist() == [-0.5, -9.0, 0.2]
+    assert int(np.argmax(s)) == 2
+
+
+def test_rank_candidates_uses_each_rooms_best_candidate_as_its_point():
+    labels = np.zeros((10, 30), np.int32)
+    labels[:, :10], labels[:, 10:20], labels[:, 20:] = 1, 2, 3
+    goal_rc = np.array([[5, 2], [5, 12], [5, 18], [5, 25]])
+    u = np.array([0.1, 0.2, 0.9, 0.3])
+    xy = goal_rc[:, ::-1].astype(float)  # x = col, y = row, metres
+    r = rank_candidates(labels, goal_rc, np.array([5, 5]), u, xy, np.array([3.0, 7, 13, 20]), P)
+    assert r.robot_room == 1 and r.rooms == 3
+    assert r.candidate_room.tolist() == [1, 2, 2, 3]
+    # Room 1 first; room 2's point is col 18 (u 0.9), 16 m from room 1's; room 3's 7 m on.
+    assert r.candidate_rank.tolist() == [0, 1, 1, 2]
+
+
+def test_doorway_memory_keeps_confident_anchors_merged_at_their_most_confident_position():
+    m = DoorwayMemory(P)
+    m.update(np.array([[1.0, 1.0, 0.3], [5.0, 5.0, 0.45]]))  # 0.3 < doorway_min_q
+    assert m.xyq.tolist() == [[5.0, 5.0, 0.45]]
+    m.update(np.array([[5.3, 5.0, 0.7], [5.0, 5.3, 0.5]]))  # both within 0.5 m: one doorway
+    assert m.xyq.tolist() == [[5.3, 5.0, 0.7]]
+    m.update(np.array([[1.0, 1.0, 0.4]]))  # the first one, now confident: a second doorway
+    assert m.xyq.shape == (2, 3)
+    m.update(NO_ANCHORS)  # an anchor forgotten by the anchors stays remembered here
+    assert m.xyq.shape == (2, 3)
+    with pytest.raises(ValueError, match="non-finite"):
+        m.update(np.array([[np.nan, 0.0, 0.9]]))
+    m.reset()
+    assert m.xyq.shape == (0, 3)
+
+
+def house_of_two_rooms():
+    """Room A (cols 1..99) known but for an unknown 1 x 1 m pocket in its corner; room B
+    (cols 101..198) known up to col 140, unknown beyond: a long frontier with much unknown area
+    behind it. A 0.9 m doorway at rows 41..58 of the wall on col 100."""
+    occ = np.full((100, 200), FREE, np.int8)
+    occ[[0, 99], :] = OCCUPIED
+    occ[:, [0, 199]] = OCCUPIED
+    occ[:, 100] = OCCUPIED
+    occ[41:59, 100] = FREE
+    occ[1:21, 1:21] = UNKNOWN
+    occ[1:99, 141:199] = UNKNOWN
+    return occ
+
+
+@pytest.mark.parametrize("strategy, doorways, room", [
+    ("utility", [[*cell_xy(50, 100), 0.9]], "B"),   # the big frontier beyond the doorway
+    ("rooms", [[*cell_xy(50, 100), 0.9]], "A"),     # the robot's room is finished first
+    ("rooms", [], "B"),                              # no doorway seen: one room, eq. 13
+    ("rooms_geometric", [], "A"),                    # the 0.9 m opening separates the rooms
+])
+def test_rooms_finish_the_robots_room_before_crossing_a_doorway(strategy, doorways, room):
+    occ = house_of_two_rooms()
+    p = SchedulerParams()
+    p = dataclasses.replace(p, utility=dataclasses.replace(p.utility, strategy=strategy))
+    s = Scheduler(p)
+    d = s.tick(0.0, occ, spec_for(occ), np.array([*cell_xy(50, 80), 0.0]), NO_ANCHORS, None,
+               all_anchors=np.array(doorways).reshape(-1, 3))
+    assert d.state == "goal"
+    col = d.goal_xy_m[0] / RES
+    assert (col < 100) == (room == "A"), d
+    if strategy == "rooms":
+        assert s.status()["doorways"] == len(doorways)
+        assert s.status()["rooms"] == (2 if doorways else 1)  # rooms holding candidates
+        assert d.choice == "room"
