@@ -296,6 +296,7 @@ scheduler:
     core_clearance_m: 0.5
     min_room_m2: 1.0
     tour_exact_max: 7
+    crumb_info_m2: 0.5
     room_rank_step: 10.0
   path_cost:
     downsample_cells: 4

@@ -18,14 +18,19 @@ doorway does not go away. Three pieces turn the doorways into a schedule:
   (:func:`grow_labels`), so the cut cells go to one side of their doorway.
 * :func:`room_order` ranks the rooms holding candidate frontiers: the robot's own room first
   (it is finished before a doorway is crossed: a frontier seen through a doorway lies in the
-  room beyond it, and waits for that room's turn), then the order of the shortest open tour
-  over the rooms' representative goal points (exact over every order up to ``tour_exact_max``
-  rooms, nearest-neighbour beyond), not the greedy nearest room. The first leg is the
-  costmap path cost from the robot, the others straight lines between the points.
+  room beyond it, and waits for that room's turn), then the room of the current goal (the
+  robot is on its way there: a tour recomputed as the robot moves reorders far rooms, and in
+  closed-loop episodes the robot turned back and forth between the two ends of a house), then
+  the order of the shortest open tour over the other rooms' representative goal points (exact
+  over every order up to ``tour_exact_max`` rooms, nearest-neighbour beyond), not the greedy
+  nearest room. The tour's first leg is the costmap path cost from the robot when it starts
+  there, the others straight lines between the points.
 
 :func:`room_scores` makes the ranking a score: eq. 13's geometric utility (``lambda_A = 0``)
 minus ``room_rank_step`` per rank, so every candidate of an earlier room outranks every one of
-a later room, and eq. 13 orders the candidates within a room.
+a later room, and eq. 13 orders the candidates within a room. Crumbs, candidates whose
+information gain is under ``crumb_info_m2``, belong to no room's turn: they rank after every
+room, so a room is finished when only crumbs are left in it.
 """
 
 from __future__ import annotations
@@ -80,6 +85,13 @@ class RoomsParams(Params):
     tour_exact_max: int = param(
         7, "rooms beyond the robot's ordered exactly over every order up to this many; "
         "nearest-neighbour order beyond", source="doorway-explorer", ge=1, le=8, integer=True,
+    )
+    crumb_info_m2: float = param(
+        0.5,
+        "a candidate whose information gain I (eq. 13) is under this is a crumb: it holds no "
+        "room open and is ranked after every room (a corner behind furniture costs a drive "
+        "for a few cells)",
+        source="doorway-explorer: seen in closed-loop episodes", ge=0,
     )
     room_rank_step: float = param(
         10.0,
@@ -188,14 +200,16 @@ def room_order(
     rep_xy_m: np.ndarray,
     rep_cost_m: np.ndarray,
     params: RoomsParams,
+    goal_room: int = -1,
 ) -> np.ndarray:
     """``(n,)`` int64 rank of each of ``rooms`` ``(n,)`` (distinct labels) in the visiting
-    order: the robot's room (``robot_room``, when among them) 0, then the shortest open tour.
+    order: the robot's room (``robot_room``, when among them) first, then the current goal's
+    (``goal_room``, when among them), then the shortest open tour over the others.
 
     ``rep_xy_m`` ``(n, 2)``: each room's representative goal point; ``rep_cost_m`` ``(n,)``: the
-    path cost (m) from the robot to it, the tour's first leg when the robot's room is not
-    among ``rooms``. Legs between rooms are straight lines. Ties go to the lexicographically
-    first order of room index.
+    path cost (m) from the robot to it, the tour's first leg when neither room above is among
+    ``rooms``. Legs between rooms are straight lines. Ties go to the lexicographically first
+    order of room index.
     """
     rooms = np.asarray(rooms).reshape(-1)
     n = rooms.shape[0]
@@ -205,13 +219,13 @@ def room_order(
     if n == 0:
         return rank
     legs = np.linalg.norm(xy[:, None, :] - xy[None, :, :], axis=-1)
-    here = np.flatnonzero(rooms == robot_room)
     order: list[int] = []
-    if here.size:
-        order.append(int(here[0]))
-        start = legs[here[0]]
-    else:
-        start = first_leg
+    start = first_leg
+    for fixed in (robot_room, goal_room):
+        here = np.flatnonzero(rooms == fixed)
+        if here.size and int(here[0]) not in order:
+            order.append(int(here[0]))
+            start = legs[here[0]]
     rest = [i for i in range(n) if i not in order]
     if len(rest) <= params.tour_exact_max:
         order += _best_open_tour(start, legs, rest)
@@ -248,7 +262,8 @@ def room_scores(utility_geo: np.ndarray, rank: np.ndarray, step: float) -> np.nd
 @dataclass(frozen=True)
 class RoomRanking:
     """The rooms of one evaluation: candidate ``i`` lies in room ``candidate_room[i]`` (0: none)
-    at rank ``candidate_rank[i]``; ``robot_room`` the robot's (0: none); ``rooms`` how many."""
+    at rank ``candidate_rank[i]``; ``robot_room`` the robot's (0: none); ``rooms`` how many
+    rooms (label 0 not counted) hold a candidate that is no crumb."""
 
     candidate_room: np.ndarray  # (n,) int32
     candidate_rank: np.ndarray  # (n,) int64
@@ -263,21 +278,35 @@ def rank_candidates(
     utility_geo: np.ndarray,
     goal_xy_m: np.ndarray,
     cost_m: np.ndarray,
+    info_m2: np.ndarray,
     params: RoomsParams,
+    current_goal_rc: np.ndarray | None = None,
 ) -> RoomRanking:
     """Rooms of the ``n`` candidates (goal cells ``goal_rc`` ``(n, 2)`` on ``labels``) and their
     ranks by :func:`room_order`; a room's representative is its candidate of highest
-    ``utility_geo`` (first on ties). Candidates outside every room form one room, label 0.
-    ``robot_rc`` ``(2,)``: the robot's cell (outside the grid: in no room)."""
+    ``utility_geo`` (first on ties) among those that are no crumb (``info_m2`` ``(n,)`` under
+    ``crumb_info_m2``). Candidates outside every room form one room, label 0; crumbs rank after
+    every room. ``robot_rc`` ``(2,)``: the robot's cell; ``current_goal_rc`` ``(2,)``: the
+    current goal's, or None (a cell outside the grid is in no room)."""
     goal_rc = np.asarray(goal_rc, dtype=np.int64).reshape(-1, 2)
     room = labels[goal_rc[:, 0], goal_rc[:, 1]].astype(np.int32)
-    r, c = (int(v) for v in robot_rc)
+    robot_room = _label_at(labels, robot_rc)
+    goal_room = _label_at(labels, current_goal_rc) if current_goal_rc is not None else 0
+    crumb = np.asarray(info_m2, np.float64) < params.crumb_info_m2
+    rank = np.zeros(room.shape[0], np.int64)
+    rooms, inverse = np.unique(room[~crumb], return_inverse=True)
+    if rooms.size:
+        u = np.asarray(utility_geo, np.float64)[~crumb]
+        reps = np.array([int(np.flatnonzero(inverse == k)[np.argmax(u[inverse == k])])
+                         for k in range(rooms.shape[0])], dtype=np.int64)
+        order = room_order(robot_room or -1, rooms, np.asarray(goal_xy_m)[~crumb][reps],
+                           np.asarray(cost_m)[~crumb][reps], params, goal_room or -1)
+        rank[~crumb] = order[inverse]
+    rank[crumb] = rooms.shape[0]
+    return RoomRanking(room, rank, robot_room, int(np.count_nonzero(rooms)))
+
+
+def _label_at(labels: np.ndarray, rc) -> int:
+    r, c = (int(v) for v in rc)
     inside = 0 <= r < labels.shape[0] and 0 <= c < labels.shape[1]
-    robot_room = int(labels[r, c]) if inside else 0
-    rooms, inverse = np.unique(room, return_inverse=True)
-    u = np.asarray(utility_geo, np.float64)
-    reps = np.array([int(np.flatnonzero(inverse == k)[np.argmax(u[inverse == k])])
-                     for k in range(rooms.shape[0])], dtype=np.int64)
-    rank = room_order(robot_room if robot_room else -1, rooms, np.asarray(goal_xy_m)[reps],
-                      np.asarray(cost_m)[reps], params)
-    return RoomRanking(room, rank[inverse], robot_room, int(np.count_nonzero(rooms)))
+    return int(labels[r, c]) if inside else 0

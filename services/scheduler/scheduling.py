@@ -704,8 +704,11 @@ class Scheduler:
         doorways = (spec.world_to_cell(self.doorways.xyq[:, :2])
                     if p.utility.strategy == "rooms" else None)
         labels = segment_rooms(free, lethal, spec.resolution_m, doorways, p.rooms)
-        ranking = rank_candidates(labels, fr.goal_rc, spec.world_to_cell(robot_xy),
-                                  terms.utility_geo, fr.goal_xy_m, fr.goal_cost_m, p.rooms)
+        goal = self._goal
+        ranking = rank_candidates(
+            labels, fr.goal_rc, spec.world_to_cell(robot_xy), terms.utility_geo, fr.goal_xy_m,
+            fr.goal_cost_m, terms.info_m2, p.rooms,
+            None if goal is None or goal.returning else spec.world_to_cell(goal.xy))
         self._rooms = ranking.rooms
         return dataclasses.replace(terms, score=room_scores(
             terms.utility_geo, ranking.candidate_rank, p.rooms.room_rank_step))

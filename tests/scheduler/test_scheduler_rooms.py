@@ -133,11 +133,16 @@ def test_rank_candidates_uses_each_rooms_best_candidate_as_its_point():
     goal_rc = np.array([[5, 2], [5, 12], [5, 18], [5, 25]])
     u = np.array([0.1, 0.2, 0.9, 0.3])
     xy = goal_rc[:, ::-1].astype(float)  # x = col, y = row, metres
-    r = rank_candidates(labels, goal_rc, np.array([5, 5]), u, xy, np.array([3.0, 7, 13, 20]), P)
+    cost, info = np.array([3.0, 7, 13, 20]), np.array([5.0, 5, 5, 5])
+    r = rank_candidates(labels, goal_rc, np.array([5, 5]), u, xy, cost, info, P)
     assert r.robot_room == 1 and r.rooms == 3
     assert r.candidate_room.tolist() == [1, 2, 2, 3]
     # Room 1 first; room 2's point is col 18 (u 0.9), 16 m from room 1's; room 3's 7 m on.
     assert r.candidate_rank.tolist() == [0, 1, 1, 2]
+    # The robot's room holds only a crumb: it is finished, room 2 comes first, the crumb last.
+    info[0] = 0.4
+    r = rank_candidates(labels, goal_rc, np.array([5, 5]), u, xy, cost, info, P)
+    assert r.rooms == 2 and r.candidate_rank.tolist() == [2, 0, 0, 1]
 
 
 def test_doorway_memory_keeps_confident_anchors_merged_at_their_most_confident_position():
@@ -190,3 +195,12 @@ def test_rooms_finish_the_robots_room_before_crossing_a_doorway(strategy, doorwa
         assert s.status()["doorways"] == len(doorways)
         assert s.status()["rooms"] == (2 if doorways else 1)  # rooms holding candidates
         assert d.choice == "room"
+
+
+def test_the_current_goals_room_comes_right_after_the_robots_whatever_the_tour_says():
+    xy = np.array([[-1.0, 0.0], [0.9, 0.0], [5.0, 0.0]])
+    # The tour alone starts at A (test above); the robot is on its way to C's goal.
+    rank = room_order(-1, np.array([1, 2, 3]), xy, np.abs(xy[:, 0]), P, goal_room=3)
+    assert rank.tolist() == [2, 1, 0]  # C, then from C: B (4.1 m), A (1.9 m more)
+    rank = room_order(2, np.array([1, 2, 3]), xy, np.abs(xy[:, 0]), P, goal_room=3)
+    assert rank.tolist() == [2, 0, 1]  # the robot's own room B still first
