@@ -4,7 +4,11 @@ assembled from the services' statuses."""
 
 from __future__ import annotations
 
+import json
+import logging
 from dataclasses import dataclass
+
+log = logging.getLogger(__name__)
 
 # Topics not published on every tick: finish does not wait for them.
 SPARSE_TOPICS = ("sim/rgbd", "sim/episode")
@@ -56,6 +60,19 @@ def laggards(final_tick: int | None, topics: list[str] | None, last_ticks: dict[
     if final_tick is not None and not topics and not sim_ended:
         missing["sim/episode"] = last_ticks.get("sim/episode", -1)
     return missing
+
+
+def service_statuses(replies: dict[str, list[bytes]]) -> dict[str, dict]:
+    """The services' ``status`` replies ``{name: [payload, ...]}`` as JSON by name, the last
+    that parses; a reply that does not is logged and left out."""
+    out = {}
+    for name, payloads in replies.items():
+        for payload in payloads:
+            try:
+                out[name] = json.loads(payload)
+            except ValueError:
+                log.warning("status of %s is not JSON", name)
+    return out
 
 
 def runtime_report(episode: str, wall_s: float, statuses: dict[str, dict], missing: dict,
