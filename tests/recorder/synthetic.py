@@ -36,16 +36,20 @@ class FakeSim(Service):
     NAME = "sim"
 
     def setup(self) -> None:
-        reach = np.zeros(SPEC.shape, np.uint8)
-        reach[2:8, 2:8] = 1
-        self.queryable("ground_truth", lambda req: codec.pack({
-            "episode": self.episode, "spec": SPEC.to_dict(), "reachable": reach,
-            "occupied": np.zeros(SPEC.shape, np.uint8), "doorway_centres_xy": DOORS,
-            "doorway_widths_m": np.ones(2), "doorway_directions_rad": np.zeros(2),
-            "doorway_styles": ["open", "open"]}))
+        self.queryable("ground_truth", lambda req: codec.pack(ground_truth(self.episode)))
 
     def status_extra(self) -> dict:
         return {"real_time_factor": 2.5}
+
+
+def ground_truth(episode: str) -> dict:
+    """The sim's ``ground_truth`` reply, unpacked: 36 reachable cells, two doorways."""
+    reach = np.zeros(SPEC.shape, np.uint8)
+    reach[2:8, 2:8] = 1
+    return {"episode": episode, "spec": SPEC.to_dict(), "reachable": reach,
+            "occupied": np.zeros(SPEC.shape, np.uint8), "doorway_centres_xy": DOORS,
+            "doorway_widths_m": np.ones(2), "doorway_directions_rad": np.zeros(2),
+            "doorway_styles": ["open", "open"]}
 
 
 def occupancy(k: int) -> np.ndarray:

@@ -5,7 +5,13 @@ from __future__ import annotations
 
 import pytest
 
-from services.recorder.finish import FinishRequest, finish_request, laggards, runtime_report
+from services.recorder.finish import (
+    FinishRequest,
+    finish_request,
+    laggards,
+    runtime_report,
+    service_statuses,
+)
 from services.recorder.recorded import (
     AFTER_FINISH,
     HOLD_READY,
@@ -71,6 +77,12 @@ def test_the_runtime_report_takes_each_stage_from_its_status():
                             "perception_detector_ms", "perception_pipeline_ms", "stages",
                             "missing", "recorder", "services"]  # runtime.json's order
     assert runtime_report("e", 0.0, {}, {}, {})["perception_detector_ms"] is None
+
+
+def test_each_services_status_is_its_last_reply_that_parses():
+    assert service_statuses({"sim": [b'{"step_ms": 4}', b'{"step_ms": 5}'], "mapping": [b"\x93"],
+                             "anchors": [b'{"loop": 1}', b"not json"], "navigator": []}) == {
+        "sim": {"step_ms": 5}, "anchors": {"loop": 1}}
 
 
 def test_the_sims_ready_announcement_waits_for_the_reset_it_precedes():
