@@ -37,7 +37,7 @@ SECTIONS: dict[str, str] = {
     "sim": "sim_bridge.simulator:SimParams",
     "perception": "services.perception.pipeline:PerceptionParams",
     "anchors": "services.anchors.anchors:AnchorParams",
-    "mapping": "services.mapping.service:MappingParams",
+    "mapping": "services.mapping.params:MappingParams",
     "navigator": "services.navigator.navigator:NavigatorParams",
     "scheduler": "services.scheduler.scheduling:SchedulerParams",
     "recorder": "services.recorder.params:RecorderParams",

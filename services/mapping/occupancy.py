@@ -282,3 +282,10 @@ class OccupancyGrid:
     def known_area_m2(self) -> float:
         """Area of the observed cells in square metres."""
         return self.known_cells() * self.spec.resolution_m**2
+
+
+def integrate_scan(grid: OccupancyGrid, frame) -> int:
+    """A tick's scan, a ``sim/frame``, into ``grid`` from the frame's odometry pose, as a real
+    robot would have it; returns the cells touched (:meth:`OccupancyGrid.update`)."""
+    return grid.update(frame.odom_xyyaw, frame.scan_m, frame.scan_angle_min_rad,
+                       frame.scan_angle_increment_rad, frame.scan_range_min_m, frame.scan_range_max_m)

@@ -15,7 +15,8 @@ import yaml
 from conftest import Collector, rect_room_scan
 
 from services.mapping.depth_obstacles import DepthObstacleParams
-from services.mapping.service import MappingParams, MappingService
+from services.mapping.params import MappingParams
+from services.mapping.service import MappingService
 from services.navigator.navigator import NavigatorParams
 from services.navigator.service import NavigatorService
 from shared.cli import main as cli_main

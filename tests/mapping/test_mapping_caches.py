@@ -23,9 +23,10 @@ from services.mapping.depth_obstacles import (
     depth_points,
 )
 from services.mapping.occupancy import OccupancyGrid, OccupancyParams, logit
+from services.mapping.params import MappingParams
 from services.mapping.quantise import _quantise_dense, quantise_semantic
 from services.mapping.semantic import SemanticLayer, SemanticParams, support_update
-from services.mapping.service import MappingParams, MappingService
+from services.mapping.service import MappingService
 from services.mapping.synthetic_depth import camera_pose, pinhole_K, render_depth
 from shared.bus import BusParams
 from shared.grid import UNKNOWN, GridSpec
@@ -319,15 +320,15 @@ def test_the_service_publishes_the_layers_as_computed_afresh_every_tick():
         assert isinstance(occ, MapOccupancy) and isinstance(sem, MapSemantic)
         np.testing.assert_array_equal(
             occ.grid, combine(plain_ros(svc.grid.logodds, svc.grid.observed),
-                              svc.depth.logodds >= logit(svc.params.depth.occupied_threshold)))
+                              svc.depth.layer.logodds >= logit(svc.params.depth.occupied_threshold)))
         np.testing.assert_array_equal(
-            sem.grid, _quantise_dense(svc.semantic.support, svc.params.semantic.active_threshold))
-        assert sem.active_cells == int(np.count_nonzero(svc.semantic.support
+            sem.grid, _quantise_dense(svc.semantic.layer.support, svc.params.semantic.active_threshold))
+        assert sem.active_cells == int(np.count_nonzero(svc.semantic.layer.support
                                                         > svc.params.semantic.active_threshold))
-    assert svc.semantic.active_cells() > 0 and svc.depth.occupied_cells() > 0
+    assert svc.semantic.layer.active_cells() > 0 and svc.depth.layer.occupied_cells() > 0
     # A reset forgets the cached wire grid with the layer.
     svc.on_reset({"bounds_m": list(ROOM)})
-    assert svc._semantic_out()[1] == 0 and not svc._semantic_out()[0].any()
+    assert svc.semantic.wire()[1] == 0 and not svc.semantic.wire()[0].any()
 
 
 def test_the_semantic_layer_is_the_same_whether_observations_come_before_with_or_after_later_scans():
@@ -352,7 +353,7 @@ def test_the_semantic_layer_is_the_same_whether_observations_come_before_with_or
         runs[name] = [(m.header.tick, m.active_cells, m.updates, m.grid.tobytes())
                       for m in sent if isinstance(m, MapSemantic)]
         assert [t for t, *_ in runs[name]] == list(range(40))
-        pairing = svc.pairing
+        pairing = svc.semantic.pairing
         assert pairing.late == 0 and not pairing.probability and not pairing.early
         svc.on_observations(inputs[5][1])  # a repeat: dropped and counted, nothing published
         assert pairing.stale == 1 and len(sent) == 80

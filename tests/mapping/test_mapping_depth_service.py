@@ -15,7 +15,8 @@ import numpy as np
 from conftest import Collector, rect_room_scan
 
 from services.mapping.depth_obstacles import DepthObstacleParams
-from services.mapping.service import MappingParams, MappingService
+from services.mapping.params import MappingParams
+from services.mapping.service import MappingService
 from services.mapping.synthetic_depth import camera_pose, pinhole_K, render_depth
 from shared.grid import OCCUPIED, GridSpec
 from shared.messages import Header, MapOccupancy, Observations, SimFrame, SimRgbd
