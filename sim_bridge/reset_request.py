@@ -10,6 +10,7 @@ import numpy as np
 
 from shared.run_params import RunParams
 from shared.schema import MAX_TICK
+from sim_bridge.layouts.model import Layout
 
 
 @dataclass(frozen=True)
@@ -41,6 +42,16 @@ def episode_request(request: dict, rp: RunParams, tick_s: float) -> EpisodeReque
     timeout_s = positive(request, "lockstep_timeout_s", rp.lockstep_timeout_s, most=3600.0)
     return EpisodeRequest(family, layout_seed, seed, layout_file, start_index, window_s, timeout_s,
                           bool(request.get("lockstep", rp.lockstep)))
+
+
+def load_layout(req: EpisodeRequest) -> Layout:
+    """The layout ``req`` names: its file, else the one its family generates from its layout
+    seed."""
+    from sim_bridge.layouts.cli import load_layout_arg
+
+    if req.layout_file:
+        return load_layout_arg(path=req.layout_file)
+    return load_layout_arg(family=req.family, seed=req.layout_seed)
 
 
 def resume_state(value) -> dict | None:

@@ -2,6 +2,20 @@
 "Time, ticks and determinism" (lockstep, strict or pipelined, and free-run) and "Restarts"
 (holds), apart from the bus and the physics.
 
+Lockstep (the default): after publishing tick k the sim waits for the command stamped k and
+for the scheduler's decision of tick k - ``run.pipeline.goal_to_sim_ticks`` (1: the decision of
+the tick before, so the camera chain of tick k runs beside the control of tick k+1; 0: of tick
+k, every stage of a tick in series), then steps; a command that has not come within
+``run.lockstep_timeout_s`` of wall time becomes a zero command and the tick is counted as
+degraded, so the loop never deadlocks. The episode ends when its window is over
+(:mod:`sim_bridge.episode_run`) or when the decision the sim waits for says exploration is
+done; joining that decision by tick makes the final tick the same in every run. Free-run: the sim steps at ``run.realtime_factor`` times
+wall-clock speed with the latest command.
+
+Holds: while the liveliness token of a service in ``run.hold_for`` is gone mid-episode the
+lockstep sim steps nothing until ``start`` releases that service or ``run.rejoin_wait_s``
+passed: a killed service costs the episode wall time, not ticks it would miss.
+
 The sim bridge hands it what comes (the command of a tick, the scheduler's decision of a tick,
 a service's liveliness token gone, a release) and asks it, at wall time ``now`` with the sim
 at ``tick``, what to do (:meth:`StepSchedule.next`); it steps the simulator and publishes.
@@ -14,7 +28,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from shared import keys
+from shared.run_params import RunParams
+
 TICK_WALL_KEPT = 20_000  # tick periods summarised in status (33 min at 10 Hz); older ones drop
+FREE_RUN_LOOK_S = 0.001  # wall time between looks at the clock while free-running
+LOCKSTEP_LOOK_S = 0.01  # and in lockstep (StepSchedule.look_s says why)
 
 
 @dataclass(frozen=True)
@@ -51,6 +70,12 @@ class StepSchedule:
         self.tick_wall_s: deque[float] = deque(maxlen=TICK_WALL_KEPT)
         self.reset(lockstep, timeout_s, goal_lag)
 
+    @classmethod
+    def for_run(cls, rp: RunParams, tick_s: float) -> StepSchedule:
+        """The schedule of the stack's ``run`` section, until a reset names its own."""
+        return cls(tick_s, rp.realtime_factor, rp.rejoin_wait_s, rp.hold_for, rp.lockstep,
+                   rp.lockstep_timeout_s, rp.pipeline.goal_to_sim_ticks)
+
     def reset(self, lockstep: bool, timeout_s: float, goal_lag: int,
               goal_states: dict[int, str] | None = None, degraded_ticks: int = 0) -> None:
         """A new episode, or one resumed with the decisions its next step waits for and the
@@ -72,6 +97,14 @@ class StepSchedule:
         self.published_wall = 0.0
         self.run_wall_start = 0.0
         self.tick_wall_s.clear()
+
+    @property
+    def look_s(self) -> float:
+        """Wall time between the sim loop's looks at the schedule when no message comes."""
+        # Free-run steps on the wall clock, so the loop looks often; lockstep steps right after
+        # the message that completes a tick (Service.run calls on_idle then), and its looks
+        # only time out waits (run.lockstep_timeout_s, holds), which 10 ms do not change.
+        return LOCKSTEP_LOOK_S if self.lockstep else FREE_RUN_LOOK_S
 
     # ------------------------------------------------------------------ events
     def begin(self, now: float, tick: int, resumed: bool) -> None:
@@ -169,3 +202,14 @@ class StepSchedule:
         return {"count": int(a.size), "mean": round(float(a.mean()), 3),
                 "p50": round(float(np.percentile(a, 50)), 3),
                 "p95": round(float(np.percentile(a, 95)), 3)}
+
+
+def gone_service(key: str, kind: str) -> str | None:
+    """The service whose liveliness token a sample of ``key`` (``<prefix>/<robot>/<service>/
+    alive``) and ``kind`` (Zenoh's sample kind, as text) says went away; None for a token
+    declared or a key of another form."""
+    try:
+        name = keys.split(key)[2]
+    except ValueError:
+        return None
+    return name if kind.endswith("DELETE") else None

@@ -3,7 +3,8 @@ the decisions of docs/architecture.md "Time, ticks and determinism" and "Restart
 
 from __future__ import annotations
 
-from sim_bridge.stepping import HOLD, WAIT, Decision, StepSchedule
+from shared.run_params import PipelineParams, RunParams
+from sim_bridge.stepping import HOLD, WAIT, Decision, StepSchedule, gone_service
 
 
 def schedule(lockstep: bool = True, goal_lag: int = 1) -> StepSchedule:
@@ -131,3 +132,20 @@ def test_tick_periods_count_from_the_first_frame():
     assert s.tick_wall_ms() == {"count": 2, "mean": 200.0, "p50": 200.0, "p95": 290.0}
     s.reset(True, 0.5, 1)
     assert s.tick_wall_ms() is None and s.published_wall == 0.0
+
+
+def test_a_liveliness_sample_names_the_service_gone():
+    assert gone_service("doorway/tb3/mapping/alive", "SampleKind.DELETE") == "mapping"
+    assert gone_service("doorway/tb3/mapping/alive", "SampleKind.PUT") is None  # (back) alive
+    assert gone_service("doorway/tb3/alive", "SampleKind.DELETE") is None  # another form
+
+
+def test_the_run_section_gives_the_schedule_and_how_often_the_loop_looks():
+    rp = RunParams(realtime_factor=3.0, rejoin_wait_s=7.0, hold_for=("anchors",), lockstep=False,
+                   lockstep_timeout_s=0.25, pipeline=PipelineParams(goal_to_sim_ticks=0))
+    s = StepSchedule.for_run(rp, 0.05)
+    assert (s.tick_s, s.realtime_factor, s.rejoin_wait_s, s.hold_for, s.lockstep, s.timeout_s,
+            s.goal_lag) == (0.05, 3.0, 7.0, ("anchors",), False, 0.25, 0)
+    assert s.look_s == 0.001  # free-run steps on the wall clock
+    s.reset(True, 0.5, 1)
+    assert s.look_s == 0.01
