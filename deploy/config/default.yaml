@@ -297,6 +297,7 @@ scheduler:
     min_room_m2: 1.0
     tour_exact_max: 7
     crumb_info_m2: 0.5
+    crumb_ratio: 0.25
     room_rank_step: 10.0
   path_cost:
     downsample_cells: 4

@@ -21,15 +21,16 @@ doorway does not go away. Three pieces turn the doorways into a schedule:
   room beyond it, and waits for that room's turn), then the room of the current goal (the
   robot is on its way there: a tour recomputed as the robot moves reorders far rooms, and in
   closed-loop episodes the robot turned back and forth between the two ends of a house), then
-  the order of the shortest open tour over the other rooms' representative goal points (exact
-  over every order up to ``tour_exact_max`` rooms, nearest-neighbour beyond), not the greedy
-  nearest room. The tour's first leg is the costmap path cost from the robot when it starts
-  there, the others straight lines between the points.
+  the tour over the other rooms' representative goal points that gathers information gain
+  soonest (least sum of each room's gain I times the distance travelled to it: exact over
+  every order up to ``tour_exact_max`` rooms, most gain per metre next beyond), not the
+  greedy nearest room. The tour's first leg is the costmap path cost from the robot when it
+  starts there, the others straight lines between the points.
 
 :func:`room_scores` makes the ranking a score: eq. 13's geometric utility (``lambda_A = 0``)
 minus ``room_rank_step`` per rank, so every candidate of an earlier room outranks every one of
 a later room, and eq. 13 orders the candidates within a room. Crumbs, candidates whose
-information gain is under ``crumb_info_m2``, belong to no room's turn: they rank after every
+information gain is under ``crumb_info_m2`` or under ``crumb_ratio`` of the largest, belong to no room's turn: they rank after every
 room, so a room is finished when only crumbs are left in it.
 """
 
@@ -88,10 +89,15 @@ class RoomsParams(Params):
     )
     crumb_info_m2: float = param(
         0.5,
-        "a candidate whose information gain I (eq. 13) is under this is a crumb: it holds no "
-        "room open and is ranked after every room (a corner behind furniture costs a drive "
-        "for a few cells)",
+        "a candidate whose information gain I (eq. 13) is under this, or under crumb_ratio "
+        "of the largest, is a crumb: it holds no room open and is ranked after every room (a "
+        "corner behind furniture costs a drive for a few cells)",
         source="doorway-explorer: seen in closed-loop episodes", ge=0,
+    )
+    crumb_ratio: float = param(
+        0.25, "see crumb_info_m2: a leftover this much smaller than the best frontier's gain "
+        "does not hold the robot in its room", source="doorway-explorer: seen in closed-loop "
+        "episodes", ge=0, le=1,
     )
     room_rank_step: float = param(
         10.0,
@@ -201,20 +207,24 @@ def room_order(
     rep_cost_m: np.ndarray,
     params: RoomsParams,
     goal_room: int = -1,
+    rep_gain_m2: np.ndarray | None = None,
 ) -> np.ndarray:
     """``(n,)`` int64 rank of each of ``rooms`` ``(n,)`` (distinct labels) in the visiting
     order: the robot's room (``robot_room``, when among them) first, then the current goal's
-    (``goal_room``, when among them), then the shortest open tour over the others.
+    (``goal_room``, when among them), then the tour over the others that reaches the most
+    gain soonest: the least sum over rooms of gain times the distance travelled to reach it.
 
     ``rep_xy_m`` ``(n, 2)``: each room's representative goal point; ``rep_cost_m`` ``(n,)``: the
     path cost (m) from the robot to it, the tour's first leg when neither room above is among
-    ``rooms``. Legs between rooms are straight lines. Ties go to the lexicographically first
-    order of room index.
+    ``rooms``; ``rep_gain_m2`` ``(n,)``: its information gain I (eq. 13; None: 1 each, the
+    tour of least total waiting). Legs between rooms are straight lines. Ties go to the
+    lexicographically first order of room index.
     """
     rooms = np.asarray(rooms).reshape(-1)
     n = rooms.shape[0]
     xy = np.asarray(rep_xy_m, dtype=np.float64).reshape(n, 2)
     first_leg = np.asarray(rep_cost_m, dtype=np.float64).reshape(n)
+    gain = np.ones(n) if rep_gain_m2 is None else np.asarray(rep_gain_m2, np.float64).reshape(n)
     rank = np.zeros(n, np.int64)
     if n == 0:
         return rank
@@ -228,25 +238,30 @@ def room_order(
             start = legs[here[0]]
     rest = [i for i in range(n) if i not in order]
     if len(rest) <= params.tour_exact_max:
-        order += _best_open_tour(start, legs, rest)
+        order += _best_open_tour(start, legs, gain, rest)
     else:
-        order += _nearest_neighbour_tour(start, legs, rest)
+        order += _greedy_tour(start, legs, gain, rest)
     rank[np.asarray(order)] = np.arange(n)
     return rank
 
 
-def _best_open_tour(start: np.ndarray, legs: np.ndarray, rest: list[int]) -> list[int]:
+def _best_open_tour(start: np.ndarray, legs: np.ndarray, gain: np.ndarray,
+                    rest: list[int]) -> list[int]:
     if not rest:
         return []
     perms = np.asarray(list(itertools.permutations(rest)), dtype=np.int64)  # lexicographic
-    length = start[perms[:, 0]] + legs[perms[:, :-1], perms[:, 1:]].sum(axis=1)
-    return [int(i) for i in perms[int(np.argmin(length))]]
+    arrive = np.cumsum(np.column_stack([start[perms[:, 0]], legs[perms[:, :-1], perms[:, 1:]]]),
+                       axis=1)
+    waiting = (gain[perms] * arrive).sum(axis=1)
+    return [int(i) for i in perms[int(np.argmin(waiting))]]
 
 
-def _nearest_neighbour_tour(start: np.ndarray, legs: np.ndarray, rest: list[int]) -> list[int]:
+def _greedy_tour(start: np.ndarray, legs: np.ndarray, gain: np.ndarray,
+                 rest: list[int]) -> list[int]:
+    """Most gain per metre next, the greedy rule for the same objective."""
     left, order, cost = list(rest), [], start
     while left:
-        k = min(left, key=lambda i: (cost[i], i))
+        k = max(left, key=lambda i: (gain[i] / max(cost[i], 1e-9), -i))
         order.append(k)
         left.remove(k)
         cost = legs[k]
@@ -292,7 +307,8 @@ def rank_candidates(
     room = labels[goal_rc[:, 0], goal_rc[:, 1]].astype(np.int32)
     robot_room = _label_at(labels, robot_rc)
     goal_room = _label_at(labels, current_goal_rc) if current_goal_rc is not None else 0
-    crumb = np.asarray(info_m2, np.float64) < params.crumb_info_m2
+    info = np.asarray(info_m2, np.float64)
+    crumb = info < max(params.crumb_info_m2, params.crumb_ratio * float(info.max(initial=0.0)))
     rank = np.zeros(room.shape[0], np.int64)
     rooms, inverse = np.unique(room[~crumb], return_inverse=True)
     if rooms.size:
@@ -300,7 +316,8 @@ def rank_candidates(
         reps = np.array([int(np.flatnonzero(inverse == k)[np.argmax(u[inverse == k])])
                          for k in range(rooms.shape[0])], dtype=np.int64)
         order = room_order(robot_room or -1, rooms, np.asarray(goal_xy_m)[~crumb][reps],
-                           np.asarray(cost_m)[~crumb][reps], params, goal_room or -1)
+                           np.asarray(cost_m)[~crumb][reps], params, goal_room or -1,
+                           info[~crumb][reps])
         rank[~crumb] = order[inverse]
     rank[crumb] = rooms.shape[0]
     return RoomRanking(room, rank, robot_room, int(np.count_nonzero(rooms)))

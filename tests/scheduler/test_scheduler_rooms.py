@@ -110,15 +110,26 @@ def test_room_order_puts_the_robots_room_first_whatever_its_distance():
     assert rank.tolist() == [2, 0, 1]
 
 
-def test_room_order_is_the_shortest_open_tour_not_the_greedy_one():
-    # Robot at x = 0; rooms at x = -1 (A), +0.9 (B), +5 (C). Greedy goes to B first:
-    # 0.9 + 1.9 + 6 = 8.8 m; A first: 1 + 1.9 + 4.1 = 7.0 m.
+def test_room_order_is_the_tour_of_least_waiting_not_the_greedy_one():
+    # Robot at x = 0; rooms at x = -1 (A), +0.9 (B), +5 (C), equal gains. Arrival distances:
+    # A, B, C: 1 + 2.9 + 7 = 10.9; B, A, C (nearest first): 0.9 + 2.8 + 8.8 = 12.5.
     xy = np.array([[-1.0, 0.0], [0.9, 0.0], [5.0, 0.0]])
     rank = room_order(-1, np.array([1, 2, 3]), xy, np.abs(xy[:, 0]), P)
     assert rank.tolist() == [0, 1, 2]
     greedy = room_order(-1, np.array([1, 2, 3]), xy, np.abs(xy[:, 0]),
                         dataclasses.replace(P, tour_exact_max=1))
-    assert greedy.tolist() == [1, 0, 2]  # nearest-neighbour beyond tour_exact_max
+    assert greedy.tolist() == [1, 0, 2]  # most gain per metre first beyond tour_exact_max
+
+
+def test_room_order_reaches_a_large_gain_first_when_it_is_worth_the_walk():
+    # Gains A 1, B 1, C 10 m^2 at x = -1, +0.9, +5, the robot at 0.
+    xy = np.array([[-1.0, 0.0], [0.9, 0.0], [5.0, 0.0]])
+    gain = np.array([1.0, 1.0, 10.0])
+    rank = room_order(-1, np.array([1, 2, 3]), xy, np.abs(xy[:, 0]), P, rep_gain_m2=gain)
+    # Orders and their waiting: ABC 1*1 + 1*2.9 + 10*7 = 73.9; BAC 0.9 + 2.8 + 88 = 91.7;
+    # BCA 0.9 + 41 + 11 = 52.9; CBA 50 + 9.1 + 11 = 70.1; ACB 1 + 60 + 10.1 = 71.1;
+    # CAB 50 + 11 + 12.9 = 73.9. B, C, A is the least.
+    assert rank.tolist() == [2, 0, 1]
 
 
 def test_room_scores_rank_every_candidate_of_an_earlier_room_first():
@@ -162,7 +173,7 @@ def test_doorway_memory_keeps_confident_anchors_merged_at_their_most_confident_p
 
 
 def house_of_two_rooms():
-    """Room A (cols 1..99) known but for an unknown 1 x 1 m pocket in its corner; room B
+    """Room A (cols 1..99) known but for an unknown 2.5 x 2.5 m pocket in its corner; room B
     (cols 101..198) known up to col 140, unknown beyond: a long frontier with much unknown area
     behind it. A 0.9 m doorway at rows 41..58 of the wall on col 100."""
     occ = np.full((100, 200), FREE, np.int8)
@@ -170,7 +181,7 @@ def house_of_two_rooms():
     occ[:, [0, 199]] = OCCUPIED
     occ[:, 100] = OCCUPIED
     occ[41:59, 100] = FREE
-    occ[1:21, 1:21] = UNKNOWN
+    occ[1:51, 1:51] = UNKNOWN
     occ[1:99, 141:199] = UNKNOWN
     return occ
 
@@ -204,3 +215,15 @@ def test_the_current_goals_room_comes_right_after_the_robots_whatever_the_tour_s
     assert rank.tolist() == [2, 1, 0]  # C, then from C: B (4.1 m), A (1.9 m more)
     rank = room_order(2, np.array([1, 2, 3]), xy, np.abs(xy[:, 0]), P, goal_room=3)
     assert rank.tolist() == [2, 0, 1]  # the robot's own room B still first
+
+
+def test_a_leftover_far_smaller_than_the_best_gain_does_not_hold_the_robot_in_its_room():
+    occ = house_of_two_rooms()
+    occ[1:51, 1:51] = FREE
+    occ[1:21, 1:21] = UNKNOWN  # 1 m^2 left in room A: under crumb_ratio of room B's gain
+    p = SchedulerParams()
+    p = dataclasses.replace(p, utility=dataclasses.replace(p.utility, strategy="rooms"))
+    s = Scheduler(p)
+    d = s.tick(0.0, occ, spec_for(occ), np.array([*cell_xy(50, 80), 0.0]), NO_ANCHORS, None,
+               all_anchors=np.array([[*cell_xy(50, 100), 0.9]]))
+    assert d.goal_xy_m[0] / RES > 100 and s.status()["rooms"] == 1
