@@ -1,0 +1,268 @@
+"""Planar SLAM from lidar scans and wheel odometry: the state behind the SLAM service.
+
+Each scan is matched against the local map (the end points of the last few keyframes, at their
+optimised poses) from the odometry's prediction, which gives the robot's pose in the map frame
+(:mod:`services.slam.scan_matcher`). A scan taken far enough from the last keyframe becomes a
+keyframe: a node of the pose graph (:mod:`services.slam.pose_graph`), linked to the previous
+one by the scan-matched motion (the sequential edges of Karto and slam_toolbox). A new keyframe
+near an old one that lies far back along the trajectory is matched against that one's
+neighbourhood with a wide window; a match scoring above the threshold is a loop closure, and
+the graph is re-solved. The estimate then continues from the newest keyframe's optimised pose,
+and the local map is rebuilt from the optimised poses.
+
+The map frame is the odometry frame at the first scan (``map -> odom`` starts as the identity),
+so with a perfect odometry the two coincide. Everything is deterministic: no random draws, and
+ties in the search fall to the first candidate.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from services.slam.likelihood_field import LikelihoodField
+from services.slam.pose_graph import PoseGraph, PoseGraphParams
+from services.slam.scan_matcher import MatcherParams, match_points
+from services.slam.scan_points import check_scan, scan_points
+from services.slam.se2 import between, compose, inverse, transform_points
+from shared.grid import GridSpec
+from shared.params import Params, param
+
+LOOP_MATCHER = MatcherParams(linear_window_m=1.0, angular_window_rad=0.35, coarse_block_cells=8,
+                             penalise=False)
+
+
+@dataclass(frozen=True)
+class SlamParams(Params):
+    """Keyframes, local map and loop closures, with the matcher and the pose graph."""
+
+    resolution_m: float = param(0.05, "cell size of the matching grids, in metres",
+                                source="slam_toolbox resolution", gt=0, finite=True)
+    # About a cell: the search moves in whole cells.
+    likelihood_sigma_m: float = param(
+        0.05, "standard deviation in metres of the likelihood field around each end point", gt=0)
+    keyframe_distance_m: float = param(0.5, "travel in metres since the last keyframe that makes "
+                                       "a scan a keyframe", source="slam_toolbox "
+                                       "minimum_travel_distance", gt=0, finite=True)
+    keyframe_angle_rad: float = param(
+        0.5, "rotation in radians since the last keyframe that makes a scan a keyframe",
+        source="slam_toolbox minimum_travel_heading", gt=0, le=math.pi)
+    local_map_keyframes: int = param(10, "keyframes, newest first, whose end points make the "
+                                     "local map", source="slam_toolbox scan_buffer_size",
+                                     integer=True, ge=1)
+    min_match_score: float = param(
+        0.1, "a scan whose match scores below this (mean likelihood, 0..1) keeps the odometry's "
+        "prediction", source="slam_toolbox link_match_minimum_response_fine", ge=0, le=1)
+    loop_closing: bool = param(True, "look for loop closures at each keyframe")
+    loop_search_radius_m: float = param(3.0, "a keyframe within this distance in metres of the "
+                                        "new one is a loop candidate", source="slam_toolbox "
+                                        "loop_search_maximum_distance", gt=0)
+    # Beyond the local map's reach (10 keyframes of 0.5 m), which matches it anyway.
+    loop_min_travel_m: float = param(
+        6.0, "a loop candidate lies at least this far back along the trajectory, in metres", gt=0)
+    loop_chain_keyframes: int = param(
+        4, "keyframes on each side of the candidate whose end points join its submap",
+        source="slam_toolbox loop_match_minimum_chain_size (10 in all)", integer=True, ge=0)
+    loop_min_score: float = param(0.5, "a loop closure's match must score at least this (mean "
+                                  "likelihood, 0..1)", source="slam_toolbox "
+                                  "loop_match_minimum_response_fine (0.45)", gt=0, le=1)
+    matcher: MatcherParams = param(MatcherParams(), "the scan matcher of every scan against the local map")
+    loop_matcher: MatcherParams = param(
+        LOOP_MATCHER, "the scan matcher verifying a loop closure: a window as wide as the drift "
+        "a loop can gather (the rotation's as slam_toolbox's coarse_search_angle_offset), "
+        "coarse blocks of 8 cells to match, and no penalty: the prior carries the drift")
+    graph: PoseGraphParams = param(PoseGraphParams(), "the pose graph's noise and solver")
+
+
+@dataclass(frozen=True)
+class SlamEstimate:
+    """What one scan gives.
+
+    ``pose_xyyaw`` ``(3,)`` float64: the robot in the map frame (m, m, rad);
+    ``map_to_odom_xyyaw`` ``(3,)`` float64: the odometry frame in the map frame, so that
+    ``compose(map_to_odom, odom) == pose`` (the ``map -> odom`` transform of REP 105);
+    ``score``: the scan's match score (0: not matched, the odometry's prediction kept);
+    ``keyframe``: the scan became keyframe number ``keyframe_index`` (-1: it did not);
+    ``loop_closed``: that keyframe closed a loop.
+    """
+
+    pose_xyyaw: np.ndarray
+    map_to_odom_xyyaw: np.ndarray
+    score: float
+    keyframe_index: int
+    loop_closed: bool
+
+    @property
+    def keyframe(self) -> bool:
+        return self.keyframe_index >= 0
+
+
+@dataclass(frozen=True)
+class Keyframes:
+    """The keyframes, to rebuild a map from: ``poses_xyyaw`` ``(K, 3)`` float64 optimised
+    poses in the map frame, ``ranges`` ``(K, B)`` float32 their scans as received,
+    ``scan_index`` ``(K,)`` int64 which update (0-based) each came from."""
+
+    poses_xyyaw: np.ndarray
+    ranges: np.ndarray
+    scan_index: np.ndarray
+
+
+class Slam:
+    """The SLAM state for a lidar whose beam i points at ``angles_rad[i]`` (``(B,)``, scanner
+    frame; the scanner at the robot's centre) and reads ``[range_min_m, range_max_m)``."""
+
+    def __init__(self, angles_rad: np.ndarray, range_min_m: float, range_max_m: float,
+                 params: SlamParams | None = None) -> None:
+        a = np.asarray(angles_rad, dtype=np.float64)
+        check_scan(np.zeros_like(a), a)
+        scan_points(np.zeros_like(a), a, range_min_m, range_max_m)  # checks the range limits
+        self.angles_rad = a.copy()
+        self.range_min_m = float(range_min_m)
+        self.range_max_m = float(range_max_m)
+        self.params = params or SlamParams()
+        self._graph = PoseGraph(self.params.graph)
+        self._points: list[np.ndarray] = []  # per keyframe, (n, 2) float32 scanner frame
+        self._ranges: list[np.ndarray] = []
+        self._scan_index: list[int] = []
+        self._travel_at: list[float] = []
+        self._travel = 0.0
+        self._scans = 0
+        self._pose = np.zeros(3)
+        self._anchor = np.zeros(3)
+        self._odom = np.zeros(3)
+        self._field: LikelihoodField | None = None
+        # Wall-clock milliseconds of the last update's stages, for the bench; not an output.
+        self.last_timings_ms: dict[str, float] = {}
+
+    @property
+    def closures(self) -> int:
+        """Loop closures accepted so far."""
+        return len(self._graph.loops)
+
+    @property
+    def pose_xyyaw(self) -> np.ndarray:
+        """``(3,)`` float64 the latest pose estimate in the map frame."""
+        return self._pose.copy()
+
+    def update(self, scan_ranges: np.ndarray, odom_xyyaw: np.ndarray) -> SlamEstimate:
+        """Take one scan (``(B,)`` float32 metres, REP 117 codes) and the odometry pose of the
+        same instant (``(3,)`` float64 in the odometry frame); return the estimate."""
+        odom = np.asarray(odom_xyyaw, dtype=np.float64)
+        if odom.shape != (3,) or not np.all(np.isfinite(odom)):
+            raise ValueError(f"odom_xyyaw must be 3 finite numbers, got {odom_xyyaw!r}")
+        ranges = np.asarray(scan_ranges, dtype=np.float32)
+        if ranges.shape != self.angles_rad.shape:
+            raise ValueError(f"scan_ranges must have shape {self.angles_rad.shape}, got {ranges.shape}")
+        points = scan_points(ranges, self.angles_rad, self.range_min_m, self.range_max_m)
+        timings = {"match_ms": 0.0, "keyframe_ms": 0.0, "closure_ms": 0.0, "optimise_ms": 0.0}
+        self.last_timings_ms = timings
+        index = self._scans
+        self._scans += 1
+
+        if index == 0:
+            self._pose = odom.copy()
+            self._odom = odom
+            t0 = time.perf_counter()
+            key = self._add_keyframe(points, ranges, index, None)
+            timings["keyframe_ms"] = 1e3 * (time.perf_counter() - t0)
+            return self._estimate(odom, 0.0, key, False)
+
+        prior = compose(self._pose, between(self._odom, odom))
+        self._odom = odom
+        t0 = time.perf_counter()
+        match = match_points(self._field, points, prior, self.params.matcher)
+        timings["match_ms"] = 1e3 * (time.perf_counter() - t0)
+        pose = match.pose_xyyaw if match.score >= self.params.min_match_score else prior
+        self._travel += float(np.hypot(*(pose[:2] - self._pose[:2])))
+        self._pose = pose
+        moved = between(self._anchor, pose)
+        key, closed = -1, False
+        if (math.hypot(moved[0], moved[1]) >= self.params.keyframe_distance_m
+                or abs(moved[2]) >= self.params.keyframe_angle_rad):
+            t0 = time.perf_counter()
+            key = self._add_keyframe(points, ranges, index, moved)
+            closed = self._close_loop(key, points)
+            self._pose = self._graph.pose(key)
+            self._anchor = self._pose.copy()
+            self._field = self._local_map()
+            timings["keyframe_ms"] = 1e3 * (time.perf_counter() - t0)
+        return self._estimate(odom, match.score, key, closed)
+
+    def keyframes(self) -> Keyframes:
+        """Every keyframe's optimised pose and scan."""
+        beams = len(self.angles_rad)
+        return Keyframes(self._graph.poses(),
+                         np.array(self._ranges, dtype=np.float32).reshape(-1, beams),
+                         np.array(self._scan_index, dtype=np.int64))
+
+    def _estimate(self, odom: np.ndarray, score: float, key: int, closed: bool) -> SlamEstimate:
+        return SlamEstimate(self._pose.copy(), compose(self._pose, inverse(odom)), float(score),
+                            key, closed)
+
+    def _add_keyframe(self, points: np.ndarray, ranges: np.ndarray, index: int,
+                      moved: np.ndarray | None) -> int:
+        key = self._graph.add_keyframe(self._pose, moved)
+        self._points.append(points.astype(np.float32))
+        self._ranges.append(ranges.copy())
+        self._scan_index.append(index)
+        self._travel_at.append(self._travel)
+        if key == 0:
+            self._anchor = self._graph.pose(0)
+            self._field = self._local_map()
+        return key
+
+    def _local_map(self) -> LikelihoodField:
+        """The field of the newest keyframes' end points, around the current pose, wide
+        enough for every scan until the next keyframe."""
+        p = self.params
+        first = max(0, len(self._points) - p.local_map_keyframes)
+        half = self.range_max_m + p.matcher.linear_window_m + p.keyframe_distance_m + 2 * p.resolution_m
+        return self._submap(range(first, len(self._points)), self._pose[:2], half)
+
+    def _submap(self, keys: range | np.ndarray, centre_xy: np.ndarray, half_m: float) -> LikelihoodField:
+        """The likelihood field of keyframes ``keys``' end points at their optimised poses, on
+        the square of half-side ``half_m`` around ``centre_xy``, its corner on the lattice of
+        ``resolution_m`` (so that a map rebuilt around the same place lines up cell for cell)."""
+        res = self.params.resolution_m
+        poses = self._graph.poses()
+        world = np.concatenate([transform_points(poses[k], self._points[k]) for k in keys])
+        corner = np.floor((np.asarray(centre_xy) - half_m) / res) * res
+        side = int(math.ceil(2.0 * half_m / res))
+        spec = GridSpec((float(corner[0]), float(corner[1])), res, (side, side))
+        return LikelihoodField.from_points(world, spec, self.params.likelihood_sigma_m)
+
+    def _close_loop(self, key: int, points: np.ndarray) -> bool:
+        """Try to close a loop from keyframe ``key`` (scan end points ``points``) to the
+        nearest keyframe far enough back along the trajectory; add it when its match scores
+        high enough."""
+        p = self.params
+        if not p.loop_closing or key == 0:
+            return False
+        t_closure = time.perf_counter()
+        poses = self._graph.poses()
+        travel = np.asarray(self._travel_at)
+        old = travel[key] - travel[:key] >= p.loop_min_travel_m
+        dist = np.hypot(*(poses[:key, :2] - poses[key, :2]).T)
+        candidates = np.flatnonzero(old & (dist <= p.loop_search_radius_m))
+        if not len(candidates):
+            return False
+        target = int(candidates[np.argmin(dist[candidates])])
+        chain = np.arange(max(0, target - p.loop_chain_keyframes),
+                          min(key, target + p.loop_chain_keyframes + 1))
+        chain = chain[old[chain]]
+        half = self.range_max_m + p.loop_matcher.linear_window_m + 2 * p.resolution_m
+        field = self._submap(chain, poses[key, :2], half)
+        match = match_points(field, points, poses[key], p.loop_matcher)
+        timings = self.last_timings_ms
+        if match.score < p.loop_min_score:
+            timings["closure_ms"] = 1e3 * (time.perf_counter() - t_closure)
+            return False
+        t0 = time.perf_counter()
+        self._graph.add_loop(target, key, between(poses[target], match.pose_xyyaw))
+        timings["optimise_ms"] = 1e3 * (time.perf_counter() - t0)
+        timings["closure_ms"] = 1e3 * (time.perf_counter() - t_closure)
+        return True
