@@ -151,6 +151,8 @@ def match_points(field: LikelihoodField, points_xy: np.ndarray, prior_xyyaw: np.
         return Match(prior.copy(), 0.0, np.diag([np.inf, np.inf, np.inf]), len(pts), 0, False)
 
     pose, score, candidates = _search(field, pts, prior, lin, ang, step, params)
+    if score == 0.0:  # no end point reached the map anywhere in the window
+        return Match(prior.copy(), 0.0, np.diag([np.inf, np.inf, np.inf]), len(pts), candidates, False)
     if not params.refine:
         return Match(pose, score, quantised, len(pts), candidates, False)
     refined, covariance = _refine(field, pts, pose, params)
