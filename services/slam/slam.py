@@ -31,6 +31,9 @@ from services.slam.se2 import between, compose, inverse, transform_points
 from shared.grid import GridSpec
 from shared.params import Params, param
 
+# A loop closure's prior carries the drift gathered around the loop: a window of 1 m and 0.35
+# rad (slam_toolbox's coarse_search_angle_offset), coarser blocks so that the wider window
+# costs few lookups, and no pull toward the prior.
 LOOP_MATCHER = MatcherParams(linear_window_m=1.0, angular_window_rad=0.35, coarse_block_cells=8,
                              penalise=False)
 
@@ -84,7 +87,8 @@ class SlamEstimate:
     ``pose_xyyaw`` ``(3,)`` float64: the robot in the map frame (m, m, rad);
     ``map_to_odom_xyyaw`` ``(3,)`` float64: the odometry frame in the map frame, so that
     ``compose(map_to_odom, odom) == pose`` (the ``map -> odom`` transform of REP 105);
-    ``score``: the scan's match score (0: not matched, the odometry's prediction kept);
+    ``score``: the scan's match score, 0..1 (below ``min_match_score`` the odometry's
+    prediction was kept);
     ``keyframe``: the scan became keyframe number ``keyframe_index`` (-1: it did not);
     ``loop_closed``: that keyframe closed a loop.
     """
