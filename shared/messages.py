@@ -14,7 +14,7 @@ from shared.schema import Header, Message, array, message
 __all__ = [
     "Header", "SimFrame", "SimRgbd", "SimEpisode", "CmdVel", "NavStatus", "Detections",
     "Observations", "AnchorsState", "MapOccupancy", "MapSemantic", "SchedulerGoal",
-    "SchedulerFrontiers", "Ping", "Pong",
+    "SchedulerFrontiers", "SlamPose", "Ping", "Pong",
 ]
 
 F32 = "float32"
@@ -179,6 +179,21 @@ class SchedulerFrontiers(Message):
     cost: np.ndarray = array(F64, (None,))
     anchor: np.ndarray = array(F64, (None,))
     utility: np.ndarray = array(F64, (None,))
+
+
+@message("slam/pose", 1)
+class SlamPose(Message):
+    """The localization estimate of one tick (``services/slam``): the robot's pose in the map
+    frame, the ``map -> odom`` correction (``pose = map_to_odom * odom`` as SE(2)), the
+    scan match score in [0, 1], the keyframes and loop closures so far, and whether a loop
+    closed on this tick."""
+
+    pose_xyyaw: np.ndarray = array(F64, (3,))
+    map_to_odom_xyyaw: np.ndarray = array(F64, (3,))
+    score: float = 0.0
+    keyframes: int = 0
+    closures: int = 0
+    loop_closed: bool = False
 
 
 @message("demo/ping", 1)
