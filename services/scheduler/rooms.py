@@ -24,8 +24,9 @@ doorway does not go away. Three pieces turn the doorways into a schedule:
   the tour over the other rooms' representative goal points that gathers information gain
   soonest (least sum of each room's gain I times the distance travelled to it: exact over
   every order up to ``tour_exact_max`` rooms, most gain per metre next beyond), not the
-  greedy nearest room. The tour's first leg is the costmap path cost from the robot when it
-  starts there, the others straight lines between the points.
+  greedy nearest room. The tour's first leg is the costmap path cost from the robot (from the
+  goal's room's point when that room is fixed second), the others straight lines between the
+  points.
 
 :func:`room_scores` makes the ranking a score: eq. 13's geometric utility (``lambda_A = 0``)
 minus ``room_rank_step`` per rank, so every candidate of an earlier room outranks every one of
@@ -215,8 +216,8 @@ def room_order(
     gain soonest: the least sum over rooms of gain times the distance travelled to reach it.
 
     ``rep_xy_m`` ``(n, 2)``: each room's representative goal point; ``rep_cost_m`` ``(n,)``: the
-    path cost (m) from the robot to it, the tour's first leg when neither room above is among
-    ``rooms``; ``rep_gain_m2`` ``(n,)``: its information gain I (eq. 13; None: 1 each, the
+    path cost (m) from the robot to it, the tour's first leg unless the goal's room is among
+    ``rooms`` (the tour then goes on from its point); ``rep_gain_m2`` ``(n,)``: its information gain I (eq. 13; None: 1 each, the
     tour of least total waiting). Legs between rooms are straight lines. Ties go to the
     lexicographically first order of room index.
     """
@@ -235,7 +236,9 @@ def room_order(
         here = np.flatnonzero(rooms == fixed)
         if here.size and int(here[0]) not in order:
             order.append(int(here[0]))
-            start = legs[here[0]]
+            # The tour goes on from the goal's room; from the robot's own room it starts where
+            # the robot is, since that room's representative may lie anywhere in it.
+            start = legs[here[0]] if fixed == goal_room else start
     rest = [i for i in range(n) if i not in order]
     if len(rest) <= params.tour_exact_max:
         order += _best_open_tour(start, legs, gain, rest)

@@ -106,8 +106,8 @@ def test_grow_labels_stops_at_walls_and_takes_the_fewest_steps():
 def test_room_order_puts_the_robots_room_first_whatever_its_distance():
     rank = room_order(7, np.array([3, 7, 9]), np.array([[1.0, 0], [20.0, 0], [2.0, 0]]),
                       np.array([1.0, 20.0, 2.0]), P)
-    # Robot's room 7 first; from its point (20, 0): room 9 (18 m) then room 3 (1 m more).
-    assert rank.tolist() == [2, 0, 1]
+    # Robot's room 7 first; the tour then starts from the robot: room 3 (1 m), room 9 (1 m on).
+    assert rank.tolist() == [1, 0, 2]
 
 
 def test_room_order_is_the_tour_of_least_waiting_not_the_greedy_one():
