@@ -294,11 +294,12 @@ scheduler:
     cut_radius_m: 0.8
     cut_clearance_m: 0.55
     core_clearance_m: 0.5
+    narrow_cuts: false
     min_room_m2: 1.0
     tour_exact_max: 7
     crumb_info_m2: 0.5
     crumb_ratio: 0.25
-    room_rank_step: 10.0
+    room_rank_step: 0.3
   path_cost:
     downsample_cells: 4
     crop_margin_m: 0.5

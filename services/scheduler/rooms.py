@@ -29,10 +29,14 @@ doorway does not go away. Three pieces turn the doorways into a schedule:
   points.
 
 :func:`room_scores` makes the ranking a score: eq. 13's geometric utility (``lambda_A = 0``)
-minus ``room_rank_step`` per rank, so every candidate of an earlier room outranks every one of
-a later room, and eq. 13 orders the candidates within a room. Crumbs, candidates whose
-information gain is under ``crumb_info_m2`` or under ``crumb_ratio`` of the largest, belong to no room's turn: they rank after every
-room, so a room is finished when only crumbs are left in it.
+minus ``room_rank_step`` per rank. At or above eq. 13's spread over candidates
+(``lambda_I + lambda_C``, 1.5 with Table 1's weights) every candidate of an earlier room
+outranks every one of a later room, the strict order; the default 0.3 is a preference that a
+frontier elsewhere overcomes when eq. 13 rates it that much higher (on the tuning houses the
+strict order left half a house unexplored behind a room merged with the corridor, whose
+doorways the detector had not seen). Crumbs, candidates whose information gain is under
+``crumb_info_m2`` or under ``crumb_ratio`` of the largest, belong to no room's turn: they
+rank after every room, so a room is finished when only crumbs are left in it.
 """
 
 from __future__ import annotations
@@ -80,6 +84,10 @@ class RoomsParams(Params):
         "every passage narrower than twice this separates rooms",
         source="distance-transform room segmentation", gt=0,
     )
+    narrow_cuts: bool = param(
+        False, "rooms: cut the free space at passages narrower than 2 * core_clearance_m as "
+        "well as at the doorways (rooms_geometric cuts there only)", source="doorway-explorer",
+    )
     min_room_m2: float = param(
         1.0, "a component of free cells smaller than this is no room of its own",
         source="doorway-explorer", ge=0,
@@ -101,10 +109,11 @@ class RoomsParams(Params):
         "episodes", ge=0, le=1,
     )
     room_rank_step: float = param(
-        10.0,
-        "score given up per room rank: more than the spread of eq. 13 over candidates "
-        "(lambda_I + lambda_C), so an earlier room's candidates outrank a later room's",
-        source="doorway-explorer", gt=0,
+        0.3,
+        "score (eq. 13's scale) given up per room rank; at or above lambda_I + lambda_C an "
+        "earlier room's candidates always outrank a later room's",
+        source="doorway-explorer: house seeds 2-3 (strict 10: coverage 0.65 and 0.88 at 300 s; "
+        "0.3: 0.70 and 0.97)", gt=0,
     )
 
 
@@ -174,6 +183,8 @@ def segment_rooms(
         near = cv2.distanceTransform(points, cv2.DIST_L2, cv2.DIST_MASK_PRECISE) * resolution_m
         cut = (near <= params.cut_radius_m) & (clear <= params.cut_clearance_m)
         core = free & ~cut
+        if params.narrow_cuts:
+            core &= clear >= params.core_clearance_m
     n, comp = cv2.connectedComponents(core.view(np.uint8), connectivity=4, ltype=cv2.CV_32S)
     sizes = np.bincount(comp.ravel(), minlength=n).astype(np.float64) * resolution_m**2
     keep = sizes >= params.min_room_m2
