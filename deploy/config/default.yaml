@@ -311,6 +311,7 @@ recorder:
     - 0.8
     - 0.9
     - 0.95
+    rpe_distance_m: 1.0
   profile: default
   mcap:
     compression: zstd

@@ -60,6 +60,9 @@ LABEL_FILE = "benchmark.json"  # in each episode folder
 SUMMARY_MD, SUMMARY_JSON, FIGURE = "benchmark.md", "benchmark.json", "benchmark.png"
 PLAN_SCHEMA, LABEL_SCHEMA, SUMMARY_SCHEMA = "benchmark-plan@1", "benchmark-label@1", "benchmark@1"
 ALL = "all"  # the family of the overall rows
+# metrics.json's localization and map accuracy keys each episode row carries
+EPISODE_LOCALIZATION = ("ate_rmse_m", "rpe_trans_m", "rpe_rot_rad", "odom_ate_rmse_m",
+                        "odom_rpe_trans_m", "odom_rpe_rot_rad", "map_precision", "map_recall")
 
 
 class BenchmarkInputError(ValueError):
@@ -584,6 +587,14 @@ def group_stats(records: list[EpisodeRecord], window_s: float,
     def total(key: str) -> int:
         return int(sum(x for x in (_num(r.metrics, key) for r in with_m) if x is not None))
 
+    def spread(key: str, *stats: str) -> dict[str, float | None]:
+        """``<key>_<stat>`` of the episodes that have the metric (localization and map
+        accuracy: null in an episode without SLAM or without a map)."""
+        v = [x for x in (_num(r.metrics, key) for r in with_m) if x is not None]
+        fns = {"median": np.median, "max": np.max, "mean": np.mean, "min": np.min}
+        base, unit = (key[:-2], "_m") if key.endswith("_m") else (key, "")
+        return {f"{base}_{st}{unit}": float(fns[st](v)) if v else None for st in stats}
+
     switches = [s for s in (goal_switches_total(r.metrics) for r in with_m) if s is not None]
     return {
         "episodes": n, "with_metrics": len(with_m), "ok": counts["ok"],
@@ -598,6 +609,9 @@ def group_stats(records: list[EpisodeRecord], window_s: float,
         "collisions_sum": total("collisions"), "degraded_ticks_sum": total("degraded_ticks"),
         "goal_switches_mean": float(np.mean(switches)) if switches else None,
         "goal_switches_runs": len(switches),
+        "slam_runs": sum(_num(r.metrics, "ate_rmse_m") is not None for r in with_m),
+        **spread("ate_rmse_m", "median", "max"), **spread("odom_ate_rmse_m", "median", "max"),
+        **spread("map_precision", "mean", "min"), **spread("map_recall", "mean", "min"),
     }
 
 
@@ -680,7 +694,8 @@ def summarise_records(records: list[EpisodeRecord], *, variants: list[str], fami
             "path_length_m": _num(m, "path_length_m"),
             "goals": {k: m.get(f"goals_{k}") for k in ("issued", "succeeded", "canceled", "aborted")},
             "collisions": m.get("collisions"), "degraded_ticks": m.get("degraded_ticks"),
-            "goal_switches": goal_switches_total(r.metrics), "end_reason": m.get("end_reason")})
+            "goal_switches": goal_switches_total(r.metrics), "end_reason": m.get("end_reason"),
+            **{k: _num(m, k) for k in EPISODE_LOCALIZATION}})
     return {
         "schema": SUMMARY_SCHEMA, "variants": variants, "families": fams, "window_s": window_s,
         "reference": reference, "label_params": asdict(params), "labels": list(LABELS),
@@ -743,11 +758,14 @@ def to_markdown(s: dict, *, title: str = "Exploration benchmark", table4_md: str
               f"{fmt_args['success']} counting as its window length (≥: a lower bound, it "
               "involves censored episodes). Coverage: final coverage mean / min. Goals: mean "
               "issued / succeeded / canceled / aborted per episode. Collisions and degraded "
-              "ticks: sums. Goal switches: mean per episode of the runs that report them.", "",
+              "ticks: sums. Goal switches: mean per episode of the runs that report them. ATE: "
+              "the SLAM estimate's absolute trajectory error RMSE, median / worst over the runs "
+              "with SLAM (n), and the raw odometry's over every run; map precision / recall: "
+              "mean / min (docs/architecture.md Metrics).", "",
               "| strategy | family | episodes | success | " + " | ".join(LABELS)
               + " | T90 ok | T90 censored | coverage | path (m) | goals i/s/c/a | collisions "
-              "| degraded | goal switches |",
-              "|---|---|---|---|" + "---|" * len(LABELS) + "---|---|---|---|---|---|---|---|"]
+              "| degraded | goal switches | ATE (m) | odom ATE (m) | map precision | map recall |",
+              "|---|---|---|---|" + "---|" * len(LABELS) + "---|" * 12]
     for v, fams in s["tables"].items():
         for fam, g in fams.items():
             if not g["episodes"]:
@@ -764,7 +782,11 @@ def to_markdown(s: dict, *, title: str = "Exploration benchmark", table4_md: str
                 + f" | {_t(g['t90_ok_s'])} (n={g['t90_ok_s']['n']}) | {_t(g['t90_censored_s'])} "
                 f"| {_f(g['coverage_mean'])} / {_f(g['coverage_min'])} "
                 f"| {_f(g['path_length_mean_m'])} | {goals} | {g['collisions_sum']} "
-                f"| {g['degraded_ticks_sum']} | {gs} |")
+                f"| {g['degraded_ticks_sum']} | {gs} "
+                f"| {_f(g['ate_rmse_median_m'])} / {_f(g['ate_rmse_max_m'])} (n={g['slam_runs']}) "
+                f"| {_f(g['odom_ate_rmse_median_m'])} / {_f(g['odom_ate_rmse_max_m'])} "
+                f"| {_f(g['map_precision_mean'])} / {_f(g['map_precision_min'])} "
+                f"| {_f(g['map_recall_mean'])} / {_f(g['map_recall_min'])} |")
     comps = s["comparisons"]
     lines += ["", "## Paired comparisons", ""]
     if comps:
@@ -793,8 +815,8 @@ def to_markdown(s: dict, *, title: str = "Exploration benchmark", table4_md: str
                   .replace("\n### ", "\n#### ").rstrip()]
     lines += ["", "## Episodes", "",
               "| layout | family | variant | label | coverage | T90 (s) | goals i/s/c/a "
-              "| collisions | goal switches | reason |",
-              "|---|---|---|---|---|---|---|---|---|---|"]
+              "| collisions | goal switches | ATE (m) | odom ATE (m) | map P / R | reason |",
+              "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     fam_order = {f: i for i, f in enumerate(s["families"])}
     var_order = {v: i for i, v in enumerate(s["variants"])}
     for e in sorted(s["episodes"], key=lambda e: (fam_order.get(e["family"], 99), e["layout"],
@@ -807,7 +829,9 @@ def to_markdown(s: dict, *, title: str = "Exploration benchmark", table4_md: str
         reason = reason if len(reason) <= 200 else reason[:199] + "…"
         lines.append(f"| {e['layout']} | {e['family']} | {e['variant']} | `{e['label']}` "
                      f"| {_f(e['coverage_final'])} | {_f(e['t90_s'], 4)} | {goals} "
-                     f"| {'-' if e['collisions'] is None else e['collisions']} | {gs} | {reason} |")
+                     f"| {'-' if e['collisions'] is None else e['collisions']} | {gs} "
+                     f"| {_f(e.get('ate_rmse_m'))} | {_f(e.get('odom_ate_rmse_m'))} "
+                     f"| {_f(e.get('map_precision'))} / {_f(e.get('map_recall'))} | {reason} |")
     if s["pending"]:
         lines += ["", "Not run yet: " + ", ".join(f"{v}/{lay}/seed-{sd:03d}"
                                                   for v, lay, sd in s["pending"])]

@@ -1,8 +1,8 @@
 """Recorder benchmark: ``python -m services.recorder.bench``.
 
 Times what the recorder does per message on a 400 x 400 map with about 60 000 reachable
-cells, so that its cost per tick can be compared with the tick (it must keep up on average):
-decoding, the metrics update, the raw MCAP write and the Foxglove views (the camera's views
+cells walled in, so that its cost per tick can be compared with the tick (it must keep up on average):
+decoding, the metrics update (coverage and map accuracy of a map), the raw MCAP write and the Foxglove views (the camera's views
 with a depth image every time, the worst case), then the views of every tick one by one (a
 360-beam scan with its transforms, frontiers, a trajectory of 1000 points, each with its JSON)
 and the semantic layer's recount. Prints the report of :func:`shared.bench.print_report`:
@@ -44,9 +44,13 @@ def main(argv: list[str] | None = None) -> dict:
     args, rng = seeded_args(__doc__, argv, repeats=100)
     reach = np.zeros(SPEC.shape, np.uint8)
     reach[50:350, 50:250] = 1
-    gt = GroundTruth.of(SPEC, reach, rng.uniform(-8, 8, (12, 2)))
+    walls = np.zeros(SPEC.shape, bool)
+    walls[49:351, 49:251] = True
+    walls[50:350, 50:250] = False
+    gt = GroundTruth.of(SPEC, reach, rng.uniform(-8, 8, (12, 2)), occupied=walls)
     map_spec = GridSpec((-10.3, -9.8), 0.05, (410, 405))
     occ = np.where(rng.random(map_spec.shape) < 0.5, 0, -1).astype(np.int8)
+    occ[rng.random(map_spec.shape) < 0.05] = 100
     h = Header(tick=1, sim_time_s=0.1, episode="bench")
     frame = encode(SimFrame(header=h, pose_xyyaw=np.zeros(3), odom_xyyaw=np.zeros(3),
                             velocity_vw=np.zeros(2), scan_m=np.full(360, 2.0, np.float32)))
@@ -129,7 +133,8 @@ def main(argv: list[str] | None = None) -> dict:
             ("decode map/occupancy (410 x 405)", _time_ms(lambda: decode(occ_msg, MapOccupancy),
                                                           args.repeats)),
             ("decode sim/rgbd (320 x 240)", _time_ms(lambda: decode(rgbd, SimRgbd), args.repeats)),
-            ("metrics: coverage of one map", _time_ms(occupancy_metrics, args.repeats)),
+            ("metrics: coverage + map accuracy of one map", _time_ms(occupancy_metrics,
+                                                                     args.repeats)),
             ("metrics: anchors P/R (20 anchors, 12 doorways)",
              _time_ms(lambda: metrics.on_anchors(next(tick), anchors.p_xy, anchors.active),
                       args.repeats)),
@@ -156,7 +161,7 @@ def main(argv: list[str] | None = None) -> dict:
                 lambda: metrics.update("map/semantic", semantic_msg), args.repeats)),
         ]
         log.close()
-    keys = ["decode_frame_ms", "decode_map_ms", "decode_rgbd_ms", "coverage_ms", "anchors_ms",
+    keys = ["decode_frame_ms", "decode_map_ms", "decode_rgbd_ms", "map_metrics_ms", "anchors_ms",
             "fox_map_ms", "fox_camera_ms", "sim_second_ms", "final_ms", "fox_scan_ms",
             "fox_trajectory_ms", "fox_frontiers_ms", "semantic_ms"]
     return print_report(f"recorder bench, {gt.reachable_cells} reachable cells, median of {args.repeats} runs",

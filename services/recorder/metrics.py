@@ -58,6 +58,24 @@ Definitions (each metric of ``metrics.json``; the README links here):
 ``anchor_precision_mean``, ``anchor_recall_mean``
     The same, averaged over the camera ticks of the episode (ticks whose anchors may have
     changed) where they are defined.
+``ate_rmse_m``, ``ate_max_m``, ``rpe_trans_m``, ``rpe_rot_rad``
+    The localization estimate (``slam/pose.pose_xyyaw``) against the true pose over the ticks
+    with both, no alignment (the map frame is the world frame): absolute trajectory error
+    RMSE and maximum, relative pose error RMSE over ``rpe_distance_m`` of true travel
+    (Sturm et al. 2012; :mod:`services.recorder.localization`). ``null`` when no
+    ``slam/pose`` came (and the RPE when the robot never travelled that far); ``slam_ticks``
+    counts the ticks they are over.
+``odom_ate_rmse_m``, ``odom_ate_max_m``, ``odom_rpe_trans_m``, ``odom_rpe_rot_rad``
+    The same of the raw odometry (``sim/frame.odom_xyyaw``) over every frame: what
+    localization has to correct (0 with ``sim.odometry.drift`` off).
+``map_precision``, ``map_recall``
+    Of the last ``map/occupancy`` against the ground truth's obstacle cells, on the map's grid,
+    within one cell (8-neighbourhood): occupied cells (at or above
+    ``navigator.costmap.occupied_threshold``) near a true obstacle over all occupied cells;
+    true obstacle cells beside a known cell (seen) near an occupied cell over those seen
+    (:mod:`services.recorder.map_accuracy`); ``null`` without an occupied cell, a seen one,
+    or the truth's obstacles. ``map_occupied_cells`` and ``map_walls_seen`` are the two
+    denominators.
 
 Bookkeeping keys: ``schema`` (``metrics@1``), ``end_reason``, ``final_tick`` and ``sim_time_s``
 (of the last frame), ``ticks`` (frames), ``camera_ticks``, ``reachable_cells``,
@@ -83,6 +101,9 @@ import numpy as np
 from scipy.optimize import linear_sum_assignment
 
 from services.mapping.semantic import SemanticParams
+from services.navigator.costmap import CostmapParams
+from services.recorder import localization as loc
+from services.recorder import map_accuracy as ma
 from services.scheduler.frontiers import FrontierParams
 from services.scheduler.scheduling import SWITCH_REASONS, switch_reason
 from shared.grid import GridSpec
@@ -103,6 +124,12 @@ class MetricsParams(Params):
     coverage_thresholds: tuple[float, ...] = param(
         (0.5, 0.8, 0.9, 0.95), "coverage fractions whose first sim time is reported (t50_s ...)",
         source="docs/architecture.md Metrics", nonempty=True, gt=0, le=1)
+    rpe_distance_m: float = param(
+        1.0, "relative pose error over this much true travel (rpe_trans_m, rpe_rot_rad): "
+        "slip and scan-matching error grow with motion, not time, so a robot standing still "
+        "adds no error-free pairs; a room-scale step",
+        source="Sturm et al. 2012 (TUM RGB-D benchmark, RPE); intervals of travelled distance "
+        "as in Geiger, Lenz, Urtasun 2012 (KITTI)", gt=0)
 
     def __post_init__(self) -> None:
         th = list(self.coverage_thresholds)
@@ -119,16 +146,19 @@ def threshold_key(threshold: float) -> str:
 # ---------------------------------------------------------------------------- ground truth
 @dataclass(frozen=True)
 class GroundTruth:
-    """What the sim knows and the robot must find: reachable free area and doorways."""
+    """What the sim knows and the robot must find: reachable free area, doorways and the
+    obstacles (None where not given: no map accuracy then)."""
 
     spec: GridSpec
     reachable: np.ndarray  # (rows, cols) bool
     doorway_centres_xy: np.ndarray  # (N, 2) float64, metres
+    occupied: np.ndarray | None = None  # (rows, cols) bool
 
     @classmethod
     def from_payload(cls, tree: dict) -> GroundTruth:
-        """From the sim's ``ground_truth`` reply (unpacked msgpack: spec dict, reachable uint8
-        ``(rows, cols)``, doorway_centres_xy ``(N, 2)``); raises ValueError naming the problem."""
+        """From the sim's ``ground_truth`` reply (unpacked msgpack: spec dict, reachable and
+        occupied uint8 ``(rows, cols)``, doorway_centres_xy ``(N, 2)``); raises ValueError
+        naming the problem."""
         if not isinstance(tree, dict):
             raise ValueError(f"ground truth must be a map, got {type(tree).__name__}")
         for key in ("spec", "reachable", "doorway_centres_xy"):
@@ -138,18 +168,21 @@ class GroundTruth:
             spec = GridSpec.from_dict(tree["spec"])
         except (KeyError, TypeError, ValueError) as exc:
             raise ValueError(f"ground truth spec is malformed: {exc!r}") from exc
-        return cls.of(spec, tree["reachable"], tree["doorway_centres_xy"])
+        return cls.of(spec, tree["reachable"], tree["doorway_centres_xy"], tree.get("occupied"))
 
     @classmethod
-    def of(cls, spec: GridSpec, reachable: Any, doorway_centres_xy: Any) -> GroundTruth:
-        reach = np.asarray(reachable)
-        if reach.shape != tuple(spec.shape):
-            raise ValueError(f"reachable has shape {reach.shape}, "
-                             f"the spec says {tuple(spec.shape)}")
+    def of(cls, spec: GridSpec, reachable: Any, doorway_centres_xy: Any,
+           occupied: Any = None) -> GroundTruth:
+        grids = {"reachable": reachable, "occupied": occupied}
+        for name, grid in grids.items():
+            if grid is not None and np.shape(grid) != tuple(spec.shape):
+                raise ValueError(f"{name} has shape {np.shape(grid)}, "
+                                 f"the spec says {tuple(spec.shape)}")
         doors = np.asarray(doorway_centres_xy, dtype=np.float64).reshape(-1, 2)
         if not np.isfinite(doors).all():
             raise ValueError("doorway centres hold NaN or infinity")
-        return cls(spec, reach.astype(bool), doors)
+        occ = np.asarray(occupied).astype(bool) if occupied is not None else None
+        return cls(spec, np.asarray(reachable).astype(bool), doors, occ)
 
     @functools.cached_property
     def reachable_cells(self) -> int:
@@ -317,20 +350,28 @@ class EpisodeMetrics:
     """
 
     def __init__(self, ground_truth: GroundTruth, params: MetricsParams | None = None,
-                 semantic: SemanticParams | None = None, frontier: FrontierParams | None = None):
-        """``semantic``, ``frontier``: the episode's ``mapping.semantic`` and
-        ``scheduler.frontier`` (their defaults when None), whose thresholds the recount of the
-        activation ratio and the coverage use, so the metrics count as those services do."""
+                 semantic: SemanticParams | None = None, frontier: FrontierParams | None = None,
+                 costmap: CostmapParams | None = None):
+        """``semantic``, ``frontier``, ``costmap``: the episode's ``mapping.semantic``,
+        ``scheduler.frontier`` and ``navigator.costmap`` (their defaults when None), whose
+        thresholds the recount of the activation ratio, the coverage and the map accuracy
+        use, so the metrics count as those services do (the navigator's occupied threshold
+        is the one the stack reads obstacles off ``map/occupancy`` with, the scheduler's
+        included)."""
         self.gt = ground_truth
         self.params = params if params is not None else MetricsParams()
         self.active_threshold = (semantic or SemanticParams()).active_threshold
         self.free_threshold = (frontier or FrontierParams()).free_threshold
+        self.occupied_threshold = (costmap or CostmapParams()).occupied_threshold
         self._lookup_spec: GridSpec | None = None
         self._cells = np.zeros(0, np.intp)  # inside_cells of the last map spec
+        self._truth: tuple[np.ndarray, np.ndarray] | None = None  # walls of the last map spec
         self.messages: Counter[str] = Counter()
         self.stale: Counter[str] = Counter()
-        self._frames = _Series()  # (t, x, y, collisions, degraded)
+        self._frames = _Series()  # (t, x, y, collisions, degraded, yaw, odom x, y, yaw)
         self._coverage = _Series()  # (t, covered cells)
+        self._map = _Series()  # (occupied, near truth, walls seen, mapped): ma.MapCounts
+        self._slam = _Series()  # (x, y, yaw) of the estimate
         self._semantic = _Series()  # (active ratio, wire ratio, active cells, cells, updates)
         self._observations = _Series()  # (count,)
         self._anchors = _Series()  # (matched, anchors, doorways)
@@ -346,7 +387,9 @@ class EpisodeMetrics:
         h = msg.header
         if topic == "sim/frame":
             ok = self.on_frame(h.tick, h.sim_time_s, msg.pose_xyyaw, msg.collisions, msg.degraded,
-                               msg.camera_tick)
+                               msg.camera_tick, msg.odom_xyyaw)
+        elif topic == "slam/pose":
+            ok = self.on_slam_pose(h.tick, msg.pose_xyyaw)
         elif topic == "map/occupancy":
             spec = GridSpec.of(msg)
             ok = self.on_occupancy(h.tick, h.sim_time_s, msg.grid, spec)
@@ -367,14 +410,21 @@ class EpisodeMetrics:
             self.stale[topic] += 1
 
     def on_frame(self, tick: int, sim_time_s: float, pose_xyyaw: np.ndarray, collisions: int,
-                 degraded: bool, camera_tick: bool) -> bool:
-        """One ``sim/frame``: true pose ``(3,)`` (x m, y m, yaw rad), cumulative collisions."""
+                 degraded: bool, camera_tick: bool, odom_xyyaw: np.ndarray | None = None) -> bool:
+        """One ``sim/frame``: true pose and odometry ``(3,)`` each (x m, y m, yaw rad; no
+        odometry metrics over frames without it), cumulative collisions."""
         p = np.asarray(pose_xyyaw, dtype=np.float64)
+        o = np.full(3, np.nan) if odom_xyyaw is None else np.asarray(odom_xyyaw, np.float64)
         ok = self._frames.add(tick, (float(sim_time_s), float(p[0]), float(p[1]), int(collisions),
-                                     bool(degraded)))
+                                     bool(degraded), float(p[2]), *map(float, o)))
         if ok and camera_tick:
             self._camera_ticks.add(tick)
         return ok
+
+    def on_slam_pose(self, tick: int, pose_xyyaw: np.ndarray) -> bool:
+        """One ``slam/pose``: the estimated pose ``(3,)`` (x m, y m, yaw rad) in the map frame,
+        which is the world frame (:mod:`services.recorder.localization`)."""
+        return self._slam.add(tick, tuple(map(float, np.asarray(pose_xyyaw, np.float64))))
 
     def on_occupancy(self, tick: int, sim_time_s: float, grid: np.ndarray, spec: GridSpec) -> bool:
         """One ``map/occupancy``: int8 ``(rows, cols)`` ROS values placed by ``spec``."""
@@ -384,9 +434,16 @@ class EpisodeMetrics:
                              f"its spec says {tuple(spec.shape)}")
         if spec != self._lookup_spec:
             self._cells = inside_cells(reachable_lookup(self.gt, spec))
+            if self.gt.occupied is not None:
+                walls = ma.truth_on_grid(self.gt.occupied, self.gt.spec, spec)
+                self._truth = walls, ma.within_one_cell(walls)
             self._lookup_spec = spec
         covered = count_free(g, self._cells, self.free_threshold)
-        return self._coverage.add(tick, (float(sim_time_s), covered))
+        ok = self._coverage.add(tick, (float(sim_time_s), covered))
+        if ok and self._truth is not None:
+            c = ma.map_counts(g, *self._truth, self.occupied_threshold)
+            self._map.add(tick, (c.occupied, c.near_truth, c.seen, c.mapped))
+        return ok
 
     def on_semantic(self, tick: int, active_cells: int, updates: int, grid: np.ndarray,
                     scale: float) -> bool:
@@ -505,6 +562,34 @@ class EpisodeMetrics:
             "camera_ticks": sum(1 for k in self._camera_ticks
                                 if final_tick is None or k <= final_tick),
         })
+        out.update(self._localization(final_tick))
+        maps = self._map.upto(final_tick)
+        counts = ma.MapCounts(*maps[-1]) if maps else None
+        precision, recall = counts.shares() if counts else (None, None)
+        out.update({
+            "map_precision": precision,
+            "map_recall": recall,
+            "map_occupied_cells": counts.occupied if counts else None,
+            "map_walls_seen": counts.seen if counts else None,
+        })
+        return out
+
+    def _localization(self, final_tick: int | None) -> dict:
+        """The trajectory errors (:mod:`services.recorder.localization`) of the SLAM estimate
+        (``None`` without one) and of the odometry against the truth, over the frames up to
+        ``final_tick`` that have the estimate (the odometry)."""
+        d = self.params.rpe_distance_m
+        ticks = np.asarray(self._frames.ticks_upto(final_tick), np.int64)
+        f = np.array(self._frames.upto(final_tick), np.float64).reshape(-1, 9)
+        truth, odom = f[:, [1, 2, 5]], f[:, 6:9]
+        has_odom = np.isfinite(odom).all(axis=1)
+        out = {f"odom_{k}": v for k, v in
+               loc.trajectory_errors(odom[has_odom], truth[has_odom], d).items()}
+        slam = np.array(self._slam.upto(final_tick), np.float64).reshape(-1, 3)
+        both, fi, si = np.intersect1d(ticks, np.asarray(self._slam.ticks_upto(final_tick), np.int64),
+                                      assume_unique=True, return_indices=True)
+        out["slam_ticks"] = int(len(both))
+        out.update(loc.trajectory_errors(slam[si], truth[fi], d))
         return out
 
     def running(self) -> dict:

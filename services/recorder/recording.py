@@ -114,13 +114,16 @@ class Recording:
     def start(self, request: dict, episode: str, out_dir: Path | None, gt: GroundTruth,
               rejoin_tick: int | None, extra_params: dict) -> dict:
         """A reset's second half: recording ``episode`` (its ground truth ``gt``) into
-        ``out_dir``, with the thresholds of the mapping's and the scheduler's sections in
-        ``extra_params``; with ``rejoin_tick`` (a restarted recorder), the log segments already
-        in ``out_dir`` made whole and replayed first. Returns the reset's reply."""
+        ``out_dir``, with the thresholds of the mapping's, the scheduler's and the navigator's
+        sections in ``extra_params``; with ``rejoin_tick`` (a restarted recorder), the log
+        segments already in ``out_dir`` made whole and replayed first. Returns the reset's
+        reply."""
         mapping, scheduler = extra_params.get("mapping"), extra_params.get("scheduler")
+        navigator = extra_params.get("navigator")
         self.metrics = EpisodeMetrics(gt, self.params.metrics,
                                       semantic=mapping.semantic if mapping is not None else None,
-                                      frontier=scheduler.frontier if scheduler is not None else None)
+                                      frontier=scheduler.frontier if scheduler is not None else None,
+                                      costmap=navigator.costmap if navigator is not None else None)
         self.sink.new_episode()
         sensors, self.sensors_from = sensors_from_config(request.get("config"))
         window = request.get("window_s")

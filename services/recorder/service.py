@@ -41,8 +41,8 @@ __all__ = ["RecorderParams", "RecorderService", "sensors_from_config"]
 class RecorderService(Service):
     NAME = "recorder"
     # The thresholds the metrics recount with are those services' own (mapping.semantic,
-    # scheduler.frontier), read from the configuration as theirs are.
-    EXTRA_SECTIONS = ("mapping", "scheduler")
+    # scheduler.frontier, navigator.costmap), read from the configuration as theirs are.
+    EXTRA_SECTIONS = ("mapping", "scheduler", "navigator")
     params: RecorderParams
     idle_period_s = 0.005
 

@@ -1,6 +1,7 @@
 """The run folder's pictures, drawn from what the recorder logged (``episode.mcap``) and the
-sim's ground truth: ``report.png`` (final map, path, every anchor of the episode by its peak
-confidence, true doorways, frontiers, goals) and ``coverage.png`` (coverage of the reachable area over sim time)."""
+sim's ground truth: ``report.png`` (final map, true path and, when ``slam/pose`` was recorded,
+the estimated one, every anchor of the episode by its peak confidence, true doorways,
+frontiers, goals) and ``coverage.png`` (coverage of the reachable area over sim time)."""
 
 from __future__ import annotations
 
@@ -17,11 +18,13 @@ from services.recorder.mcap_log import read_mcap  # noqa: E402
 from shared import codec  # noqa: E402
 from shared.schema import decode  # noqa: E402
 
-WANTED = ("map/occupancy", "sim/frame", "anchors/state", "scheduler/frontiers", "scheduler/goal")
+WANTED = ("map/occupancy", "sim/frame", "slam/pose", "anchors/state", "scheduler/frontiers",
+          "scheduler/goal")
 
 
 def episode_summary(mcap_path: Path) -> dict:
-    """Last map and frontiers, the whole path, every goal and every anchor, from the log.
+    """Last map and frontiers, the whole true path (``path``) and estimated one
+    (``slam_path``, empty without ``slam/pose``), every goal and every anchor, from the log.
 
     ``anchors``: one row per anchor id seen in the episode, ``{"p_xy": (K, 2) last position,
     "q_peak": (K,) highest confidence, "was_active": (K,) bool}``. Anchors decay within seconds
@@ -29,6 +32,7 @@ def episode_summary(mcap_path: Path) -> dict:
     """
     last: dict = {}
     path: list[np.ndarray] = []
+    slam_path: list[np.ndarray] = []
     goals: dict[int, tuple[float, float]] = {}
     anchors: dict[int, list] = {}  # id -> [x, y, q_peak, was_active]
     for m in read_mcap(mcap_path):
@@ -36,6 +40,8 @@ def episode_summary(mcap_path: Path) -> dict:
             continue
         if m.topic == "sim/frame":
             path.append(np.array(decode(m.data).pose_xyyaw[:2]))
+        elif m.topic == "slam/pose":
+            slam_path.append(np.array(decode(m.data).pose_xyyaw[:2]))
         elif m.topic == "scheduler/goal":
             g = decode(m.data)
             if g.state == "goal":
@@ -53,6 +59,7 @@ def episode_summary(mcap_path: Path) -> dict:
         "anchors": {"p_xy": rows[:, :2], "q_peak": rows[:, 2], "was_active": rows[:, 3] > 0},
         "frontiers": decode(last["scheduler/frontiers"]) if "scheduler/frontiers" in last else None,
         "path": np.array(path).reshape(-1, 2),
+        "slam_path": np.array(slam_path).reshape(-1, 2),
         "goals": np.array(list(goals.values())).reshape(-1, 2),
     }
 
@@ -67,10 +74,13 @@ def draw_report(summary: dict, ground_truth: dict, out_png: Path, title: str = "
         rows, cols = grid.shape
         ax.imshow(shade, cmap="gray", vmin=0, vmax=1, origin="lower",
                   extent=(ox, ox + cols * occ.resolution_m, oy, oy + rows * occ.resolution_m))
-    p = summary["path"]
+    p, q = summary["path"], summary.get("slam_path", np.zeros((0, 2)))
     if len(p):
-        ax.plot(p[:, 0], p[:, 1], "-", color="tab:blue", lw=1.2, label="path")
+        ax.plot(p[:, 0], p[:, 1], "-", color="tab:blue", lw=1.2,
+                label="true path" if len(q) else "path")
         ax.plot(*p[0], "o", color="tab:blue", ms=6)
+    if len(q):
+        ax.plot(q[:, 0], q[:, 1], "--", color="tab:purple", lw=1.0, label="estimated path (SLAM)")
     d = np.asarray(ground_truth["doorway_centres_xy"]).reshape(-1, 2)
     ax.plot(d[:, 0], d[:, 1], "x", color="tab:red", ms=9, mew=2, label="true doorways")
     f = summary["frontiers"]

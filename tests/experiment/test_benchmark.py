@@ -203,9 +203,11 @@ def fake_episode(calls: list, fail: set = frozenset(), t90s: dict = T90):
         m = metrics(window_s=WINDOW, sim_time_s=WINDOW, coverage_final=float(c[-1]),
                     t90_s=time_to_coverage(t, c, 0.9), collisions=k, path_length_m=10.0 * k,
                     goals_issued=10, goals_aborted=1, activation_ratio=0.01 * k,
-                    meta={"variant": ep.variant})
-        if ep.variant == "proposed":
+                    odom_ate_rmse_m=0.1 * k, ate_rmse_m=None, map_precision=1 - 0.01 * k,
+                    map_recall=None, meta={"variant": ep.variant})
+        if ep.variant == "proposed":  # the one with SLAM
             m["goal_switches"] = {"anchor": k, "blacklist": 1}
+            m.update(ate_rmse_m=0.01 * k, map_recall=0.9)
         ef.write_json(folder / ef.METRICS_FILE, m)
 
     return run
@@ -276,6 +278,18 @@ def test_summary_tables_and_comparisons(tmp_path):
     assert prop["all"]["success_rate"] == 1.0
     assert prop["all"]["t90_ok_s"]["median"] == pytest.approx(200.0)  # 80 150 200 250 400
     assert prop["all"]["goal_switches_mean"] == pytest.approx((9 + 5) / 5)
+    # Localization (k = 1 2 3 1 2 over the layouts): SLAM's only where it ran.
+    assert a["slam_runs"] == 0 and a["ate_rmse_median_m"] is None and a["ate_rmse_max_m"] is None
+    assert (a["odom_ate_rmse_median_m"], a["odom_ate_rmse_max_m"]) == pytest.approx((0.2, 0.3))
+    assert a["map_recall_mean"] is None
+    p = prop["all"]
+    assert p["slam_runs"] == 5
+    assert (p["ate_rmse_median_m"], p["ate_rmse_max_m"]) == pytest.approx((0.02, 0.03))
+    assert (p["map_precision_mean"], p["map_precision_min"]) == pytest.approx((0.982, 0.97))
+    assert (p["map_recall_mean"], p["map_recall_min"]) == pytest.approx((0.9, 0.9))
+    row = next(e for e in s["episodes"] if (e["variant"], e["layout"]) == ("proposed", "house-3"))
+    assert (row["ate_rmse_m"], row["odom_ate_rmse_m"], row["rpe_trans_m"]) == pytest.approx(
+        (0.03, 0.3, None))
     comp = next(c for c in s["comparisons"] if c["family"] == "all")
     assert (comp["a"], comp["b"], comp["n_pairs"]) == ("nearest", "proposed", 5)
     assert (comp["b_faster"], comp["a_faster"], comp["ties"]) == (5, 0, 0)
@@ -291,6 +305,9 @@ def test_summary_tables_and_comparisons(tmp_path):
     assert "| nearest | house | 3 | 2/3 (67 %) | 0 | 2 | 0 | 0 | 0 | 1 |" in md
     assert "| 150 [125, 175] (n=2) | 200 [150, ≥400] |" in md
     assert "| house-3 | house | nearest | `window` | 0.8 |" in md
+    assert "| 0.02 / 0.03 (n=5) | 0.2 / 0.3 | 0.982 / 0.97 | 0.9 / 0.9 |" in md
+    assert "| n/a / n/a (n=0) | 0.2 / 0.3 | 0.982 / 0.97 | n/a / n/a |" in md
+    assert "| 0.03 | 0.3 | 0.97 / 0.9 |" in md  # proposed on house-3
     assert md.index("## Paired comparisons") < md.index("## Episodes")
 
 

@@ -7,9 +7,12 @@ from __future__ import annotations
 import json
 from collections import Counter
 
+import numpy as np
 import pytest
-from synthetic import TICKS, announcement, ground_truth, tick_messages
+from synthetic import TICKS, announcement, ground_truth, pose, tick_messages
 
+from services.navigator.costmap import CostmapParams
+from services.navigator.navigator import NavigatorParams
 from services.recorder import episode_files as ef
 from services.recorder import foxglove as fx
 from services.recorder.finish import FinishRequest
@@ -18,7 +21,7 @@ from services.recorder.params import RecorderParams
 from services.recorder.raw_queue import OTHER_KEYS, RawQueue
 from services.recorder.recorded import TAKE
 from services.recorder.recording import Recording, episode_truth
-from shared.messages import SimFrame
+from shared.messages import Header, SimFrame, SlamPose
 from shared.run_params import RunParams
 from shared.schema import Rejected, decode, encode
 from shared.service import LoopTimer
@@ -50,11 +53,12 @@ class Shell:
         if verdict == TAKE and not self.rec.take(topic, payload, msg, replay):
             self.verdicts["failed"] += 1
 
-    def reset(self, episode: str, rejoin_tick: int | None = None, **request) -> dict:
+    def reset(self, episode: str, rejoin_tick: int | None = None, extra_params: dict | None = None,
+              **request) -> dict:
         self.episode = episode
         out_dir = self.rec.begin(request)
         gt, self.episode = episode_truth(ground_truth(episode), episode)
-        return self.rec.start(request, self.episode, out_dir, gt, rejoin_tick, {})
+        return self.rec.start(request, self.episode, out_dir, gt, rejoin_tick, extra_params or {})
 
     def put(self, topic: str, msg) -> None:
         self.rec.queue.put(f"{PREFIX}/{topic}", encode(msg))
@@ -90,6 +94,9 @@ def test_an_episode_is_recorded_from_reset_to_finish(tmp_path):
     assert out["missing"] == {} and m["complete"] and m["problems"] == []
     assert m["messages"] == dict(sent) and m["ticks"] == TICKS and m["log_segments"] == 1
     assert (m["coverage_final"], m["goals_issued"], m["window_s"], m["meta"]) == (0.5, 3, 1.0, {"seed": 3})
+    # No slam/pose: its metrics null; the odometry is the true pose; no obstacle in the map.
+    assert m["ate_rmse_m"] is None and m["slam_ticks"] == 0 and m["odom_ate_rmse_m"] == 0.0
+    assert (m["map_precision"], m["map_occupied_cells"]) == (None, 0)
     assert json.loads((tmp_path / ef.METRICS_FILE).read_text()) == json.loads(json.dumps(m))
     runtime = json.loads((tmp_path / ef.RUNTIME_FILE).read_text())
     recorder = runtime["recorder"]
@@ -109,6 +116,32 @@ def test_an_episode_is_recorded_from_reset_to_finish(tmp_path):
     assert status["last_ticks"]["sim/frame"] == TICKS - 1 and status["mcap"]["closed"]
     assert status["pending"] == 0 and status["raw_queue"]["high_water"] == 96
     assert status["live"]["coverage_final"] == 0.5 and status["tf_static_from"] == "defaults"
+
+
+def test_the_localization_estimate_is_scored_against_the_truth(tmp_path):
+    """A slam/pose 0.1 m beside the true pose each tick goes through the recording into the
+    metrics: ATE 0.1 m, no relative error; the navigator's occupied threshold is the one
+    the map accuracy reads obstacles with."""
+    shell = Shell(tmp_path)
+    nav = NavigatorParams(costmap=CostmapParams(occupied_threshold=80))
+    shell.reset("ep1", out_dir=str(tmp_path), extra_params={"navigator": nav})
+    assert shell.rec.metrics.occupied_threshold == 80
+    sent = shell.send(range(TICKS))
+    for k in range(TICKS):
+        shell.put("slam/pose", SlamPose(
+            header=Header(tick=k, sim_time_s=0.1 * k, episode="ep1", frame_id="map"),
+            pose_xyyaw=pose(k) + [0.1, 0.0, 0.0], map_to_odom_xyyaw=np.array([0.1, 0.0, 0.0])))
+    shell.put("sim/episode", announcement())
+    out = shell.finish({"end_reason": "window", "final_tick": TICKS - 1,
+                        "sim": {"tick": TICKS - 1, "degraded_ticks": 1}})
+    m = out["metrics"]
+    assert out["missing"] == {} and m["messages"]["slam/pose"] == TICKS
+    assert m["messages"]["sim/frame"] == sent["sim/frame"]
+    assert m["slam_ticks"] == TICKS
+    assert m["ate_rmse_m"] == pytest.approx(0.1, rel=1e-12)
+    assert m["ate_max_m"] == pytest.approx(0.1, rel=1e-12)
+    assert m["rpe_trans_m"] == pytest.approx(0.0, abs=1e-12) and m["rpe_rot_rad"] == 0.0
+    assert m["odom_ate_rmse_m"] == 0.0 and m["odom_rpe_trans_m"] == 0.0
 
 
 def test_keys_topics_and_episodes_decide_what_is_taken(tmp_path):

@@ -47,3 +47,35 @@ def test_summary_of_a_log_without_anchors_has_none(tmp_path):
     McapLog(path).close()
     a = episode_summary(path)["anchors"]
     assert a["p_xy"].shape == (0, 2) and a["q_peak"].shape == (0,)
+
+
+def test_the_report_draws_the_estimated_path_beside_the_true_one(tmp_path, monkeypatch):
+    from services.runner import report
+    from shared.messages import SimFrame, SlamPose
+
+    path = tmp_path / "episode.mcap"
+    log = McapLog(path)
+    for k in range(3):
+        h = Header(tick=k, sim_time_s=0.1 * k)
+        true = np.array([0.5 * k, 0.0, 0.0])
+        log.raw("sim/frame", "sim/frame@1", k * 100_000_000, encode(SimFrame(
+            header=h, pose_xyyaw=true, odom_xyyaw=true, velocity_vw=np.zeros(2),
+            scan_m=np.ones(4, np.float32))))
+        if k:  # the estimate from tick 1 on
+            log.raw("slam/pose", "slam/pose@1", k * 100_000_000, encode(SlamPose(
+                header=h, pose_xyyaw=true + [0.0, 0.1, 0.0], map_to_odom_xyyaw=np.zeros(3))))
+    log.close()
+    s = episode_summary(path)
+    np.testing.assert_allclose(s["path"], [[0.0, 0.0], [0.5, 0.0], [1.0, 0.0]])
+    np.testing.assert_allclose(s["slam_path"], [[0.5, 0.1], [1.0, 0.1]])
+    drawn: dict = {}
+    monkeypatch.setattr(report.plt.Figure, "savefig", lambda fig, out: drawn.update(
+        {line.get_label(): line.get_xydata() for line in fig.axes[0].get_lines()}))
+    gt = {"doorway_centres_xy": np.zeros((0, 2))}
+    report.draw_report(s, gt, tmp_path / "report.png")
+    np.testing.assert_allclose(drawn["true path"], s["path"])
+    np.testing.assert_allclose(drawn["estimated path (SLAM)"], s["slam_path"])
+    s["slam_path"] = np.zeros((0, 2))  # no slam/pose: the path as before, no estimate
+    drawn.clear()
+    report.draw_report(s, gt, tmp_path / "report.png")
+    assert "path" in drawn and "estimated path (SLAM)" not in drawn
