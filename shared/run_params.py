@@ -6,10 +6,12 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from shared.params import Params, param
+from shared.pose_source import ODOMETRY, POSE_SOURCES
 
 TICKS = "docs/architecture.md Time, ticks and determinism"
 PROCESSES = "doorway-explorer (docs/architecture.md Processes)"
 TOPOLOGY = "doorway-explorer (docs/architecture.md Zenoh topology)"
+LOCALIZATION = "docs/architecture.md Localization (SLAM)"
 
 
 @dataclass(frozen=True)
@@ -53,6 +55,11 @@ class RunParams(Params):
                                       finite=True, gt=0)
     pipeline: PipelineParams = param(PipelineParams(), "the lockstep's tick schedule: which tick's "
                                      "map and goal each tick's command uses", source=TICKS)
+    pose_source: str = param(
+        ODOMETRY, "the robot pose mapping, perception, the scheduler and the navigator work with: "
+        "odometry (each sim/frame's odom_xyyaw) or slam (the SLAM service's slam/pose of the same "
+        "tick, which then joins their inputs); the recorder measures against the true pose "
+        "either way", source=LOCALIZATION, choices=POSE_SOURCES)
     realtime_factor: float = param(1.0, "free-run only: sim seconds per wall second",
                                    finite=True, gt=0)
     sync_timeout_s: float = param(
@@ -83,7 +90,7 @@ class RunParams(Params):
         "command, the mapping's last map when there is no log to replay)", source=PROCESSES,
         finite=True, gt=0)
     hold_for: tuple[str, ...] = param(
-        ("recorder", "perception", "anchors", "mapping", "navigator", "scheduler"),
+        ("recorder", "slam", "perception", "anchors", "mapping", "navigator", "scheduler"),
         "services whose liveliness token gone mid-episode makes the lockstep sim hold (step "
         "nothing) until the runner has reset the restarted service into the episode",
         source=PROCESSES)

@@ -36,9 +36,10 @@ REASONS = (
     "bad_tick",     # a header tick below 0 or above MAX_TICK
     "wrong_robot",  # a header naming another robot than the service's (shared.service)
     "future_tick",  # a tick beyond what the sim has reached (shared.tick_horizon)
+    "bad_scan",     # a scan the SLAM core cannot take (services.slam.service)
 )
 
-SERVICE_REASONS = ("wrong_robot", "future_tick")  # found by the receiving service, not decode
+SERVICE_REASONS = ("wrong_robot", "future_tick", "bad_scan")  # found by the receiving service, not decode
 
 DEFAULT_MAX_BYTES = 16 * 1024 * 1024
 MAX_TICK = 2**31 - 1  # ticks: 6.8 years of sim time at 10 Hz; anything above is not a tick

@@ -134,6 +134,11 @@ class Service:
         self._sync: TickSync | None = None
         self._optional: tuple[str, ...] = ()
         self._join_handler: Callable[[int, dict[str, Message]], None] | None = None
+        self._join_requires: Callable[[int, dict[str, Any]], Any] | None = None
+        self._join_subscribers: dict[str, Any] = {}
+        # The robot pose this episode's stages work with (run.pose_source, shared.pose_source):
+        # the stack's, then each reset's (episode_pose_source).
+        self.pose_source = self.run_params.pose_source
         self.horizon = TickHorizon(self.run_params.tick_horizon_ticks)
         self._topics: set[str] = set()
 
@@ -141,8 +146,9 @@ class Service:
     def key(self, topic: str) -> str:
         return keys.topic_key(topic, self.bus.robot, self.bus.prefix)
 
-    def subscribe(self, topic: str, msg_type: type[Message], handler: Callable[[Message], None]) -> None:
-        """Deliver validated ``msg_type`` messages on ``topic`` to ``handler`` in the loop."""
+    def subscribe(self, topic: str, msg_type: type[Message], handler: Callable[[Message], None]) -> Any:
+        """Deliver validated ``msg_type`` messages on ``topic`` to ``handler`` in the loop;
+        returns the subscriber."""
         assert self.session is not None
 
         def on_sample(sample: zenoh.Sample) -> None:
@@ -150,8 +156,10 @@ class Service:
             if msg is not None:
                 self._inbox.put(topic, _Item("msg", topic, msg, handler))
 
-        self._declared.append(self.session.declare_subscriber(self.key(topic), on_sample))
+        sub = self.session.declare_subscriber(self.key(topic), on_sample)
+        self._declared.append(sub)
         self._topics.add(topic)
+        return sub
 
     def join(self, topics: dict[str, int], handler: Callable[[int, dict[str, Message]], None],
              requires: Callable[[int, dict[str, Any]], Any] | None = None,
@@ -161,18 +169,42 @@ class Service:
 
         A tick that times out lacking only ``optional`` topics is handled with what came
         (the handler sees those keys absent). Messages of another episode are dropped and counted.
+        Empty ``topics`` join nothing yet (:meth:`set_join_topics` may, at a reset).
         """
-        self._sync = TickSync(topics, self.sync_timeout_s, requires=requires)
         self._optional = tuple(optional)
         self._join_handler = handler
+        self._join_requires = requires
+        self.set_join_topics(topics)
+
+    def set_join_topics(self, topics: dict[str, int]) -> None:
+        """Join ``topics`` (topic -> lag) from now on with the handler :meth:`join` set (at a
+        reset, between episodes: what is pending is dropped): a topic not joined before is
+        subscribed to, one no longer joined is unsubscribed from, so that a service joins no
+        input its episode does not use (the SLAM service takes no frame while
+        ``run.pose_source`` is odometry). Subscribing takes a few milliseconds to reach the
+        publishers, which the reset's reply and the resets after it leave before the sim starts."""
+        assert self._join_handler is not None, "join() first"
+        if self._sync is not None and topics == self._sync.topics:
+            return
+        for topic in [t for t in self._join_subscribers if t not in topics]:
+            sub = self._join_subscribers.pop(topic)
+            self._declared.remove(sub)
+            self._topics.discard(topic)
+            sub.undeclare()
         for topic in topics:
-            self.subscribe(topic, for_topic(topic), lambda m, t=topic: self._on_joined_input(t, m))
+            if topic not in self._join_subscribers:
+                self._join_subscribers[topic] = self.subscribe(
+                    topic, for_topic(topic), lambda m, t=topic: self._on_joined_input(t, m))
+        self._sync = (TickSync(topics, self.sync_timeout_s, requires=self._join_requires)
+                      if topics else None)
 
     def _on_joined_input(self, topic: str, msg: Message) -> None:
         if msg.header.episode != self.episode:
             self.other_episode += 1
             return
-        assert self._sync is not None and self._join_handler is not None
+        if self._sync is None or topic not in self._sync.topics:
+            return  # queued before the join let the topic go (set_join_topics)
+        assert self._join_handler is not None
         fired, gaps = self._sync.add(topic, msg.header.tick, msg, time.monotonic())
         self._count_gaps(gaps)
         self._handle_joined(fired)
@@ -449,7 +481,9 @@ class Service:
                              f"characters, got {str(episode)[:60]!r}")
         if request.get("config") is not None:
             self._episode_config(request["config"])
-        before = (self.episode, self.last_tick, copy.deepcopy(self.horizon), self.rejoin_tick)
+        before = (self.episode, self.last_tick, copy.deepcopy(self.horizon), self.rejoin_tick,
+                  self.pose_source)
+        self.pose_source = self.episode_pose_source(request)
         self.episode = episode
         self.last_tick = -1
         self.horizon.reset()
@@ -463,7 +497,7 @@ class Service:
         try:
             reply = self.on_reset(request)
         except Exception:  # a refused reset leaves the running episode's id and horizon
-            self.episode, self.last_tick, self.horizon, self.rejoin_tick = before
+            self.episode, self.last_tick, self.horizon, self.rejoin_tick, self.pose_source = before
             raise
         if self.rejoin_tick is not None:
             caught = self._catch_up(self.rejoin_tick)
@@ -474,23 +508,25 @@ class Service:
     def episode_pipeline(self, request: dict):
         """The tick schedule (:class:`shared.run_params.PipelineParams`) of the episode a
         reset names: its configuration's ``run.pipeline``, else the stack's."""
+        return self._episode_run_value(request, "pipeline")
+
+    def episode_pose_source(self, request: dict) -> str:
+        """The robot pose (``run.pose_source``, :mod:`shared.pose_source`) of the episode a
+        reset names: its configuration's, else the stack's."""
+        return self._episode_run_value(request, "pose_source")
+
+    def _episode_run_value(self, request: dict, name: str) -> Any:
+        """Key ``name`` of the ``run`` section of the configuration a reset carries, else the
+        stack's: the keys of ``run`` that say how an episode's ticks are joined."""
         from shared import config as cfg
 
         tree = request.get("config")
-        if isinstance(tree, dict) and isinstance(tree.get("run"), dict) and "pipeline" in tree["run"]:
+        if isinstance(tree, dict) and isinstance(tree.get("run"), dict) and name in tree["run"]:
             try:
-                return cfg.section_from_tree("run", {"pipeline": tree["run"]["pipeline"]}).pipeline
+                return getattr(cfg.section_from_tree("run", {name: tree["run"][name]}), name)
             except cfg.ConfigError as exc:
                 raise ValueError(f"reset config: {exc}") from exc
-        return self.run_params.pipeline
-
-    def set_join_lags(self, lags: dict[str, int]) -> None:
-        """Change the lags of the inputs :meth:`join` joins (between episodes: what is pending
-        is dropped); the topics stay those joined."""
-        assert self._sync is not None and set(lags) <= set(self._sync.topics)
-        topics = {**self._sync.topics, **lags}
-        if topics != self._sync.topics:
-            self._sync = TickSync(topics, self.sync_timeout_s, requires=self._sync.requires)
+        return getattr(self.run_params, name)
 
     def _catch_up(self, tick: int) -> list[str]:
         """Feed a service rejoining its episode at ``tick`` the inputs of that tick which were

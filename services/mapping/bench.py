@@ -16,11 +16,11 @@ import numpy as np
 
 from shared.bench import measure_ms, print_report, seeded_args
 from shared.grid import GridSpec
+from shared.pose import camera_on_pose
 
 from .depth_obstacles import (
     DepthObstacleLayer,
     DepthObstacleParams,
-    camera_to_odom,
     combine_indices,
 )
 from .occupancy import OccupancyGrid, OccupancyParams
@@ -83,7 +83,7 @@ def main(argv: list[str] | None = None) -> dict:
 
     def depth_update():
         depth, T, pose = views[next(j) % len(views)]
-        depth_layer.update(depth, K, camera_to_odom(T, pose, pose))
+        depth_layer.update(depth, K, camera_on_pose(T, pose, pose))
 
     for _ in range(len(views)):
         depth_update()

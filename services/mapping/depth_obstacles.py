@@ -98,32 +98,6 @@ class DepthObstacleParams(Params):
             raise ValueError(f"need z_min_m < z_max_m, got {self.z_min_m}, {self.z_max_m}")
 
 
-def camera_to_odom(T_world_cam: np.ndarray, pose_xyyaw: np.ndarray, odom_xyyaw: np.ndarray) -> np.ndarray:
-    """``(4, 4)`` camera-to-map transform on the odometry pose.
-
-    ``T_world_cam`` is the camera pose the sim rendered from (true robot pose ``pose_xyyaw``);
-    the camera's mount on the robot, ``inv(T_world_base) T_world_cam``, is carried over to the
-    odometry pose ``odom_xyyaw`` the lidar layer is built from, as TF's odom -> base -> camera
-    chain would. Identical to ``T_world_cam`` when odometry is the true pose.
-    """
-    T = _check_transform(T_world_cam)
-    pose, odom = (np.asarray(p, dtype=np.float64) for p in (pose_xyyaw, odom_xyyaw))
-    for name, p in (("pose_xyyaw", pose), ("odom_xyyaw", odom)):
-        if p.shape != (3,) or not np.all(np.isfinite(p)):
-            raise ValueError(f"{name} must be 3 finite numbers, got {p!r}")
-    if np.array_equal(pose, odom):
-        return T
-    return _planar(odom) @ np.linalg.inv(_planar(pose)) @ T
-
-
-def _planar(p: np.ndarray) -> np.ndarray:
-    c, s = np.cos(p[2]), np.sin(p[2])
-    t = np.eye(4)
-    t[:2, :2] = ((c, -s), (s, c))
-    t[:2, 3] = p[:2]
-    return t
-
-
 def _check_transform(T_world_cam: np.ndarray) -> np.ndarray:
     T = np.asarray(T_world_cam, dtype=np.float64)
     if T.shape != (4, 4) or not np.all(np.isfinite(T)):

@@ -12,13 +12,13 @@ from conftest import rect_room_scan
 from services.mapping.depth_obstacles import (
     DepthObstacleLayer,
     DepthObstacleParams,
-    camera_to_odom,
     combine,
     depth_points,
 )
 from services.mapping.occupancy import OccupancyGrid
 from services.mapping.synthetic_depth import camera_pose, pinhole_K, render_depth
 from shared.grid import OCCUPIED, UNKNOWN, GridSpec
+from shared.pose import camera_on_pose
 from sim_bridge.layouts.ground_truth import GroundTruthParams
 from sim_bridge.sensors import CameraParams, apply_depth_noise
 
@@ -198,8 +198,8 @@ def test_points_beyond_max_range_are_ignored():
 
 def test_camera_pose_moves_with_odometry():
     T = cam(1.0, 0.0, 0.0)
-    np.testing.assert_array_equal(camera_to_odom(T, np.array([1.0, 0, 0]), np.array([1.0, 0, 0])), T)
-    moved = camera_to_odom(T, np.array([1.0, 0.0, 0.0]), np.array([2.0, 1.0, math.pi / 2]))
+    np.testing.assert_array_equal(camera_on_pose(T, np.array([1.0, 0, 0]), np.array([1.0, 0, 0])), T)
+    moved = camera_on_pose(T, np.array([1.0, 0.0, 0.0]), np.array([2.0, 1.0, math.pi / 2]))
     np.testing.assert_allclose(moved, cam(2.0, 1.0, math.pi / 2), atol=1e-12)
 
 
@@ -238,5 +238,5 @@ def test_bad_params_are_rejected(kw, match):
 
 
 def test_bad_pose_for_odometry_is_rejected():
-    with pytest.raises(ValueError, match="odom_xyyaw"):
-        camera_to_odom(np.eye(4), np.zeros(3), np.array([0.0, np.nan, 0.0]))
+    with pytest.raises(ValueError, match="pose_xyyaw"):
+        camera_on_pose(np.eye(4), np.zeros(3), np.array([0.0, np.nan, 0.0]))
