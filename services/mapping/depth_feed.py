@@ -17,7 +17,8 @@ from typing import Any
 
 import numpy as np
 
-from services.mapping.depth_obstacles import DepthObstacleLayer, camera_to_odom, combine_indices
+from services.mapping.depth_obstacles import DepthObstacleLayer, combine_indices
+from shared.pose import camera_on_pose
 
 FRAME, IMAGE = "sim/frame", "sim/rgbd"
 
@@ -49,8 +50,9 @@ class DepthFeed:
         """An image of the episode came (even a late one): camera ticks wait for theirs again."""
         self.camera_live = True
 
-    def take(self, frame, rgbd) -> str | None:
-        """The image ``rgbd`` of ``frame``'s tick (None: none came) into the layer. Returns why
+    def take(self, frame, rgbd, pose_xyyaw: np.ndarray | None = None) -> str | None:
+        """The image ``rgbd`` of ``frame``'s tick (None: none came) into the layer, the camera
+        mounted on the robot at ``pose_xyyaw`` (None: the frame's odometry pose). Returns why
         the layer could not use it (counted in ``frames_rejected``), else None."""
         if self.layer is None:
             return None
@@ -61,7 +63,8 @@ class DepthFeed:
             return None
         t0 = time.perf_counter()
         try:
-            T = camera_to_odom(rgbd.T_world_cam, frame.pose_xyyaw, frame.odom_xyyaw)
+            pose = frame.odom_xyyaw if pose_xyyaw is None else pose_xyyaw
+            T = camera_on_pose(rgbd.T_world_cam, frame.pose_xyyaw, pose)
             self.layer.update(rgbd.depth_m, rgbd.K, T)
         except ValueError as exc:
             self.frames_rejected += 1

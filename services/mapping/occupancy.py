@@ -284,8 +284,10 @@ class OccupancyGrid:
         return self.known_cells() * self.spec.resolution_m**2
 
 
-def integrate_scan(grid: OccupancyGrid, frame) -> int:
-    """A tick's scan, a ``sim/frame``, into ``grid`` from the frame's odometry pose, as a real
-    robot would have it; returns the cells touched (:meth:`OccupancyGrid.update`)."""
-    return grid.update(frame.odom_xyyaw, frame.scan_m, frame.scan_angle_min_rad,
+def integrate_scan(grid: OccupancyGrid, frame, pose_xyyaw: np.ndarray | None = None) -> int:
+    """A tick's scan, a ``sim/frame``, into ``grid`` from ``pose_xyyaw`` (the robot's pose of
+    that tick, ``run.pose_source``; None: the frame's odometry pose), as a real robot would
+    have it; returns the cells touched (:meth:`OccupancyGrid.update`)."""
+    pose = frame.odom_xyyaw if pose_xyyaw is None else pose_xyyaw
+    return grid.update(pose, frame.scan_m, frame.scan_angle_min_rad,
                        frame.scan_angle_increment_rad, frame.scan_range_min_m, frame.scan_range_max_m)

@@ -13,9 +13,15 @@ from typing import Any
 
 from services.mapping.occupancy import OccupancyGrid, integrate_scan
 from services.mapping.semantic_output import SemanticOutput
+from shared.pose_source import FRAME, ODOMETRY, SLAM_POSE, pose_inputs, robot_pose
 
-FRAME, OBSERVATIONS = "sim/frame", "perception/observations"
-REPLAYED = [FRAME, OBSERVATIONS]  # the topics a rebuild asks the recorder for
+OBSERVATIONS = "perception/observations"
+
+
+def replayed(pose_source: str) -> list[str]:
+    """The topics a rebuild asks the recorder for: the frames, the observations and, under
+    ``run.pose_source`` slam, the poses the scans were mapped from."""
+    return [FRAME, OBSERVATIONS, *pose_inputs(pose_source)]
 
 
 @dataclass(frozen=True)
@@ -29,16 +35,21 @@ class Rebuilt:
 
 
 def rebuild(logged: list[tuple[str, Any]], rejoin_tick: int, horizon_ticks: int,
-            grid: OccupancyGrid, semantic: SemanticOutput) -> Rebuilt:
-    """``logged`` ``[(topic, message)]`` of :data:`REPLAYED`, in the order logged, into the
-    freshly reset layers; a camera tick of the last ``horizon_ticks`` before ``rejoin_tick``
-    whose observations were not logged keeps its occupancy for them."""
+            grid: OccupancyGrid, semantic: SemanticOutput, pose_source: str = ODOMETRY) -> Rebuilt:
+    """``logged`` ``[(topic, message)]`` of :func:`replayed`, in the order logged, into the
+    freshly reset layers, each scan from its tick's pose (``pose_source``: a tick without its
+    logged estimate was never mapped, and is not now); a camera tick of the last
+    ``horizon_ticks`` before ``rejoin_tick`` whose observations were not logged keeps its
+    occupancy for them."""
     obs = {m.header.tick: m for t, m in logged if t == OBSERVATIONS}
-    frames = [m for t, m in logged if t == FRAME and m.header.tick < rejoin_tick]
+    poses = {m.header.tick: m for t, m in logged if t == SLAM_POSE}
+    needs_pose = SLAM_POSE in pose_inputs(pose_source)
+    frames = [m for t, m in logged if t == FRAME and m.header.tick < rejoin_tick
+              and (not needs_pose or m.header.tick in poses)]
     keep_from = rejoin_tick - horizon_ticks  # observations still to come are this recent
     for frame in frames:
-        integrate_scan(grid, frame)
         tick = frame.header.tick
+        integrate_scan(grid, frame, robot_pose(pose_source, {FRAME: frame, SLAM_POSE: poses.get(tick)}))
         o = obs.get(tick)
         if o is not None:
             semantic.cycle(o.camera_tick, o.points_xy, grid.probability() if o.camera_tick else None)

@@ -7,8 +7,10 @@ image into the depth-camera obstacle layer (``depth_feed.py``), whose occupied c
 (``semantic_output.py``). ``map/occupancy`` of tick k needs only the frame (and image) of tick
 k, so it goes out without waiting for perception, which the navigator and the scheduler would
 otherwise wait for on every camera tick (docs/architecture.md "Time, ticks and determinism");
-``map/semantic`` of tick k goes out when perception's observations of tick k come. A restarted
-mapping rebuilds its layers from the recorder's log (``rebuild.py``).
+``map/semantic`` of tick k goes out when perception's observations of tick k come. Scan and
+image are mapped from the robot's pose of their tick (``run.pose_source``: the frame's
+odometry, or the SLAM estimate of the tick, then joined). A restarted mapping rebuilds its
+layers from the recorder's log (``rebuild.py``).
 """
 
 from __future__ import annotations
@@ -20,10 +22,11 @@ from services.mapping.depth_obstacles import DepthObstacleLayer
 from services.mapping.map_extent import grid_of
 from services.mapping.occupancy import OccupancyGrid, integrate_scan
 from services.mapping.params import MappingParams
-from services.mapping.rebuild import OBSERVATIONS, REPLAYED, rebuild
+from services.mapping.rebuild import OBSERVATIONS, rebuild, replayed
 from services.mapping.semantic import SemanticLayer
 from services.mapping.semantic_output import SemanticOutput
 from shared.messages import MapOccupancy, Observations, SimFrame
+from shared.pose_source import needing_pose, pose_inputs, robot_pose
 from shared.schema import encode
 from shared.service import LoopTimer, Service, main
 
@@ -40,11 +43,18 @@ class MappingService(Service):
         self.last_occupancy: MapOccupancy | None = None
         self.depth = DepthFeed(LoopTimer())
         if self.params.depth.enabled:
-            self.join({FRAME: 0, IMAGE: 0}, self.on_tick, requires=self.depth.needs, optional=(IMAGE,))
+            self.join(self._inputs(), self.on_tick, requires=needing_pose(self.depth.needs),
+                      optional=(IMAGE,))
         else:
-            self.join({FRAME: 0}, self.on_tick)
+            self.join(self._inputs(), self.on_tick)
         self.subscribe(OBSERVATIONS, Observations, self.on_observations)
         self.queryable("map", self.on_map)
+
+    def _inputs(self) -> dict[str, int]:
+        """The frame, the image (with the depth layer) and, under ``run.pose_source`` slam,
+        the pose estimate."""
+        return {FRAME: 0, **({IMAGE: 0} if self.params.depth.enabled else {}),
+                **pose_inputs(self.pose_source)}
 
     def _on_joined_input(self, topic: str, msg) -> None:
         if topic == IMAGE and msg.header.episode == self.episode:
@@ -52,6 +62,7 @@ class MappingService(Service):
         super()._on_joined_input(topic, msg)
 
     def on_reset(self, request: dict) -> dict:
+        self.set_join_topics(self._inputs())
         spec = grid_of(request.get("bounds_m"), self.params.occupancy)
         self.grid = OccupancyGrid(spec, self.params.occupancy)
         self.semantic = SemanticOutput(SemanticLayer(spec, self.params.semantic),
@@ -68,7 +79,7 @@ class MappingService(Service):
         it last published (``recorder/latest``), so that the coverage and the frontiers the
         others work from stay; without that (no recorder, another grid), empty."""
         try:
-            logged = self.fetch_replay(list(REPLAYED), self.params.rejoin_timeout_s)
+            logged = self.fetch_replay(replayed(self.pose_source), self.params.rejoin_timeout_s)
         except ValueError as exc:
             log.warning("mapping: no log to rebuild from (%s)", exc)
             try:
@@ -80,7 +91,7 @@ class MappingService(Service):
                 return {"from_tick": None, "known_cells": 0}
             log.info("mapping: rejoined with the map of tick %d (%d known cells)", occ.header.tick, cells)
             return {"from_tick": occ.header.tick, "known_cells": cells}
-        r = rebuild(logged, rejoin_tick, self.horizon.window, self.grid, self.semantic)
+        r = rebuild(logged, rejoin_tick, self.horizon.window, self.grid, self.semantic, self.pose_source)
         if r.last_tick is not None:
             self.last_tick = r.last_tick
         log.info("mapping: rejoined, rebuilt from %d scans and %d observations of the log (to tick %d)",
@@ -105,10 +116,11 @@ class MappingService(Service):
         if self.grid is None or self.semantic is None:
             raise ValueError("mapping got data before a reset gave it the map extent")
         frame: SimFrame = msgs[FRAME]
-        refused = self.depth.take(frame, msgs.get(IMAGE))
+        pose = robot_pose(self.pose_source, msgs)
+        refused = self.depth.take(frame, msgs.get(IMAGE), pose)
         if refused is not None and self.depth.frames_rejected <= 3:
             log.warning("mapping: depth frame of tick %d not used: %s", frame.header.tick, refused)
-        integrate_scan(self.grid, frame)
+        integrate_scan(self.grid, frame, pose)
         self.semantic.scanned(tick, frame.camera_tick, self.grid)
         spec = self.grid.spec
         occ = MapOccupancy(header=self.header(tick, frame.header.sim_time_s), origin_xy_m=spec.origin_xy_m,

@@ -1,7 +1,8 @@
 """The navigator service: scheduler/goal + map/occupancy + sim/frame in, nav/cmd_vel + nav/status out.
 
 Once per tick, joined by tick, so that in lockstep the sim's wait for ``nav/cmd_vel`` of tick k
-ends exactly when this service has seen tick k's goal, map and pose. A new goal id preempts
+ends exactly when this service has seen tick k's goal, map and pose (``run.pose_source``: the
+frame's odometry, or the SLAM estimate of tick k, then joined). A new goal id preempts
 the current goal (canceled, as Nav2's NavigateToPose); a ``done`` or ``idle`` decision cancels.
 
 Pipelined (``run.pipeline.map_to_navigator_ticks`` d >= 1), the map tick k uses is of tick
@@ -21,6 +22,7 @@ import numpy as np
 from services.navigator.navigator import Navigator, NavigatorParams
 from shared.grid import GridSpec
 from shared.messages import CmdVel, MapOccupancy, NavStatus, SchedulerGoal, SimFrame
+from shared.pose_source import pose_inputs, robot_pose
 from shared.service import Service, main
 
 log = logging.getLogger(__name__)
@@ -42,21 +44,22 @@ class NavigatorService(Service):
         self.last_status: dict = {}
         self._prepared: MapOccupancy | None = None  # the map whose costmap is built already
         self.maps_on_arrival = self.maps_on_tick = 0  # where ticks' maps had their costmaps built
-        self.join({"sim/frame": 0, **self._lags(self.run_params.pipeline)}, self.on_tick,
+        self.join(self._inputs(self.run_params.pipeline, self.pose_source), self.on_tick,
                   optional=("scheduler/goal",))
 
     @staticmethod
-    def _lags(pipeline) -> dict[str, int]:
-        """Which tick's goal and map the command of tick k uses (run.pipeline)."""
-        return {"scheduler/goal": pipeline.goal_to_navigator_ticks,
-                "map/occupancy": pipeline.map_to_navigator_ticks}
+    def _inputs(pipeline, pose_source: str) -> dict[str, int]:
+        """The frame, and which tick's goal and map the command of tick k uses (run.pipeline);
+        under ``run.pose_source`` slam, the pose estimate of tick k."""
+        return {"sim/frame": 0, "scheduler/goal": pipeline.goal_to_navigator_ticks,
+                "map/occupancy": pipeline.map_to_navigator_ticks, **pose_inputs(pose_source)}
 
     def on_reconfigure(self, changed: list[str]) -> None:
         self.nav = Navigator(self.params, self.extra_params.get("robot"))
         self._prepared = None  # built on the navigator it replaces
 
     def on_reset(self, request: dict) -> dict:
-        self.set_join_lags(self._lags(self.episode_pipeline(request)))
+        self.set_join_topics(self._inputs(self.episode_pipeline(request), self.pose_source))
         self.nav.reset()
         self._prepared = None
         self.maps_on_arrival = self.maps_on_tick = 0
@@ -123,11 +126,12 @@ class NavigatorService(Service):
             self.nav.set_goal(goal.goal_id, goal.point_xy)
         elif goal is not None:
             self.nav.cancel()
+        pose = robot_pose(self.pose_source, msgs)
         if occ is self._prepared:
-            out = self.nav.tick(frame.header.sim_time_s, frame.odom_xyyaw)
+            out = self.nav.tick(frame.header.sim_time_s, pose)
             self.maps_on_arrival += 1
         else:
-            out = self.nav.tick(frame.header.sim_time_s, frame.odom_xyyaw, np.asarray(occ.grid),
+            out = self.nav.tick(frame.header.sim_time_s, pose, np.asarray(occ.grid),
                                 GridSpec.of(occ), map_t_s=occ.header.sim_time_s)
             self.maps_on_tick += 1
         self._prepared = None

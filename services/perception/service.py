@@ -1,6 +1,8 @@
 """The perception service: sim/rgbd in, perception/detections and perception/observations out.
 
-Runs the learned detector, then the pure pipeline (heuristics, geometry gate, position).
+Runs the learned detector, then the pure pipeline (heuristics, geometry gate, position),
+with the camera where the robot's pose (``run.pose_source``: the odometry, or the SLAM
+estimate of the tick, then joined) puts it.
 Publishes on every tick (empty on ticks without a camera image), stamped with the input tick.
 """
 
@@ -13,6 +15,7 @@ import numpy as np
 
 from services.perception.pipeline import PerceptionParams, process_frame
 from shared.messages import Detections, Observations, SimFrame
+from shared.pose_source import camera_pose, needing_pose, pose_inputs
 from shared.service import LoopTimer, Service, main
 
 F32 = np.float32
@@ -21,6 +24,11 @@ F32 = np.float32
 def _needs(tick: int, msgs: dict) -> tuple[str, ...]:
     frame: SimFrame | None = msgs.get("sim/frame")
     return ("sim/frame", "sim/rgbd") if frame is None or frame.camera_tick else ("sim/frame",)
+
+
+def _inputs(source: str) -> dict[str, int]:
+    """The frame, the image and, under ``run.pose_source`` slam, the pose estimate."""
+    return {"sim/frame": 0, "sim/rgbd": 0, **pose_inputs(source)}
 
 
 class PerceptionService(Service):
@@ -41,9 +49,10 @@ class PerceptionService(Service):
         self.verified_total = 0
         self.detector_timer = LoopTimer()
         self.pipeline_timer = LoopTimer()
-        self.join({"sim/frame": 0, "sim/rgbd": 0}, self.on_tick, requires=_needs)
+        self.join(_inputs(self.pose_source), self.on_tick, requires=needing_pose(_needs))
 
     def on_reset(self, request: dict) -> dict:
+        self.set_join_topics(_inputs(self.pose_source))
         self.frames = 0
         self.verified_total = 0
         self.reasons.clear()
@@ -59,7 +68,8 @@ class PerceptionService(Service):
         t0 = time.perf_counter()
         boxes, scores = self.detector.detect(rgbd.rgb, rgbd.depth_m)
         t1 = time.perf_counter()
-        res = process_frame(boxes, scores, rgbd.depth_m, rgbd.K, rgbd.T_world_cam, self.params)
+        T_world_cam = camera_pose(self.pose_source, msgs, rgbd.T_world_cam)
+        res = process_frame(boxes, scores, rgbd.depth_m, rgbd.K, T_world_cam, self.params)
         t2 = time.perf_counter()
         self.detector_timer.add((t1 - t0) * 1e3)
         self.pipeline_timer.add((t2 - t1) * 1e3)

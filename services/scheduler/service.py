@@ -1,7 +1,8 @@
 """The scheduler service: map, anchors, pose and navigation status in; goals and frontiers out.
 
-Joins ``map/occupancy``, ``anchors/state`` and ``sim/frame`` of tick k with ``nav/status`` of
-tick k-1 (the loop's feedback edge: the navigator answers tick k only after this service has),
+Joins ``map/occupancy``, ``anchors/state`` and ``sim/frame`` of tick k (and ``slam/pose`` of
+tick k under ``run.pose_source`` slam: the robot's pose) with ``nav/status`` of tick k-1 (the
+loop's feedback edge: the navigator answers tick k only after this service has),
 runs the scheduling core and publishes ``scheduler/goal`` and ``scheduler/frontiers`` every tick.
 Path costs follow the navigator's own costmap section, so C is priced as the planner drives.
 """
@@ -24,6 +25,7 @@ from shared.messages import (
     SchedulerGoal,
     SimFrame,
 )
+from shared.pose_source import pose_inputs, robot_pose
 from shared.service import Service, main
 
 log = logging.getLogger(__name__)
@@ -41,13 +43,16 @@ class SchedulerService(Service):
 
     def setup(self) -> None:
         self.core = self._core()
-        self.join({"map/occupancy": 0, "sim/frame": 0, "nav/status": 1, **self._lags(self.run_params.pipeline)},
-                  self.on_tick, optional=("nav/status", "anchors/state"))
+        self.join(self._inputs(self.run_params.pipeline, self.pose_source), self.on_tick,
+                  optional=("nav/status", "anchors/state"))
 
     @staticmethod
-    def _lags(pipeline) -> dict[str, int]:
-        """Which tick's anchors the decision of tick k uses (run.pipeline)."""
-        return {"anchors/state": pipeline.anchors_to_scheduler_ticks}
+    def _inputs(pipeline, pose_source: str) -> dict[str, int]:
+        """The map, the frame, the navigator's status of the tick before, which tick's anchors
+        the decision of tick k uses (run.pipeline), and under ``run.pose_source`` slam the
+        pose estimate of tick k."""
+        return {"map/occupancy": 0, "sim/frame": 0, "nav/status": 1,
+                "anchors/state": pipeline.anchors_to_scheduler_ticks, **pose_inputs(pose_source)}
 
     def _core(self) -> Scheduler:
         nav = self.extra_params.get("navigator")
@@ -59,7 +64,7 @@ class SchedulerService(Service):
         self.core = self._core()  # another strategy or robot: a new core, as at start
 
     def on_reset(self, request: dict) -> dict:
-        self.set_join_lags(self._lags(self.episode_pipeline(request)))
+        self.set_join_topics(self._inputs(self.episode_pipeline(request), self.pose_source))
         self.core.reset()
         reply = {"strategy": self.params.utility.strategy}
         if self.rejoin_tick is not None:
@@ -95,7 +100,8 @@ class SchedulerService(Service):
         # Activity is the anchors' own flag (eq. 12): one threshold, anchors.active_q, for both.
         active = rows if anchors is None else rows[np.asarray(anchors.active, bool)]
         nav_status = None if nav is None else {"goal_id": nav.goal_id, "state": nav.state}
-        d = self.core.tick(frame.header.sim_time_s, np.asarray(occ.grid), spec, frame.odom_xyyaw,
+        d = self.core.tick(frame.header.sim_time_s, np.asarray(occ.grid), spec,
+                           robot_pose(self.pose_source, msgs),
                            active, nav_status,
                            all_anchors=rows if self.params.utility.strategy == "rooms" else None)
         t = frame.header.sim_time_s

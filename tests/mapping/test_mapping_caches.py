@@ -264,6 +264,7 @@ def offline_mapping(params: MappingParams):
     """A mapping service driven by calls, not the bus: what it publishes is collected."""
     svc = MappingService(params, BusParams())
     svc.join = lambda *a, **k: None  # no session: on_tick is called directly
+    svc.set_join_topics = lambda *a, **k: None
     svc.subscribe = lambda *a, **k: None  # and on_observations
     svc.queryable = lambda *a, **k: None
     svc.setup()

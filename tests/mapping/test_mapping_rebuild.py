@@ -8,9 +8,10 @@ import numpy as np
 from test_mapping_caches import ROOM, _episode_inputs
 
 from services.mapping.occupancy import OccupancyGrid, OccupancyParams, integrate_scan
-from services.mapping.rebuild import FRAME, OBSERVATIONS, REPLAYED, Rebuilt, rebuild
+from services.mapping.rebuild import FRAME, OBSERVATIONS, Rebuilt, rebuild, replayed
 from services.mapping.semantic import SemanticLayer, SemanticParams
 from services.mapping.semantic_output import SemanticOutput
+from shared.messages import Header, SlamPose
 
 INPUTS = [(frame, obs) for frame, obs, _ in _episode_inputs(40)]  # camera on even ticks
 
@@ -62,7 +63,7 @@ def test_a_rebuild_from_the_whole_log_equals_the_live_layers():
     assert_same((grid, sem), live(30))
     assert sem.cycles == 15 and sem.layer.active_cells() > 0  # the camera ticks 0, 2, ..., 28
     assert sem.pairing.last_tick == 29 and sem.pairing.probability == {}
-    assert REPLAYED == [FRAME, OBSERVATIONS]
+    assert replayed("odometry") == [FRAME, OBSERVATIONS]
 
 
 def test_camera_ticks_whose_observations_were_not_logged_keep_their_occupancy_for_them():
@@ -96,3 +97,26 @@ def test_with_the_semantic_layer_off_the_rebuild_runs_no_cycle_and_keeps_nothing
     rebuild(logged(30, 24), 30, 3, grid, sem)
     assert sem.cycles == 0 and not sem.layer.support.any() and sem.pairing.probability == {}
     np.testing.assert_array_equal(grid.logodds, live(30)[0].logodds)
+
+
+def test_under_slam_each_scan_goes_in_from_its_ticks_logged_estimate():
+    """``run.pose_source`` slam: the log's ``slam/pose`` of each tick is the pose its scan was
+    mapped from; a tick whose estimate was not logged was never mapped, and is not now."""
+    assert replayed("slam") == [FRAME, OBSERVATIONS, "slam/pose"]
+    shift = np.array([0.1, -0.05, 0.02])
+
+    def pose(frame):
+        return SlamPose(header=Header(tick=frame.header.tick, sim_time_s=frame.header.sim_time_s,
+                                      episode=frame.header.episode),
+                        pose_xyyaw=frame.odom_xyyaw + shift, map_to_odom_xyyaw=np.zeros(3),
+                        score=1.0, keyframes=1, closures=0, loop_closed=False)
+
+    log = logged(30, 30) + [("slam/pose", pose(f)) for f, _ in INPUTS[:30] if f.header.tick != 7]
+    grid, sem = layers(enabled=False)
+    r = rebuild(log, 30, 3, grid, sem, "slam")
+    assert r.scans == 29 and r.last_tick == 29
+    want, _ = layers(enabled=False)
+    for frame, _ in INPUTS[:30]:
+        if frame.header.tick != 7:
+            integrate_scan(want, frame, frame.odom_xyyaw + shift)
+    np.testing.assert_array_equal(grid.logodds, want.logodds)
