@@ -5,6 +5,7 @@
 programs:
   - {name: router,     module: shared.router,        priority: 10}
   - {name: sim_bridge, module: sim_bridge,           priority: 20, service: sim}
+  - {name: slam,       module: services.slam,        priority: 30}
   - {name: perception, module: services.perception,  priority: 30}
   - {name: anchors,    module: services.anchors,     priority: 30}
   - {name: mapping,    module: services.mapping,     priority: 30}

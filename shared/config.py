@@ -36,6 +36,7 @@ SECTIONS: dict[str, str] = {
     "echo": "shared.echo:EchoParams",
     "sim": "sim_bridge.simulator:SimParams",
     "perception": "services.perception.pipeline:PerceptionParams",
+    "slam": "services.slam.slam:SlamParams",
     "anchors": "services.anchors.anchors:AnchorParams",
     "mapping": "services.mapping.params:MappingParams",
     "navigator": "services.navigator.navigator:NavigatorParams",

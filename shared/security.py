@@ -41,6 +41,7 @@ class Grant:
 GRANTS: dict[str, Grant] = {
     "router": Grant("router"),
     "sim": Grant("sim", ("sim/*",)),
+    "slam": Grant("slam", ("slam/*",)),
     "perception": Grant("perception", ("perception/*",)),
     "anchors": Grant("anchors", ("anchors/*",)),
     "mapping": Grant("mapping", ("map/*",)),

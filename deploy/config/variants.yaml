@@ -37,3 +37,11 @@ rooms:
   scheduler: {utility: {strategy: rooms}}
 rooms_geometric:
   scheduler: {utility: {strategy: rooms_geometric}}
+
+# Localization (issue 18; docs/architecture.md "Localization (SLAM)"): the sim's wheel odometry
+# slips, and the stages work with the SLAM service's estimate, or with the odometry alone.
+slam_drift:
+  sim: {odometry: {drift: true}}
+  run: {pose_source: slam}
+drift_odometry:
+  sim: {odometry: {drift: true}}

@@ -31,10 +31,10 @@ log = logging.getLogger(__name__)
 
 # Reset order: the recorder first (it fetches ground truth and must see tick 0), then the
 # consumers, the sim last so that nothing of the new episode is published before all listen.
-RESET_ORDER = ("recorder", "perception", "anchors", "mapping", "navigator", "scheduler")
+RESET_ORDER = ("recorder", "slam", "perception", "anchors", "mapping", "navigator", "scheduler")
 # Services that a reset puts back into a running episode after a restart (docs/architecture.md
 # "Restarts"); a restarted sim is resumed instead (_resume_sim).
-REJOINABLE = ("recorder", "perception", "anchors", "mapping", "navigator", "scheduler")
+REJOINABLE = ("recorder", "slam", "perception", "anchors", "mapping", "navigator", "scheduler")
 
 
 class EpisodeError(RuntimeError):

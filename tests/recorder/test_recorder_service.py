@@ -210,8 +210,8 @@ def test_the_services_whose_status_finish_asks_for_are_the_stacks(loopback, tmp_
 
     from shared import supervisor
 
-    assert set(supervisor.stack_services()) == {"router", "sim", "perception", "anchors", "mapping",
-                                                "navigator", "scheduler", "recorder"}
+    assert set(supervisor.stack_services()) == {"router", "sim", "slam", "perception", "anchors",
+                                                "mapping", "navigator", "scheduler", "recorder"}
     stack = yaml.safe_load(supervisor.STACK_FILE.read_text())
     if listed:
         stack["programs"].append({"name": "odometer", "module": "shared.echo", "priority": 30})

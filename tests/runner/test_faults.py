@@ -36,7 +36,7 @@ FAULT_TICK = 120  # mid-episode: 12 s into the 30 s window
 # Identical for the stack and every episode on it: an attached stack refuses another recorder
 # configuration.
 SETS = ["--set", "recorder.mcap.exclude_topics=[sim/rgbd]"]
-PROGRAMS = ("router", "sim_bridge", "perception", "anchors", "mapping", "navigator", "scheduler",
+PROGRAMS = ("router", "sim_bridge", "slam", "perception", "anchors", "mapping", "navigator", "scheduler",
             "recorder")
 
 
