@@ -34,6 +34,7 @@ run:
     goal_to_navigator_ticks: 1
     goal_to_sim_ticks: 1
     anchors_to_scheduler_ticks: 1
+  pose_source: odometry
   realtime_factor: 1.0
   sync_timeout_s: 0.5
   tick_horizon_ticks: 64
@@ -43,6 +44,7 @@ run:
   rejoin_fetch_timeout_s: 3.0
   hold_for:
   - recorder
+  - slam
   - perception
   - anchors
   - mapping
@@ -157,6 +159,55 @@ perception:
     wall_offset_m: 0.06
   detector_weights: ''
   max_candidates: 20
+slam:
+  resolution_m: 0.05
+  likelihood_sigma_m: 0.05
+  keyframe_distance_m: 0.5
+  keyframe_angle_rad: 0.5
+  local_map_keyframes: 10
+  min_match_score: 0.1
+  loop_closing: true
+  loop_search_radius_m: 3.0
+  loop_min_travel_m: 6.0
+  loop_chain_keyframes: 4
+  loop_min_score: 0.5
+  matcher:
+    linear_window_m: 0.2
+    angular_window_rad: 0.15
+    coarse_block_cells: 4
+    max_blocks: 2000
+    penalise: true
+    distance_variance_penalty_m2: 0.5
+    angle_variance_penalty_rad2: 1.0
+    minimum_distance_penalty: 0.5
+    minimum_angle_penalty: 0.9
+    refine: true
+    refine_truncate_m: 0.15
+    refine_max_iterations: 8
+    min_points: 20
+  loop_matcher:
+    linear_window_m: 1.0
+    angular_window_rad: 0.35
+    coarse_block_cells: 8
+    max_blocks: 2000
+    penalise: false
+    distance_variance_penalty_m2: 0.5
+    angle_variance_penalty_rad2: 1.0
+    minimum_distance_penalty: 0.5
+    minimum_angle_penalty: 0.9
+    refine: true
+    refine_truncate_m: 0.15
+    refine_max_iterations: 8
+    min_points: 20
+  graph:
+    odometry_sigma_xy_m: 0.02
+    odometry_sigma_yaw_rad: 0.01
+    loop_sigma_xy_m: 0.03
+    loop_sigma_yaw_rad: 0.015
+    loop_kernel: none
+    loop_kernel_width: 3.0
+    relinearize_threshold: 0.01
+    closure_updates: 3
 anchors:
   w_det: 0.6
   w_geo: 0.4
