@@ -2,7 +2,7 @@
 "host" with its own interface, joined by veth pairs to a bridge in the router's namespace:
 
     dwR (router, 10.77.N.1 on the bridge)  <- veth ->  dwS (sim bridge, recorder: 10.77.N.2)
-                                           <- veth ->  dwX (perception, anchors, mapping,
+                                           <- veth ->  dwX (slam, perception, anchors, mapping,
                                                            navigator, scheduler, the runner: 10.77.N.3)
                                            <- veth ->  this test's own namespace (10.77.N.9)
 
@@ -40,8 +40,8 @@ from shared import supervisor
 
 ARGS = ["--family", "compact", "--seed", "3", "--window", "60"]
 PORT = 17447  # inside the router's namespace: every run has its own
-PLACES = {"router": "R", "sim_bridge": "S", "recorder": "S", "perception": "X", "anchors": "X",
-          "mapping": "X", "navigator": "X", "scheduler": "X"}
+PLACES = {"router": "R", "sim_bridge": "S", "recorder": "S", "slam": "X", "perception": "X",
+          "anchors": "X", "mapping": "X", "navigator": "X", "scheduler": "X"}
 HOSTS = {"S": 2, "X": 3}
 
 
