@@ -15,10 +15,10 @@ scheduler's does, so the two remember the same obstacles whatever the lag.
 from __future__ import annotations
 
 import logging
-from collections import Counter
 
 import numpy as np
 
+from services.navigator.goal_outcomes import GoalOutcomes
 from services.navigator.navigator import Navigator, NavigatorParams
 from shared.grid import GridSpec
 from shared.messages import CmdVel, MapOccupancy, NavStatus, SchedulerGoal, SimFrame
@@ -40,8 +40,7 @@ class NavigatorService(Service):
 
     def setup(self) -> None:
         self.nav = Navigator(self.params, self.extra_params.get("robot"))
-        self.outcomes: Counter[str] = Counter()
-        self.last_status: dict = {}
+        self.goals = GoalOutcomes()
         self._prepared: MapOccupancy | None = None  # the map whose costmap is built already
         self.maps_on_arrival = self.maps_on_tick = 0  # where ticks' maps had their costmaps built
         self.join(self._inputs(self.run_params.pipeline, self.pose_source), self.on_tick,
@@ -63,8 +62,7 @@ class NavigatorService(Service):
         self.nav.reset()
         self._prepared = None
         self.maps_on_arrival = self.maps_on_tick = 0
-        self.outcomes.clear()
-        self.last_status = {}
+        self.goals.reset()
         if self.rejoin_tick is not None:
             return {"resumed": self._resume_from_recorder()}
         return {}
@@ -80,10 +78,8 @@ class NavigatorService(Service):
         except ValueError as exc:
             log.warning("navigator: rejoining without its last status (%s)", exc)
             return None
-        self.outcomes.update(succeeded=st.succeeded_total, aborted=st.aborted_total,
-                             canceled=st.canceled_total)
         gid = str(st.goal_id) if st.goal_id >= 0 else ""
-        self.last_status = {"goal_id": gid, "state": st.state}
+        self.goals.resume(st.succeeded_total, st.aborted_total, st.canceled_total, gid, st.state)
         resumed = False
         if st.state in ("accepted", "active") and gid:
             try:
@@ -100,9 +96,9 @@ class NavigatorService(Service):
                 resumed = True
         log.info("navigator: rejoined at nav/status of tick %d, goal %s %s%s, totals %s",
                  st.header.tick, gid or "-", st.state, " (following its path)" if resumed else "",
-                 dict(self.outcomes))
+                 dict(self.goals.counts))
         return {"from_tick": st.header.tick, "goal_id": gid, "following_path": resumed,
-                "outcomes": dict(self.outcomes)}
+                "outcomes": dict(self.goals.counts)}
 
     def _on_joined_input(self, topic: str, msg) -> None:
         super()._on_joined_input(topic, msg)
@@ -135,15 +131,8 @@ class NavigatorService(Service):
                                 GridSpec.of(occ), map_t_s=occ.header.sim_time_s)
             self.maps_on_tick += 1
         self._prepared = None
-        was = self.last_status.get("state")
-        for done in out.finished:
-            self.outcomes[done["state"]] += 1
-        st = out.status
-        if st["state"] in ("succeeded", "aborted", "canceled") and (
-                was != st["state"] or self.last_status.get("goal_id") != st["goal_id"]):
-            self.outcomes[st["state"]] += 1
-        self.last_status = st
-        self._publish(tick, frame, float(out.cmd_v), float(out.cmd_w), st)
+        self.goals.take(out.finished, out.status)
+        self._publish(tick, frame, float(out.cmd_v), float(out.cmd_w), out.status)
 
     def _publish(self, tick: int, frame: SimFrame, v_mps: float, w_rps: float, st: dict) -> None:
         """Tick ``tick``'s command and ``nav/status`` (``st``: the core's status dict)."""
@@ -154,14 +143,12 @@ class NavigatorService(Service):
         self.publish("nav/status", NavStatus(
             header=hdr, goal_id=gid, state=st["state"], reason=str(st.get("reason") or ""),
             path_xy=path, distance_remaining_m=_finite_or(st.get("distance_remaining_m"), -1.0),
-            recoveries=int(st.get("recoveries") or 0),
-            succeeded_total=self.outcomes["succeeded"], aborted_total=self.outcomes["aborted"],
-            canceled_total=self.outcomes["canceled"]))
+            recoveries=int(st.get("recoveries") or 0), **self.goals.totals()))
 
     def status_extra(self) -> dict:
-        st = {k: v for k, v in self.last_status.items() if k != "path_xy"}
+        st = {k: v for k, v in self.goals.last_status.items() if k != "path_xy"}
         d = self.nav.distances
-        return {"goal": st, "outcomes": dict(self.outcomes),
+        return {"goal": st, "outcomes": dict(self.goals.counts),
                 "maps_taken": {"on_arrival": self.maps_on_arrival, "on_tick": self.maps_on_tick},
                 "distance_transform": {"whole_grid": d.misses, "windows": d.windows, "reused": d.hits}}
 
