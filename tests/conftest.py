@@ -2,22 +2,14 @@
 
 from __future__ import annotations
 
-import socket
-
-import numpy as np
 import pytest
-
-
-def _free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+from bus_helpers import free_tcp_port
 
 
 @pytest.fixture
 def free_port() -> int:
     """A TCP port on 127.0.0.1 that was free a moment ago (for a test's own router)."""
-    return _free_port()
+    return free_tcp_port()
 
 
 class LoopbackStack:
@@ -79,45 +71,3 @@ def loopback(free_port):
     stack = LoopbackStack(free_port)
     yield stack
     stack.close()
-
-
-class Collector:
-    """Decoded messages of one topic, in arrival order."""
-
-    def __init__(self, session, key: str, msg_type):
-        import threading
-
-        from shared.schema import decode
-
-        self.items = []
-        self._cond = threading.Condition()
-
-        def on_sample(sample):
-            with self._cond:
-                self.items.append(decode(sample.payload.to_bytes(), msg_type))
-                self._cond.notify_all()
-
-        self.sub = session.declare_subscriber(key, on_sample)
-
-    def wait(self, n: int, timeout: float = 10.0):
-        with self._cond:
-            assert self._cond.wait_for(lambda: len(self.items) >= n, timeout), (
-                f"got {len(self.items)} of {n} messages")
-        return self.items
-
-    def close(self):
-        self.sub.undeclare()
-
-
-def rect_room_scan(pose, bounds, beams=360, angle_min=-np.pi, range_max=3.5):
-    """Exact lidar ranges float32 ``(beams,)`` from ``pose`` (x, y, yaw) to the walls of the
-    rectangle ``bounds`` (x0, y0, x1, y1); beams at or past ``range_max`` read +inf."""
-    x0, y0, x1, y1 = bounds
-    x, y, yaw = pose
-    a = yaw + angle_min + (2 * np.pi / beams) * np.arange(beams)
-    c, s = np.cos(a), np.sin(a)
-    with np.errstate(divide="ignore"):
-        tx = np.where(c > 0, (x1 - x) / c, np.where(c < 0, (x0 - x) / c, np.inf))
-        ty = np.where(s > 0, (y1 - y) / s, np.where(s < 0, (y0 - y) / s, np.inf))
-    r = np.minimum(tx, ty)
-    return np.where(r >= range_max, np.inf, r).astype(np.float32)

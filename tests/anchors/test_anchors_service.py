@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
-from conftest import Collector
+from bus_helpers import Collector
 
 from services.anchors.anchors import AnchorParams, AnchorSet
 from services.anchors.service import AnchorsService

@@ -11,7 +11,7 @@ from __future__ import annotations
 from dataclasses import replace
 
 import numpy as np
-from conftest import Collector
+from bus_helpers import Collector
 from test_sim_service import answer, client_get
 
 from services.navigator.costmap import INSCRIBED, CostmapParams, build_layers, nav2_cost

@@ -8,7 +8,7 @@ from __future__ import annotations
 import time
 
 import numpy as np
-from conftest import Collector
+from bus_helpers import Collector
 
 from shared import codec
 from shared.messages import CmdVel, Header, SchedulerGoal, SimEpisode, SimFrame, SimRgbd

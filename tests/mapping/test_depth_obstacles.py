@@ -7,7 +7,7 @@ import math
 
 import numpy as np
 import pytest
-from conftest import rect_room_scan
+from bus_helpers import rect_room_scan
 
 from services.mapping.depth_obstacles import (
     DepthObstacleLayer,

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from conftest import rect_room_scan
+from bus_helpers import rect_room_scan
 
 from services.mapping.occupancy import OccupancyGrid, OccupancyParams, logit
 from shared.grid import GridSpec

@@ -12,7 +12,7 @@ import math
 import time
 
 import numpy as np
-from conftest import Collector, rect_room_scan
+from bus_helpers import Collector, rect_room_scan
 
 from services.mapping.depth_obstacles import DepthObstacleParams
 from services.mapping.params import MappingParams

@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import zenoh
-from conftest import _free_port
+from bus_helpers import free_tcp_port
 from stack_cli import doorway, ports
 
 from shared import supervisor
@@ -43,7 +43,7 @@ PROGRAMS = ("router", "sim_bridge", "slam", "perception", "anchors", "mapping", 
 @pytest.fixture(scope="module")
 def stack(tmp_path_factory):
     run = tmp_path_factory.mktemp("faults") / "stack"
-    port = _free_port()
+    port = free_tcp_port()
     # The episodes go to the tests' own folders: the stack may write anywhere under pytest's.
     res = doorway("up", "--run-dir", str(run), *ports(port), *SETS, "--set",
                   f"run.out_root={tmp_path_factory.getbasetemp()}", "--timeout", "120")

@@ -10,7 +10,7 @@ import time
 
 import numpy as np
 import pytest
-from conftest import Collector
+from bus_helpers import Collector
 from scheduler_grids import RES, corridor
 
 from services.scheduler.scheduling import SchedulerParams

@@ -11,7 +11,7 @@ import time
 
 import numpy as np
 import pytest
-from conftest import Collector, rect_room_scan
+from bus_helpers import Collector, rect_room_scan
 
 from services.mapping.depth_feed import DepthFeed
 from services.mapping.depth_obstacles import DepthObstacleLayer, DepthObstacleParams

@@ -11,7 +11,7 @@ import time
 
 import numpy as np
 import pytest
-from conftest import Collector
+from bus_helpers import Collector
 
 from services.slam.bench import position_errors_m, ring_episode
 from services.slam.se2 import between, compose
