@@ -29,9 +29,9 @@ doorway does not go away. Three pieces turn the doorways into a schedule:
   points.
 
 :func:`room_scores` makes the ranking a score: eq. 13's geometric utility (``lambda_A = 0``)
-minus ``room_rank_step`` per rank. At or above eq. 13's spread over candidates
-(``lambda_I + lambda_C``, 1.5 with Table 1's weights) every candidate of an earlier room
-outranks every one of a later room, the strict order; the default 0.3 is a preference that a
+minus ``room_rank_step`` per rank. Above eq. 13's spread over candidates
+(``lambda_I + lambda_C``, 1.5 with Table 1's weights; at it, only the two extremes tie) every
+candidate of an earlier room outranks every one of a later room, the strict order; the default 0.3 is a preference that a
 frontier elsewhere overcomes when eq. 13 rates it that much higher (on the tuning houses the
 strict order left half a house unexplored behind a room merged with the corridor, whose
 doorways the detector had not seen). Crumbs, candidates whose information gain is under
@@ -47,6 +47,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from shared.grid import distance_cells
 from shared.params import Params, param
 
 _CROSS = cv2.getStructuringElement(cv2.MORPH_CROSS, (3, 3))
@@ -110,7 +111,7 @@ class RoomsParams(Params):
     )
     room_rank_step: float = param(
         0.3,
-        "score (eq. 13's scale) given up per room rank; at or above lambda_I + lambda_C an "
+        "score (eq. 13's scale) given up per room rank; above lambda_I + lambda_C an "
         "earlier room's candidates always outrank a later room's",
         source="doorway-explorer: house seeds 2-3 (strict 10: coverage 0.65 and 0.88 at 300 s; "
         "0.3: 0.70 and 0.97)", gt=0,
@@ -147,11 +148,11 @@ class DoorwayMemory:
 
 
 def clearance_m(lethal: np.ndarray, resolution_m: float) -> np.ndarray:
-    """``(rows, cols)`` float32 distance (m) from each cell centre to the nearest ``lethal``
-    cell's centre (0 on one; a grid without any reads a large value everywhere)."""
-    return cv2.distanceTransform(
-        (~np.asarray(lethal, bool)).view(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE
-    ) * np.float32(resolution_m)
+    """``(rows, cols)`` float64 distance (m) from each cell centre to the nearest ``lethal``
+    cell's centre (0 on one; ``inf`` everywhere on a grid without any), exact and repeatable
+    (:func:`shared.grid.distance_cells`): the thresholds below must cut the same cells every
+    time."""
+    return distance_cells(~np.asarray(lethal, bool)) * resolution_m
 
 
 def segment_rooms(
@@ -178,9 +179,9 @@ def segment_rooms(
     else:
         rc = np.asarray(doorways_rc, dtype=np.int64).reshape(-1, 2)
         rc = rc[(rc[:, 0] >= 0) & (rc[:, 0] < free.shape[0]) & (rc[:, 1] >= 0) & (rc[:, 1] < free.shape[1])]
-        points = np.ones(free.shape, np.uint8)
-        points[rc[:, 0], rc[:, 1]] = 0
-        near = cv2.distanceTransform(points, cv2.DIST_L2, cv2.DIST_MASK_PRECISE) * resolution_m
+        away = np.ones(free.shape, bool)
+        away[rc[:, 0], rc[:, 1]] = False
+        near = distance_cells(away) * resolution_m
         cut = (near <= params.cut_radius_m) & (clear <= params.cut_clearance_m)
         core = free & ~cut
         if params.narrow_cuts:

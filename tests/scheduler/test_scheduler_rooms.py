@@ -193,11 +193,11 @@ def house_of_two_rooms():
     ("rooms_geometric", [], "A"),                    # the 0.9 m opening separates the rooms
 ])
 def test_rooms_finish_the_robots_room_before_crossing_a_doorway(strategy, doorways, room):
-    """In the strict order (room_rank_step at eq. 13's spread)."""
+    """In the strict order (room_rank_step above eq. 13's spread)."""
     occ = house_of_two_rooms()
     p = SchedulerParams()
     p = dataclasses.replace(p, utility=dataclasses.replace(p.utility, strategy=strategy),
-                            rooms=dataclasses.replace(p.rooms, room_rank_step=1.5))
+                            rooms=dataclasses.replace(p.rooms, room_rank_step=2.0))
     s = Scheduler(p)
     d = s.tick(0.0, occ, spec_for(occ), np.array([*cell_xy(50, 80), 0.0]), NO_ANCHORS, None,
                all_anchors=np.array(doorways).reshape(-1, 3))
@@ -225,7 +225,7 @@ def test_a_leftover_far_smaller_than_the_best_gain_does_not_hold_the_robot_in_it
     occ[1:21, 1:21] = UNKNOWN  # 1 m^2 left in room A: under crumb_ratio of room B's gain
     p = SchedulerParams()
     p = dataclasses.replace(p, utility=dataclasses.replace(p.utility, strategy="rooms"),
-                            rooms=dataclasses.replace(p.rooms, room_rank_step=1.5))
+                            rooms=dataclasses.replace(p.rooms, room_rank_step=2.0))
     s = Scheduler(p)
     d = s.tick(0.0, occ, spec_for(occ), np.array([*cell_xy(50, 80), 0.0]), NO_ANCHORS, None,
                all_anchors=np.array([[*cell_xy(50, 100), 0.9]]))
@@ -241,7 +241,7 @@ def test_the_default_room_preference_yields_to_a_frontier_eq_13_rates_far_higher
     d = Scheduler(p).tick(0.0, occ, spec_for(occ), np.array([*cell_xy(50, 80), 0.0]), NO_ANCHORS,
                           None, all_anchors=np.array([[*cell_xy(50, 100), 0.9]]))
     assert d.goal_xy_m[0] / RES > 100
-    strict = dataclasses.replace(p, rooms=dataclasses.replace(p.rooms, room_rank_step=1.5))
+    strict = dataclasses.replace(p, rooms=dataclasses.replace(p.rooms, room_rank_step=2.0))
     d = Scheduler(strict).tick(0.0, occ, spec_for(occ), np.array([*cell_xy(50, 80), 0.0]),
                                NO_ANCHORS, None, all_anchors=np.array([[*cell_xy(50, 100), 0.9]]))
     assert d.goal_xy_m[0] / RES < 100  # the strict order stays in room A

@@ -22,6 +22,14 @@ def sim():
     s.close()
 
 
+@pytest.fixture
+def other():
+    """A second simulator, for tests that compare two."""
+    s = Simulator()
+    yield s
+    s.close()
+
+
 def _same(a, b):
     assert a.tick == b.tick and a.collided == b.collided and a.collisions == b.collisions
     for name in ("pose_xyyaw", "odom_xyyaw", "velocity", "scan"):
@@ -69,68 +77,56 @@ def test_camera_frames_on_every_second_tick(sim):
     assert ticks[2].sim_time_s == pytest.approx(2 * sim.params.tick_s)
 
 
-def test_two_simulators_with_one_seed_give_byte_identical_frames(sim):
+def test_two_simulators_with_one_seed_give_byte_identical_frames(sim, other):
     layout = door_room()
-    other = Simulator()
-    try:
-        sim.reset(layout, 0, seed=5)
-        other.reset(layout, 0, seed=5)
-        _same(sim.frame, other.frame)
-        for cmd in COMMANDS:
-            _same(sim.step(*cmd), other.step(*cmd))
-        # Another seed draws other noise.
-        other.reset(layout, 0, seed=6)
-        sim.reset(layout, 0, seed=5)
-        assert sim.frame.scan.tobytes() != other.frame.scan.tobytes()
-    finally:
-        other.close()
+    sim.reset(layout, 0, seed=5)
+    other.reset(layout, 0, seed=5)
+    _same(sim.frame, other.frame)
+    for cmd in COMMANDS:
+        _same(sim.step(*cmd), other.step(*cmd))
+    # Another seed draws other noise.
+    other.reset(layout, 0, seed=6)
+    sim.reset(layout, 0, seed=5)
+    assert sim.frame.scan.tobytes() != other.frame.scan.tobytes()
 
 
-def test_a_frame_sent_before_its_image_is_rendered_is_the_same_frame(sim):
+def test_a_frame_sent_before_its_image_is_rendered_is_the_same_frame(sim, other):
     # The sim bridge publishes a camera tick's frame while its image renders (camera_later):
     # the frame, then the image finish_camera gives, are bit for bit those of a plain step.
     layout = door_room()
-    other = Simulator()
-    try:
-        sim.reset(layout, 0, seed=5)
-        other.reset(layout, 0, seed=5)
-        pending = 0
-        for cmd in COMMANDS * 2:
-            plain, later = sim.step(*cmd), other.step(*cmd, camera_later=True)
-            assert later.camera is None and later.camera_pending == (plain.camera is not None)
-            assert later.camera_tick == plain.camera_tick
-            if later.camera_pending:
-                pending += 1
-                with pytest.raises(RuntimeError, match="pending"):
-                    other.step(*cmd)  # the image first
-                camera = other.finish_camera()
-                assert other.frame.camera is camera and not other.frame.camera_pending
-                later = other.frame
-            _same(plain, later)
-        assert pending == 7  # every second tick of 14
-        with pytest.raises(RuntimeError, match="without a pending camera frame"):
-            other.finish_camera()
-    finally:
-        other.close()
+    sim.reset(layout, 0, seed=5)
+    other.reset(layout, 0, seed=5)
+    pending = 0
+    for cmd in COMMANDS * 2:
+        plain, later = sim.step(*cmd), other.step(*cmd, camera_later=True)
+        assert later.camera is None and later.camera_pending == (plain.camera is not None)
+        assert later.camera_tick == plain.camera_tick
+        if later.camera_pending:
+            pending += 1
+            with pytest.raises(RuntimeError, match="pending"):
+                other.step(*cmd)  # the image first
+            camera = other.finish_camera()
+            assert other.frame.camera is camera and not other.frame.camera_pending
+            later = other.frame
+        _same(plain, later)
+    assert pending == 7  # every second tick of 14
+    with pytest.raises(RuntimeError, match="without a pending camera frame"):
+        other.finish_camera()
 
 
-def test_a_reset_mid_episode_starts_clean(sim):
+def test_a_reset_mid_episode_starts_clean(sim, other):
     layout = door_room()
-    fresh = Simulator()
-    try:
-        fresh.reset(layout, 1, seed=9)
-        first = [fresh.frame] + [fresh.step(*c) for c in COMMANDS[:3]]
-        sim.reset(layout, 0, seed=9)
-        for _ in range(60):  # wander and bump into things
-            sim.step(0.26, 0.4)
-        sim.reset(layout, 1, seed=9)
-        assert sim.frame.tick == 0 and sim.frame.collisions == 0
-        np.testing.assert_array_equal(sim.frame.velocity, [0.0, 0.0])
-        again = [sim.frame] + [sim.step(*c) for c in COMMANDS[:3]]
-        for a, b in zip(first, again, strict=True):
-            _same(a, b)
-    finally:
-        fresh.close()
+    other.reset(layout, 1, seed=9)
+    first = [other.frame] + [other.step(*c) for c in COMMANDS[:3]]
+    sim.reset(layout, 0, seed=9)
+    for _ in range(60):  # wander and bump into things
+        sim.step(0.26, 0.4)
+    sim.reset(layout, 1, seed=9)
+    assert sim.frame.tick == 0 and sim.frame.collisions == 0
+    np.testing.assert_array_equal(sim.frame.velocity, [0.0, 0.0])
+    again = [sim.frame] + [sim.step(*c) for c in COMMANDS[:3]]
+    for a, b in zip(first, again, strict=True):
+        _same(a, b)
 
 
 def test_odometry_is_the_true_pose_unless_drift_is_on(sim):
