@@ -23,7 +23,8 @@ F64 = "float64"
 
 @message("sim/frame", 1)
 class SimFrame(Message):
-    """Odometry, true pose and lidar for one tick (published every tick)."""
+    """Odometry, true pose and lidar for one tick (published every tick). ``scan_m`` is empty
+    on a tick the lidar takes no scan on (it turns slower than the ticks: ``sim.sensors.lidar``)."""
 
     pose_xyyaw: np.ndarray = array(F64, (3,))
     odom_xyyaw: np.ndarray = array(F64, (3,))
@@ -185,7 +186,8 @@ class SchedulerFrontiers(Message):
 class SlamPose(Message):
     """The localization estimate of one tick (``services/slam``): the robot's pose in the map
     frame, the ``map -> odom`` correction (``pose = map_to_odom * odom`` as SE(2)), the
-    scan match score in [0, 1], the keyframes and loop closures so far, and whether a loop
+    scan match score in [0, 1] (0 on a tick without a scan: the odometry carried the last
+    estimate), the keyframes and loop closures so far, and whether a loop
     closed on this tick.
 
     The estimate hangs from keyframe ``keyframe_index`` (numbered over the episode, across a

@@ -110,10 +110,12 @@ def measure(layout: Layout | None = None, repeats: int = 40, seed: int = 0) -> d
 
     wall: dict[bool, list[float]] = {True: [], False: []}
     frame = sim.frame
+    scan = frame.scan
     for _ in range(2 * repeats):
-        cmd = _wander(frame.scan, p, robot)
+        cmd = _wander(scan, p, robot)
         t0 = time.perf_counter()
         frame = sim.step(*cmd)
+        scan = frame.scan if len(frame.scan) else scan  # the last scan between the lidar's turns
         wall[frame.camera is not None].append(1e3 * (time.perf_counter() - t0))
     figures["step_camera_tick_ms"] = statistics.median(wall[True])
     figures["step_plain_tick_ms"] = statistics.median(wall[False])

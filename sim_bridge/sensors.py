@@ -7,7 +7,9 @@ invalid. SAPIEN's position buffer is in the OpenGL camera frame (x right, y up, 
 Lidar conventions follow ROS ``sensor_msgs/LaserScan`` and REP 117: beam ``i`` points at
 ``angle_min_rad + i * increment`` in the robot frame, counter-clockwise from the robot's x axis,
 ``increment = 2 pi / beams``; a beam with no return within ``range_max_m`` reads ``+inf``, one
-whose return is closer than ``range_min_m`` reads ``-inf``; every other reading is finite.
+whose return is closer than ``range_min_m`` reads ``-inf``; every other reading is finite. A
+scan is taken on every ``LidarParams.every_n_ticks``-th tick (the sensor's 5 Hz); a tick between
+carries an empty scan.
 """
 
 from __future__ import annotations
@@ -23,6 +25,9 @@ CAMERA_SHADERS = ("flat", "minimal", "default")
 
 NO_RETURN = np.inf
 TOO_CLOSE = -np.inf
+# The scan of a tick the lidar takes none on (read-only: every such frame shares it).
+NO_SCAN = np.zeros(0, dtype=np.float32)
+NO_SCAN.setflags(write=False)
 
 
 @dataclass(frozen=True)
@@ -73,6 +78,10 @@ class LidarParams(Params):
     """The LDS-01-like 360-degree 2-D lidar; its scan origin is the robot centre."""
 
     beams: int = param(360, "beams per revolution", source="LDS-01 datasheet", ge=1)
+    every_n_ticks: int = param(
+        2, "a scan on every n-th tick, on the camera's ticks when their periods agree (5 Hz at "
+        "0.1 s ticks: the LDS-01 turns at 300 rpm); a tick without a scan carries none",
+        source="LDS-01 datasheet; turtlebot3_waffle.gazebo.xacro <update_rate>", ge=1)
     angle_min_rad: float = param(0.0, "angle of beam 0 from the robot's x axis", source="hls_lfcd_lds driver")
     range_min_m: float = param(0.12, "closer returns read -inf", source="LDS-01 datasheet", ge=0)
     range_max_m: float = param(3.5, "no return within this reads +inf", source="LDS-01 datasheet")

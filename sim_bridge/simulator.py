@@ -36,7 +36,7 @@ from sim_bridge.robot import (
     step_odometry,
 )
 from sim_bridge.scene import CameraFrame, Scene, SceneParams
-from sim_bridge.sensors import SensorParams, noisy_depth, unit_noise
+from sim_bridge.sensors import NO_SCAN, SensorParams, noisy_depth, unit_noise
 
 log = logging.getLogger(__name__)
 
@@ -61,8 +61,9 @@ class Frame:
 
     pose_xyyaw, odom_xyyaw ``(3,)`` float64 (x_m, y_m, yaw_rad; odometry starts at the start pose,
     in the world frame); velocity ``(2,)`` float64 (v_mps, w_rps); scan ``(beams,)`` float32
-    metres (conventions in :mod:`sim_bridge.sensors`); collided: this tick's motion was blocked;
-    collisions: blocked ticks so far in the episode; camera: a noisy frame on camera ticks
+    metres (conventions in :mod:`sim_bridge.sensors`), ``(0,)`` on a tick without a scan;
+    collided: this tick's motion was blocked; collisions: blocked ticks so far in the episode;
+    camera: a noisy frame on camera ticks
     (None while ``camera_pending``: the image is still being rendered, :meth:`Simulator.finish_camera`).
     """
 
@@ -247,20 +248,21 @@ class Simulator:
 
     def _sense(self, collided: bool, camera_later: bool = False) -> Frame:
         """The frame of the tick just reached; on a camera tick its image is rendered while the
-        lidar casts (and the depth noise is drawn) and, unless ``camera_later``, finished here
-        (:meth:`finish_camera`). The lidar's and the depth noise's draws use generators of
-        their own, so when each is drawn changes neither."""
+        lidar casts (on a scan tick) and the depth noise is drawn, and, unless ``camera_later``,
+        finished here (:meth:`finish_camera`). The lidar's and the depth noise's draws use
+        generators of their own, so when each is drawn changes neither."""
         pose = self._state.pose_xyyaw
-        pending = self._tick % self.params.sensors.camera.every_n_ticks == 0
+        sensors = self.params.sensors
+        pending = self._tick % sensors.camera.every_n_ticks == 0
+        scanning = self._tick % sensors.lidar.every_n_ticks == 0
         if pending:
             self._scene.start_render(pose)
-            try:
-                scan = self._scene.lidar(pose, self._lidar_rng)
-            except BaseException:
+        try:
+            scan = self._scene.lidar(pose, self._lidar_rng) if scanning else NO_SCAN
+        except BaseException:
+            if pending:
                 self._scene.finish_render()
-                raise
-        else:
-            scan = self._scene.lidar(pose, self._lidar_rng)
+            raise
         self.frame = Frame(
             tick=self._tick,
             sim_time_s=self._tick * self.params.tick_s,

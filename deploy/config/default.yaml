@@ -81,6 +81,7 @@ sim:
       shader: flat
     lidar:
       beams: 360
+      every_n_ticks: 2
       angle_min_rad: 0.0
       range_min_m: 0.12
       range_max_m: 3.5

@@ -261,7 +261,11 @@ class OccupancyGrid:
 
     def integrate(self, pose_xyyaw: np.ndarray, frame, slam=None) -> int:
         """``frame``'s scan (a ``sim/frame``) from ``pose_xyyaw``; ``slam`` (the tick's
-        ``slam/pose``) is for grids that follow keyframes, and unused here."""
+        ``slam/pose``) is for grids that follow keyframes, and unused here. A frame without a
+        scan (between the lidar's turns) changes nothing."""
+        if not len(frame.scan_m):
+            self.cells_touched_last = 0
+            return 0
         return self.update(pose_xyyaw, frame.scan_m, frame.scan_angle_min_rad,
                            frame.scan_angle_increment_rad, frame.scan_range_min_m,
                            frame.scan_range_max_m)

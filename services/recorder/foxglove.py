@@ -657,9 +657,10 @@ class FoxgloveViews:
                 frame_transform(ODOM_FRAME, BASE_FRAME, t_ns, vec3(ox, oy), yaw_quaternion(oyaw)),
             ]}),
             (POSE, TOPICS[POSE], pose_in_frame(msg.pose_xyyaw, t_ns)),
-            (SCAN, TOPICS[SCAN], laser_scan(msg.scan_m, msg.scan_angle_min_rad,
-                                            msg.scan_angle_increment_rad, t_ns)),
         ]
+        if len(msg.scan_m):  # the lidar's 5 Hz: a tick between its scans has none to show
+            out.append((SCAN, TOPICS[SCAN], laser_scan(msg.scan_m, msg.scan_angle_min_rad,
+                                                       msg.scan_angle_increment_rad, t_ns)))
         t = msg.header.sim_time_s
         x, y = float(msg.pose_xyyaw[0]), float(msg.pose_xyyaw[1])
         end = self._trajectory_end

@@ -2,10 +2,11 @@
 
 Reads an episode's recorded ``sim/frame`` messages (scan, wheel odometry and the true pose of
 each tick) and runs the scans and odometry through :class:`services.slam.slam.Slam` as the
-SLAM service does (:mod:`services.slam.service`): one ``Slam`` built on the first frame's scan
+SLAM service does (:mod:`services.slam.service`): one ``Slam`` built on the first scan's
 geometry with the ``slam`` section of the configuration (the dataclass defaults, ``--config``
-and ``--set`` as a run resolves them), each tick's scan and odometry fed in tick order, and a
-scan it cannot take dead-reckoned on the last ``map -> odom`` correction. The estimate is
+and ``--set`` as a run resolves them), each tick's scan and odometry fed in tick order, a tick
+without a scan carried by the odometry (:meth:`~services.slam.slam.Slam.predict`), and a scan
+it cannot take dead-reckoned on the last ``map -> odom`` correction. The estimate is
 open-loop (the recorded robot drove on whatever pose the episode's stack had), which is a fair
 test of the estimator: the scans and the odometry are what they would have been.
 
@@ -44,9 +45,10 @@ FRAME_TOPIC = "sim/frame"
 class EpisodeFrames:
     """An episode's frames in tick order: ``ticks`` ``(N,)`` int64, ``scans`` ``(N, B)``
     float32 metres (REP 117 codes), ``odom_xyyaw`` and ``true_xyyaw`` ``(N, 3)`` float64 (m,
-    m, rad; odometry frame and world frame), and the scan geometry of the first frame:
-    ``angles_rad`` ``(B,)`` float64 and the range limits in metres. ``geometry_ok`` ``(N,)``
-    bool: the frame's scan has the first frame's geometry (the service refuses the others)."""
+    m, rad; odometry frame and world frame), and the scan geometry of the first scan:
+    ``angles_rad`` ``(B,)`` float64 and the range limits in metres. ``scanned`` ``(N,)`` bool:
+    the frame carries a scan (the lidar turns slower than the ticks); ``geometry_ok`` ``(N,)``
+    bool: its scan has the first scan's geometry (the service refuses the others)."""
 
     ticks: np.ndarray
     scans: np.ndarray
@@ -56,6 +58,7 @@ class EpisodeFrames:
     range_min_m: float
     range_max_m: float
     geometry_ok: np.ndarray
+    scanned: np.ndarray
 
 
 def read_frames(path: str | Path) -> EpisodeFrames:
@@ -70,7 +73,10 @@ def read_frames(path: str | Path) -> EpisodeFrames:
     if not frames:
         raise ValueError(f"{path} holds no {FRAME_TOPIC} messages")
     ticks = np.array(sorted(frames), dtype=np.int64)
-    first = frames[int(ticks[0])]
+    scanned = np.array([len(frames[int(t)].scan_m) > 0 for t in ticks])
+    if not scanned.any():
+        raise ValueError(f"{path} holds no {FRAME_TOPIC} message with a scan")
+    first = frames[int(ticks[int(np.argmax(scanned))])]
     geometry = (len(first.scan_m), first.scan_angle_min_rad, first.scan_angle_increment_rad,
                 first.scan_range_min_m, first.scan_range_max_m)
     beams = geometry[0]
@@ -82,12 +88,13 @@ def read_frames(path: str | Path) -> EpisodeFrames:
         m = frames[int(t)]
         odom[i] = m.odom_xyyaw
         true[i] = m.pose_xyyaw
-        ok[i] = (len(m.scan_m), m.scan_angle_min_rad, m.scan_angle_increment_rad,
-                 m.scan_range_min_m, m.scan_range_max_m) == geometry
+        ok[i] = scanned[i] and (len(m.scan_m), m.scan_angle_min_rad, m.scan_angle_increment_rad,
+                                m.scan_range_min_m, m.scan_range_max_m) == geometry
         if ok[i]:
             scans[i] = m.scan_m
     angles = geometry[1] + geometry[2] * np.arange(beams)
-    return EpisodeFrames(ticks, scans, odom, true, angles, float(geometry[3]), float(geometry[4]), ok)
+    return EpisodeFrames(ticks, scans, odom, true, angles, float(geometry[3]), float(geometry[4]), ok,
+                         scanned)
 
 
 @dataclass(frozen=True)
@@ -118,6 +125,10 @@ def replay(frames: EpisodeFrames, params: SlamParams) -> Replay:
     map_to_odom = np.zeros(3)
     for i in range(n):
         odom = frames.odom_xyyaw[i]
+        if not frames.scanned[i]:  # between the lidar's scans
+            out = slam.predict(odom)
+            est[i], map_to_odom = out.pose_xyyaw, out.map_to_odom_xyyaw
+            continue
         if not frames.geometry_ok[i]:
             est[i] = compose(map_to_odom, odom)  # the service's bad_scan: dead-reckoned
             continue
@@ -150,7 +161,8 @@ def summary(frames: EpisodeFrames, run: Replay) -> dict:
     err = position_errors_m(run.estimate_xyyaw, frames.true_xyyaw)
     odom_err = position_errors_m(frames.odom_xyyaw, frames.true_xyyaw)
     yaw = yaw_errors_rad(run.estimate_xyyaw, frames.true_xyyaw)
-    ms = run.update_ms[1:] if len(run.update_ms) > 1 else run.update_ms
+    taken = run.update_ms[frames.geometry_ok]  # the ticks with a scan Slam took
+    ms = taken[1:] if len(taken) > 1 else taken
     worst = int(np.argmax(err))
     return {
         "ticks": int(len(frames.ticks)),

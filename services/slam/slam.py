@@ -260,6 +260,23 @@ class Slam:
             timings["keyframe_ms"] = 1e3 * (time.perf_counter() - t0)
         return self._estimate(odom, match.score, key, closed)
 
+    def predict(self, odom_xyyaw: np.ndarray) -> SlamEstimate:
+        """The estimate of an instant without a scan (the lidar turns slower than the ticks):
+        the last estimate carried by the odometry's motion since (``(3,)`` float64, odometry
+        frame), which the next scan's match starts from; no keyframe, score 0. Before the first
+        scan the map frame is the odometry frame (module docstring), so the estimate is the
+        odometry's pose."""
+        odom = np.asarray(odom_xyyaw, dtype=np.float64)
+        if odom.shape != (3,) or not np.all(np.isfinite(odom)):
+            raise ValueError(f"odom_xyyaw must be 3 finite numbers, got {odom_xyyaw!r}")
+        self.last_timings_ms = {"match_ms": 0.0, "keyframe_ms": 0.0, "closure_ms": 0.0, "optimise_ms": 0.0}
+        if self._scans == 0:
+            return SlamEstimate(odom.copy(), np.zeros(3), 0.0, -1, False, -1, np.zeros(3))
+        pose = compose(self._pose, between(self._odom, odom))
+        self._travel += float(np.hypot(*(pose[:2] - self._pose[:2])))
+        self._pose, self._odom = pose, odom
+        return self._estimate(odom, 0.0, -1, False)
+
     def keyframe_poses(self) -> np.ndarray:
         """``(K, 3)`` float64 every keyframe's optimised pose (map frame), without the scans
         :meth:`keyframes` copies."""

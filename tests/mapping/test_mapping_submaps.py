@@ -188,3 +188,26 @@ def test_a_closed_submap_keeps_only_what_it_observed_and_the_map_is_the_same():
     sub._recompose()
     np.testing.assert_array_equal(sub.logodds, before)
     assert sub.status()["submaps_mb"] > 0
+
+
+def test_a_frame_between_the_lidars_scans_changes_no_cell_but_a_keyframe_move_still_lands():
+    # The sim scans every second tick: a frame's empty scan leaves both grids as they were,
+    # while the keyframe poses its tick's slam/pose carries still move the submaps.
+    from types import SimpleNamespace
+
+    a = (3.0, 3.0, 0.0)
+    empty = SimpleNamespace(scan_m=np.zeros(0, np.float32), scan_angle_min_rad=GEOM[0],
+                            scan_angle_increment_rad=GEOM[1], scan_range_min_m=GEOM[2],
+                            scan_range_max_m=GEOM[3])
+    grid = plain(a)
+    before = grid.logodds.copy()
+    assert grid.integrate(np.asarray(a), empty) == 0 and grid.cells_touched_last == 0
+    assert np.array_equal(grid.logodds, before) and grid.scans == 1
+    sub = SubmapGrid(SPEC)
+    feed(sub, a, 0, a)
+    cells = sub.logodds.copy()
+    moved = SimpleNamespace(keyframe_index=0, keyframe_pose_xyyaw=np.asarray(a),
+                            keyframe_poses_xyyaw=np.array([[3.1, 3.0, 0.0]]), keyframe_base=0)
+    assert sub.integrate(np.asarray(a), empty, moved) == 0
+    # Carried two columns east (0.1 m), nothing added.
+    assert np.array_equal(sub.logodds[:, 2:], cells[:, :-2]) and sub.scans == 1

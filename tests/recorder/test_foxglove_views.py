@@ -55,6 +55,18 @@ def test_the_transform_tree_puts_the_optical_frame_where_the_sim_renders_from():
     assert tf["odom"]["parent_frame_id"] == "map" and tf["odom"]["rotation"]["w"] == 1.0
 
 
+def test_a_frame_without_a_scan_shows_the_pose_and_transforms_but_no_laser_scan():
+    # The lidar scans every second tick; the ticks between have no /scan to show.
+    def frame(beams):
+        return type("F", (), {"odom_xyyaw": np.zeros(3), "pose_xyyaw": np.zeros(3),
+                              "scan_m": np.ones(beams, np.float32), "scan_angle_min_rad": 0.0,
+                              "scan_angle_increment_rad": 0.5, "header": Header(sim_time_s=0.0)})()
+
+    with_scan = {v[0] for v in fx.FoxgloveViews()._sim_frame(frame(4), 0)}
+    without = {v[0] for v in fx.FoxgloveViews()._sim_frame(frame(0), 0)}
+    assert with_scan - without == {fx.SCAN} == {"/scan"} and {"/tf", "/robot_pose"} <= without
+
+
 def test_mounts_come_from_the_episodes_config_and_fall_back_to_the_defaults():
     tree = {"sim": {"sensors": {"camera": {"forward_m": 0.1, "height_m": 0.3},
                                 "lidar": {"height_m": 0.2}}}}

@@ -77,6 +77,21 @@ def test_camera_frames_on_every_second_tick(sim):
     assert ticks[2].sim_time_s == pytest.approx(2 * sim.params.tick_s)
 
 
+def test_the_lidar_scans_at_5_hz_on_the_camera_ticks_and_the_ticks_between_carry_none(sim):
+    # The LDS-01 turns at 300 rpm: a scan every second 0.1 s tick, the camera's ticks.
+    sim.reset(door_room(), 0, seed=2)
+    beams = sim.params.sensors.lidar.beams
+    ticks = [sim.frame] + [sim.step(0.1, 0.0) for _ in range(5)]
+    assert [len(f.scan) for f in ticks] == [beams, 0, beams, 0, beams, 0]
+    assert [f.camera is not None for f in ticks] == [len(f.scan) > 0 for f in ticks]
+    assert all(f.scan.dtype == np.float32 for f in ticks)
+    # A scan is what the scene's lidar reads where the robot stands (beyond the noise, 1 cm).
+    true = sim.scene.lidar(ticks[4].pose_xyyaw)
+    hit = np.isfinite(true) & np.isfinite(ticks[4].scan)
+    assert hit.sum() > beams // 2
+    assert np.abs(ticks[4].scan[hit] - true[hit]).max() < 6 * sim.params.sensors.lidar.sigma_m
+
+
 def test_two_simulators_with_one_seed_give_byte_identical_frames(sim, other):
     layout = door_room()
     sim.reset(layout, 0, seed=5)

@@ -105,3 +105,30 @@ def test_bad_input_is_a_value_error(episode):
         Slam(episode.angles_rad, 3.5, 0.12)
     with pytest.raises(ValueError, match="keyframe_distance_m"):
         SlamParams(keyframe_distance_m=0.0)
+
+
+def test_between_scans_the_odometry_carries_the_estimate(episode):
+    # The lidar scans every second tick: predict() moves the last estimate by the odometry's
+    # step, changes no correction, and the next scan's match starts where it would have.
+    ep = episode
+    slam = Slam(ep.angles_rad, ep.range_min_m, ep.range_max_m)
+    before = slam.predict(ep.odom_xyyaw[0])  # no scan yet: the map frame is the odometry's
+    np.testing.assert_array_equal(before.pose_xyyaw, ep.odom_xyyaw[0])
+    assert (before.score, before.keyframe, before.loop_closed) == (0.0, False, False)
+    slam.update(ep.scans[0], ep.odom_xyyaw[0])
+    first = slam.update(ep.scans[2], ep.odom_xyyaw[2])
+    mid = slam.predict(ep.odom_xyyaw[3])
+    np.testing.assert_allclose(mid.pose_xyyaw, compose(first.pose_xyyaw,
+                                                       between(ep.odom_xyyaw[2], ep.odom_xyyaw[3])),
+                               atol=1e-12)
+    np.testing.assert_allclose(mid.map_to_odom_xyyaw, first.map_to_odom_xyyaw, atol=1e-12)
+    assert (mid.score, mid.keyframe, mid.anchor_index) == (0.0, False, first.anchor_index)
+    after = slam.update(ep.scans[4], ep.odom_xyyaw[4])
+    # The same as skipping tick 3 altogether (the prior is the same up to rounding).
+    skip = Slam(ep.angles_rad, ep.range_min_m, ep.range_max_m)
+    for k in (0, 2, 4):
+        direct = skip.update(ep.scans[k], ep.odom_xyyaw[k])
+    np.testing.assert_allclose(after.pose_xyyaw, direct.pose_xyyaw, atol=1e-6)
+    assert after.score == pytest.approx(direct.score, abs=1e-6)
+    with pytest.raises(ValueError, match="odom_xyyaw"):
+        slam.predict(np.array([0.0, np.inf, 0.0]))

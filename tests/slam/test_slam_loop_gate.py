@@ -139,14 +139,16 @@ def test_the_gate_measures_a_match_against_the_graph(gated):
     assert slam.loop_mahalanobis2(i, j, off) > SlamParams().loop_gate_chi2
 
 
-def write_episode(path, true: np.ndarray, world: np.ndarray) -> None:
-    """An MCAP of ``sim/frame`` messages as the recorder writes them, the odometry the truth."""
+def write_episode(path, true: np.ndarray, world: np.ndarray, every: int = 1) -> None:
+    """An MCAP of ``sim/frame`` messages as the recorder writes them, the odometry the truth,
+    a scan on every ``every``-th tick (the others carry none)."""
     lidar, rng = Lidar(LIDAR), np.random.default_rng(1)
     log = McapLog(path, McapParams())
     for tick, pose in enumerate(true):
+        scan = (lidar.finish(ray_cast(world, pose, ANGLES), rng).astype(np.float32)
+                if tick % every == 0 else np.zeros(0, np.float32))
         frame = SimFrame(header=Header(tick=tick, sim_time_s=0.1 * tick, episode="e"),
-                         pose_xyyaw=pose, odom_xyyaw=pose, velocity_vw=np.zeros(2),
-                         scan_m=lidar.finish(ray_cast(world, pose, ANGLES), rng).astype(np.float32),
+                         pose_xyyaw=pose, odom_xyyaw=pose, velocity_vw=np.zeros(2), scan_m=scan,
                          scan_angle_min_rad=float(ANGLES[0]),
                          scan_angle_increment_rad=float(ANGLES[1] - ANGLES[0]),
                          scan_range_min_m=LIDAR.range_min_m, scan_range_max_m=LIDAR.range_max_m)
@@ -175,3 +177,21 @@ def test_the_replay_runs_a_recorded_episode_as_the_service_would(tmp_path, gated
     # A gate-less replay, through --set, shows the aliased closures.
     worse = replay.main([str(path), "--set", "slam.loop_gate=false"])["episodes"][0]
     assert worse["ate_max_m"] > 0.5 * PERIOD_M
+
+
+def test_the_replay_carries_the_ticks_between_scans_on_the_odometry(tmp_path, gated):
+    # The sim's lidar scans every second tick: the replay feeds the scans to update() and the
+    # ticks between to predict(), as the service does.
+    _, _, true = gated
+    path = tmp_path / "episode.mcap"
+    write_episode(path, true[:80], periodic_corridor(), every=2)
+    frames = replay.read_frames(path)
+    assert frames.scanned.tolist() == [k % 2 == 0 for k in range(80)]
+    assert frames.geometry_ok.tolist() == frames.scanned.tolist()
+    run = replay.replay(frames, SlamParams())
+    core = Slam(ANGLES, LIDAR.range_min_m, LIDAR.range_max_m, SlamParams())
+    want = [core.update(frames.scans[k], true[k]) if k % 2 == 0 else core.predict(true[k])
+            for k in range(80)]
+    np.testing.assert_array_equal(run.estimate_xyyaw, [w.pose_xyyaw for w in want])
+    assert (run.update_ms[1::2] == 0.0).all() and (run.score[1::2] == 0.0).all()
+    assert replay.summary(frames, run)["ate_max_m"] < 0.02

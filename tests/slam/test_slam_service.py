@@ -105,6 +105,29 @@ def test_the_poses_are_the_cores_and_track_the_truth_where_the_odometry_drifts(l
     assert status["rejected"] == {"bad_scan": 1} and status["dead_reckoned"] == 1
 
 
+def test_a_tick_between_the_lidars_scans_gets_the_estimate_the_odometry_carries(loopback, drive):
+    # The sim scans every second tick (the LDS-01's 5 Hz), from tick 1 here: a tick without a
+    # scan is no bad scan and gets the core's predict(), before the first scan the odometry.
+    ep, odom = drive
+    loopback.add(SlamService(SlamParams(), loopback.bus, run=SLAM_RUN))
+    client = loopback.connect()
+    loopback.query("doorway/tb3/slam/reset", {"episode": "slam-5hz"})
+    poses = Collector(client, "doorway/tb3/slam/pose", SlamPose)
+    ticks = range(1, 61)
+    got = play(client, poses, [frame(ep, odom, k, episode="slam-5hz", beams=0 if k % 2 else None)
+                               for k in ticks])
+    core = Slam(ep.angles_rad, ep.range_min_m, ep.range_max_m, SlamParams())
+    want = [core.predict(odom[k]) if k % 2 else core.update(ep.scans[k], odom[k]) for k in ticks]
+    np.testing.assert_array_equal([p.pose_xyyaw for p in got], [w.pose_xyyaw for w in want])
+    np.testing.assert_array_equal(got[0].pose_xyyaw, odom[1])
+    # The first scan starts the map (no match); every later one matches.
+    assert [p.score for p in got[0::2]] == [0.0] * 30 and all(p.score > 0.5 for p in got[3::2])
+    assert all(len(p.keyframe_poses_xyyaw) == 0 for p in got[0::2])
+    status = loopback.query("doorway/tb3/slam/status")
+    assert status["dead_reckoned"] == 0 and status["rejected"] == {}
+    assert status["update"]["count"] == 30 and status["score_last"] > 0.5
+
+
 def test_under_odometry_it_joins_nothing_and_a_reset_switches_it(loopback, drive):
     ep, odom = drive
     svc = loopback.add(SlamService(SlamParams(), loopback.bus, run=ODOMETRY_RUN))
