@@ -3,8 +3,8 @@
 
 Each tick's scan and wheel odometry go into :class:`services.slam.slam.Slam`, a new one at
 every reset; on a tick between the lidar's scans the odometry carries the last estimate
-(:meth:`~services.slam.slam.Slam.predict`). ``slam/pose`` of tick k, stamped k, is what mapping, perception, the scheduler and
-the navigator take as the robot's pose of tick k. Under ``odometry`` the service joins nothing
+(:meth:`~services.slam.slam.Slam.predict`). ``slam/pose`` of tick k, stamped k, is what
+mapping, perception, the scheduler and the navigator take as the robot's pose of tick k. Under ``odometry`` the service joins nothing
 (no subscription to the frames), so it costs the loop nothing.
 
 A scan the core cannot take (another beam count or geometry than the episode's first, a range

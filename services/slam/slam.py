@@ -269,7 +269,7 @@ class Slam:
         odom = np.asarray(odom_xyyaw, dtype=np.float64)
         if odom.shape != (3,) or not np.all(np.isfinite(odom)):
             raise ValueError(f"odom_xyyaw must be 3 finite numbers, got {odom_xyyaw!r}")
-        self.last_timings_ms = {"match_ms": 0.0, "keyframe_ms": 0.0, "closure_ms": 0.0, "optimise_ms": 0.0}
+        self.last_timings_ms = dict.fromkeys(("match_ms", "keyframe_ms", "closure_ms", "optimise_ms"), 0.0)
         if self._scans == 0:
             return SlamEstimate(odom.copy(), np.zeros(3), 0.0, -1, False, -1, np.zeros(3))
         pose = compose(self._pose, between(self._odom, odom))
