@@ -41,7 +41,8 @@ rooms_geometric:
 # Localization (issue 18; docs/architecture.md "Localization (SLAM)"). By default the sim's
 # wheel odometry slips and the stages work with the SLAM service's estimate (slam_drift names
 # that); drift_odometry works with the slipping odometry alone, true_pose with the sim's truth
-# (no drift, no SLAM: the ablation, and every episode before the defaults changed).
+# (no drift, no SLAM: the ablation, and with sim.sensors.lidar.every_n_ticks=1 every episode
+# before the defaults changed).
 slam_drift:
   sim: {odometry: {drift: true}}
   run: {pose_source: slam}

@@ -166,13 +166,11 @@ class SubmapGrid(OccupancyGrid):
         else:
             key, key_pose = slam.keyframe_index, slam.keyframe_pose_xyyaw
             poses, base = slam.keyframe_poses_xyyaw, slam.keyframe_base
-        touched = 0
+        touched = self.cells_touched_last = 0
         if len(frame.scan_m):  # a frame between the lidar's turns carries none
             touched = self.add_scan(pose_xyyaw, frame.scan_m, frame.scan_angle_min_rad,
                                     frame.scan_angle_increment_rad, frame.scan_range_min_m,
                                     frame.scan_range_max_m, key, key_pose)
-        else:
-            self.cells_touched_last = 0
         if poses is not None and len(poses):
             self.place(poses, base)
         return touched

@@ -92,32 +92,30 @@ class SlamService(Service):
         odom = np.asarray(frame.odom_xyyaw, dtype=np.float64)
         score, key, closed = 0.0, False, False
         poses = np.zeros((0, 3))
+        est = None
         try:
             if len(frame.scan_m):
                 slam = self._slam_for(frame)
                 t0 = time.perf_counter()
                 est = slam.update(frame.scan_m, compose(self.offset, odom))
                 self.update_timer.add((time.perf_counter() - t0) * 1e3)
-            else:  # a tick between the lidar's scans: the odometry carries the estimate
-                est = None if self.slam is None else self.slam.predict(compose(self.offset, odom))
+                self.last_score = est.score
+            elif self.slam is not None:  # a tick between the lidar's scans: the odometry carries it
+                est = self.slam.predict(compose(self.offset, odom))
         except ValueError as exc:
             self._reject(FRAME, Rejected("bad_scan", str(exc)))
             self.dead_reckoned += 1
+        if est is None:  # a bad scan, or no scan yet this episode: the correction so far
             pose = compose(self.map_to_odom, odom)
         else:
-            if est is None:  # no scan yet this episode: the correction so far over the odometry
-                pose = compose(self.map_to_odom, odom)
-            else:
-                pose, score, key, closed = est.pose_xyyaw, est.score, est.keyframe, est.loop_closed
-                self.map_to_odom = compose(est.map_to_odom_xyyaw, self.offset)
-                self.keyframes += int(key)
-                if len(frame.scan_m):
-                    self.last_score = score
-                self.key_index, self.key_pose = self.key_base + est.anchor_index, est.anchor_xyyaw
-                if key:
-                    # The graph may have moved the other keyframes (a loop closed), which the
-                    # map follows (slam/pose docstring).
-                    poses = self.slam.keyframe_poses()
+            pose, score, key, closed = est.pose_xyyaw, est.score, est.keyframe, est.loop_closed
+            self.map_to_odom = compose(est.map_to_odom_xyyaw, self.offset)
+            self.keyframes += int(key)
+            self.key_index, self.key_pose = self.key_base + est.anchor_index, est.anchor_xyyaw
+            if key:
+                # The graph may have moved the other keyframes (a loop closed), which the map
+                # follows (slam/pose docstring).
+                poses = self.slam.keyframe_poses()
         self.publish(SLAM_POSE, SlamPose(
             header=self.header(tick, frame.header.sim_time_s), pose_xyyaw=pose,
             map_to_odom_xyyaw=self.map_to_odom, keyframe_pose_xyyaw=self.key_pose,

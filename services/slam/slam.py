@@ -49,6 +49,8 @@ from shared.grid import GridSpec
 from shared.params import Params, param
 from shared.se2 import between, compose, inverse, transform_points
 
+# The stages of an update whose wall time Slam.last_timings_ms holds (for the bench).
+TIMINGS = ("match_ms", "keyframe_ms", "closure_ms", "optimise_ms")
 # A loop closure's prior carries the drift gathered around the loop: a window of 1 m and 0.35
 # rad (slam_toolbox's coarse_search_angle_offset), coarser blocks so that the wider window
 # costs few lookups, and no pull toward the prior.
@@ -226,7 +228,7 @@ class Slam:
         if ranges.shape != self.angles_rad.shape:
             raise ValueError(f"scan_ranges must have shape {self.angles_rad.shape}, got {ranges.shape}")
         points = scan_points(ranges, self.angles_rad, self.range_min_m, self.range_max_m)
-        timings = {"match_ms": 0.0, "keyframe_ms": 0.0, "closure_ms": 0.0, "optimise_ms": 0.0}
+        timings = dict.fromkeys(TIMINGS, 0.0)
         self.last_timings_ms = timings
         index = self._scans
         self._scans += 1
@@ -269,7 +271,7 @@ class Slam:
         odom = np.asarray(odom_xyyaw, dtype=np.float64)
         if odom.shape != (3,) or not np.all(np.isfinite(odom)):
             raise ValueError(f"odom_xyyaw must be 3 finite numbers, got {odom_xyyaw!r}")
-        self.last_timings_ms = dict.fromkeys(("match_ms", "keyframe_ms", "closure_ms", "optimise_ms"), 0.0)
+        self.last_timings_ms = dict.fromkeys(TIMINGS, 0.0)
         if self._scans == 0:
             return SlamEstimate(odom.copy(), np.zeros(3), 0.0, -1, False, -1, np.zeros(3))
         pose = compose(self._pose, between(self._odom, odom))
