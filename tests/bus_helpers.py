@@ -6,8 +6,6 @@ They live outside ``conftest.py``: pytest imports every folder's ``conftest.py``
 
 from __future__ import annotations
 
-import socket
-
 import numpy as np
 
 from shared.run_params import RunParams
@@ -18,10 +16,12 @@ ODOMETRY_RUN = RunParams(pose_source="odometry")
 
 
 def free_tcp_port() -> int:
-    """A TCP port on 127.0.0.1 that was free a moment ago."""
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+    """A TCP port on 127.0.0.1 that was free a moment ago, outside the kernel's ephemeral
+    range and reserved as a stack's router port is (shared/ports.py): no service's own
+    listener or outgoing connection takes it before the test's router binds it."""
+    from shared.ports import reserve_free_port
+
+    return reserve_free_port()
 
 
 class Collector:

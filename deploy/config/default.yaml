@@ -304,6 +304,9 @@ navigator:
     use_collision_detection: true
     max_allowed_time_to_collision_s: 1.0
     max_robot_pose_search_dist_m: 2.0
+    use_close_tracking: true
+    tracking_lookahead_factor: 0.5
+    min_tracking_lookahead_m: 0.15
   recovery:
     sequence:
     - spin

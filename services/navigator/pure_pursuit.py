@@ -12,9 +12,22 @@ pick the carrot at the lookahead distance (``lookahead_time * |v|`` clamped to
   floored at ``regulated_linear_scaling_min_speed_m_s``, then slowed on approach to the path end;
   ``w = v * curvature`` with curvature ``2 y / L^2`` of the carrot in the robot frame, clamped
   to the robot's ``max_angular_rps``;
+* where the arc toward the carrot would come nearer an obstacle than the robot's passage
+  radius (footprint plus the planner's clearance, :class:`shared.robot.RobotParams`) and nearer
+  than the robot is now, take a nearer carrot: the lookahead times
+  ``tracking_lookahead_factor``, again, down to ``min_tracking_lookahead_m``, until the arc
+  stays out (status ``tracking_close``);
 * project the command forward up to ``max_allowed_time_to_collision_s`` (and no farther than the
   carrot) and stop with status ``collision_imminent`` if a projected pose enters the inscribed
   radius of an obstacle (or unknown space when that is not traversable).
+
+The nearer carrot is not Nav2's. The planner keeps the path at least the passage radius from
+every obstacle cell, but an arc to a carrot past a corner cuts inside it: on an unseen house
+(house 1002) the robot passed a cabinet's corner 7 cm inside a path that kept 0.28 m, at 0.23 m
+from the obstacle cells by its estimate, which was 2.8 cm off, and drove into the corner for
+187 ticks. Stopping at a wider margin instead locked the robot in narrow passages, where any
+motion nears one side; the nearer carrot only brings the robot back to the path, and the
+hard stop stays at the footprint.
 
 Unlike Nav2, which reports a collision whenever the robot already sits inside inflated space, a
 projected pose inside the inscribed radius only counts when it is closer to the obstacle than the
@@ -38,7 +51,7 @@ from shared.robot import RobotParams
 
 from .costmap import CostmapLayers, CostmapParams, obstacle_distance_at
 
-RPP_STATUSES = ("tracking", "rotating_to_heading", "collision_imminent", "no_path")
+RPP_STATUSES = ("tracking", "tracking_close", "rotating_to_heading", "collision_imminent", "no_path")
 
 
 @dataclass(frozen=True)
@@ -93,6 +106,18 @@ class RppParams(Params):
     )
     max_robot_pose_search_dist_m: float = param(
         2.0, "path length searched forward from the last closest point", source="doorway-explorer"
+    )
+    use_close_tracking: bool = param(
+        True, "take a nearer carrot where the arc to the carrot would come inside the robot's "
+        "passage radius (footprint + clearance) of an obstacle, and nearer it than the robot is",
+        source="doorway-explorer (docs/architecture.md Navigation)"
+    )
+    tracking_lookahead_factor: float = param(
+        0.5, "each nearer carrot's lookahead over the one before", source="doorway-explorer",
+        gt=0, lt=1
+    )
+    min_tracking_lookahead_m: float = param(
+        0.15, "the nearest carrot close tracking takes", source="doorway-explorer", gt=0
     )
 
     def __post_init__(self) -> None:
@@ -224,7 +249,10 @@ class RegulatedPurePursuit:
         carrot_dist: float,
         layers: CostmapLayers,
         spec: GridSpec,
+        radius_m: float | None = None,
     ) -> bool:
+        """Whether the arc at ``(v, w)`` from ``pose``, out to ``carrot_dist``, comes within
+        ``radius_m`` (default: the footprint) of an obstacle and nearer than ``pose`` is."""
         p = self.params
         res = spec.resolution_m
         if abs(v) > 1e-6:
@@ -242,7 +270,7 @@ class RegulatedPurePursuit:
         poses = poses[within] if within.any() else poses[:1]
         d = self._distance_at(poses[:, :2], layers, spec)
         d_now = self._distance_at(pose[None, :2], layers, spec)[0]
-        radius = self.footprint_radius_m
+        radius = self.footprint_radius_m if radius_m is None else radius_m
         return bool(np.any((d <= radius) & (d < d_now)))
 
     def compute(
@@ -264,13 +292,46 @@ class RegulatedPurePursuit:
         v_now, w_now = float(speed_vw[0]), float(speed_vw[1])
         xy = pose[:2]
         self._update_closest(xy)
+        remaining = self.remaining_m() + float(np.hypot(*(self.path_xy[self._closest] - xy)))
         lookahead = self.lookahead(v_now)
+        v, w, status, carrot, carrot_dist = self._steer(pose, lookahead, w_now, remaining, layers, spec, dt_s)
+        if p.use_close_tracking:
+            passage = self.robot.passage_radius_m
+            nearer = False
+            while (lookahead > p.min_tracking_lookahead_m and status == "tracking" and self._collision_ahead(
+                    pose, v, w, max(carrot_dist, spec.resolution_m), layers, spec, passage)):
+                lookahead = max(lookahead * p.tracking_lookahead_factor, p.min_tracking_lookahead_m)
+                v, w, status, carrot, carrot_dist = self._steer(pose, lookahead, w_now, remaining, layers, spec, dt_s)
+                nearer = True
+            if nearer and status == "tracking":
+                status = "tracking_close"
+        if p.use_collision_detection and self._collision_ahead(
+            pose, v, w, max(carrot_dist, spec.resolution_m), layers, spec
+        ):
+            v, w, status = 0.0, 0.0, "collision_imminent"
+        return RppCommand(
+            v, w, status, (float(carrot[0]), float(carrot[1])), lookahead, remaining, self._closest
+        )
+
+    def _steer(
+        self,
+        pose: np.ndarray,
+        lookahead: float,
+        w_now: float,
+        remaining: float,
+        layers: CostmapLayers,
+        spec: GridSpec,
+        dt_s: float,
+    ) -> tuple[float, float, str, np.ndarray, float]:
+        """``(v, w, status, carrot_xy, carrot_dist)`` toward the carrot at ``lookahead``: the
+        in-place rotation or the regulated arc (module docstring), before the collision check."""
+        p = self.params
+        xy = pose[:2]
         carrot = self._carrot(xy, lookahead)
         dx, dy = carrot - xy
         c, s = np.cos(pose[2]), np.sin(pose[2])
         cx, cy = c * dx + s * dy, -s * dx + c * dy
         carrot_dist = float(np.hypot(cx, cy))
-        remaining = self.remaining_m() + float(np.hypot(*(self.path_xy[self._closest] - xy)))
         bearing = float(wrap_angle(np.arctan2(cy, cx))) if carrot_dist > 1e-9 else 0.0
 
         if p.use_rotate_to_heading and abs(bearing) > p.rotate_to_heading_min_angle_rad:
@@ -284,13 +345,7 @@ class RegulatedPurePursuit:
             w, status = v * curvature, "tracking"
         w_max = self.robot.max_angular_rps
         w = float(np.clip(w, -w_max, w_max))
-        if p.use_collision_detection and self._collision_ahead(
-            pose, v, w, max(carrot_dist, spec.resolution_m), layers, spec
-        ):
-            v, w, status = 0.0, 0.0, "collision_imminent"
-        return RppCommand(
-            v, w, status, (float(carrot[0]), float(carrot[1])), lookahead, remaining, self._closest
-        )
+        return v, w, status, carrot, carrot_dist
 
     def _regulated_speed(
         self,

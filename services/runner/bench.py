@@ -13,7 +13,7 @@ generated at 1x, 2x and 4x the outer area (``house_size_m`` and its kin scaled b
 root of the factor on each axis: more and larger rooms), with the map's cells and the cells
 known at the end beside the ms per tick. The 1x point is stepped again, not taken from the
 schedules' run: that was the stack's first episode, and the row's points share their conditions. Run as ``python -m services.runner.bench [--window S]
-[--areas 1,2,4]``.
+[--areas 1,2,4] [--set KEY=VALUE ...]``.
 """
 
 from __future__ import annotations
@@ -132,6 +132,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", help="folder for the runs (default: a temporary one)")
     parser.add_argument("--areas", default="1,2,4",
                         help="area factors of the cost-growth row, comma-separated ('' for none)")
+    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                        help="override a key for the stack and every episode (repeatable)")
     args = parser.parse_args(argv)
     try:
         areas = [float(a) for a in args.areas.split(",") if a.strip()]
@@ -141,7 +143,7 @@ def main(argv: list[str] | None = None) -> int:
         parser.error(f"--areas must be positive numbers separated by commas, got {args.areas!r}")
     root = Path(args.out or tempfile.mkdtemp(prefix="doorway-bench-")).resolve()
     common = [f"run.family={args.family}", f"run.layout_seed={args.seed}", f"run.seed={args.seed}",
-              f"run.window_s={args.window}", "recorder.mcap.exclude_topics=[sim/rgbd]"]
+              f"run.window_s={args.window}", "recorder.mcap.exclude_topics=[sim/rgbd]", *args.set]
     stack_dir = root / "stack"
     conf = start_stack(cfg.load(None, sets=common), stack_dir)
     results: dict[str, dict] = {}

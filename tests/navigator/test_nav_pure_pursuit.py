@@ -138,3 +138,53 @@ def test_no_path_and_bad_input():
         c.set_path(np.zeros((3, 3)))
     with pytest.raises(ValueError, match="pose_xyyaw"):
         c.compute(np.array([0.0, np.nan, 0.0]), (0.0, 0.0), FREE, SPEC, DT)
+
+
+def _drive(ctrl, layers, pose, steps):
+    """Closed loop on the controller alone: each command applied for one period. Returns the
+    final pose, the least obstacle distance met and the statuses seen."""
+    from services.navigator.pure_pursuit import _unicycle
+
+    v = w = 0.0
+    least, seen = np.inf, set()
+    for _ in range(steps):
+        cmd = ctrl.compute(pose, (v, w), layers, SPEC, DT)
+        v, w = cmd.v_m_s, cmd.w_rad_s
+        pose = _unicycle(pose, v, w, np.array([DT]))[0]
+        least = min(least, float(ctrl._distance_at(pose[None, :2], layers, SPEC)[0]))
+        seen.add(cmd.status)
+    return pose, least, seen
+
+
+def test_close_tracking_keeps_the_passage_radius_round_an_inner_corner():
+    # A left turn at (1, 0) round a block whose corner (0.7, 0.3) is 0.3 m from the path (the
+    # planner's passage radius is 0.27): the arc to a carrot past the corner cuts inside.
+    occ = np.zeros(SPEC.shape, np.int8)
+    box(occ, SPEC, -2.0, 0.3, 0.7, 3.0)
+    layers = build_layers(occ, RES_M, CostmapParams())
+    path = np.concatenate([_line(-2, 0, 1, 0, 61), _line(1, 0.05, 1, 3, 60)])
+    start = np.array([-0.5, 0.0, 0.0])
+    plain = dataclasses.replace(RppParams(), use_close_tracking=False)
+    end_plain, least_plain, seen_plain = _drive(_ctrl(path, plain), layers, start, 80)
+    end, least, seen = _drive(_ctrl(path, RppParams()), layers, start, 80)
+    assert least_plain < ROBOT.passage_radius_m - 0.015  # 0.251 m: 2 cm inside
+    assert "tracking_close" not in seen_plain
+    assert least >= ROBOT.passage_radius_m and "tracking_close" in seen
+    assert "collision_imminent" not in seen | seen_plain
+    # Round the corner as far in the same time (8 s): nothing is given up for the margin.
+    assert end[1] >= 0.55 and end_plain[1] >= 0.55 and abs(end[0] - 1.0) < 0.08
+
+
+def test_close_tracking_never_stops_the_robot_in_a_passage_narrower_than_its_radius():
+    # Wall cells centred 0.275 m either side of the path, 5 mm outside the passage radius: the
+    # robot starts 3 cm off the path, inside it, turned 0.2 rad toward a wall, and still drives
+    # on at every step (at the default speed floor) without nearing the footprint.
+    occ = np.zeros(SPEC.shape, np.int8)
+    box(occ, SPEC, -2.0, 0.275, 3.0, 0.5)
+    box(occ, SPEC, -2.0, -0.5, 3.0, -0.275)
+    layers = build_layers(occ, RES_M, CostmapParams())
+    ctrl = _ctrl(_line(-1.5, 0, 3, 0), RppParams())
+    end, least, seen = _drive(ctrl, layers, np.array([-1.0, 0.03, 0.2]), 60)
+    assert "collision_imminent" not in seen and "tracking_close" in seen
+    assert end[0] > 0.4  # 6 s at the 0.25 m/s floor: 1.5 m less the turn back to the path
+    assert least > ROBOT.footprint_radius_m

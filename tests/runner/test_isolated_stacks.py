@@ -5,6 +5,7 @@ stack; a folder without a live stack is one line and a non-zero exit. Real proce
 from __future__ import annotations
 
 import json
+import socket
 import subprocess
 import sys
 import time
@@ -40,6 +41,36 @@ def test_the_real_kernel_ports_of_two_reservations_differ(tmp_path):
     book = tmp_path / "ports.json"
     a, b = (ports_mod.reserve_free_port(path=book) for _ in range(2))
     assert a != b and 1024 <= min(a, b) and max(a, b) <= 65535
+
+
+def test_ports_are_chosen_outside_the_kernels_ephemeral_range(tmp_path, monkeypatch):
+    rng = tmp_path / "ip_local_port_range"
+    rng.write_text("32768\t60999\n")
+    assert ports_mod.ephemeral_range(rng) == (32768, 60999)
+    for bad in ("", "1 2 3", "60999 32768", "0 70000"):
+        rng.write_text(bad)
+        assert ports_mod.ephemeral_range(rng) == ports_mod.LINUX_DEFAULT_RANGE
+    assert ports_mod.ephemeral_range(tmp_path / "missing") == ports_mod.LINUX_DEFAULT_RANGE
+    assert ports_mod.outside_range(32768, 60999) == [range(20000, 32768), range(61000, 65536)]
+    assert ports_mod.outside_range(10000, 40000) == [range(40001, 65536)]
+    assert ports_mod.outside_range(1024, 65535) == []
+    # The real kernel's range: a reserved port lies outside it.
+    first, last = ports_mod.ephemeral_range()
+    if ports_mod.outside_range(first, last):
+        for _ in range(5):
+            port = ports_mod.reserve_free_port(path=tmp_path / "book.json")
+            assert not first <= port <= last and port >= ports_mod.LOWEST_PORT
+    # A port something holds is passed over: of two, only the free one comes back.
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as held:
+        held.bind(("127.0.0.1", 0))
+        taken = held.getsockname()[1]
+        free = taken + 1 if ports_mod._bindable("127.0.0.1", taken + 1) else taken - 1
+        assert ports_mod._bindable("127.0.0.1", free) and not ports_mod._bindable("127.0.0.1", taken)
+        monkeypatch.setattr(ports_mod, "outside_range", lambda a, b: [range(min(taken, free), max(taken, free) + 1)])
+        assert {ports_mod._kernel_free_port("127.0.0.1") for _ in range(10)} == {free}
+    # No room outside the range: the kernel names the port.
+    monkeypatch.setattr(ports_mod, "outside_range", lambda a, b: [])
+    assert ports_mod._bindable("127.0.0.1", ports_mod._kernel_free_port("127.0.0.1"))
 
 
 def test_port_zero_is_resolved_once_for_router_and_connect_and_a_named_port_is_kept(monkeypatch):
