@@ -173,6 +173,8 @@ slam:
   loop_chain_keyframes: 4
   loop_min_score: 0.5
   loop_gate: true
+  loop_shape_from_match: true
+  loop_sigma_max_m: 1.0
   loop_gate_chi2: 11.34
   matcher:
     linear_window_m: 0.2

@@ -67,6 +67,13 @@ def _pose2(xyyaw: np.ndarray, name: str) -> gtsam.Pose2:
     return gtsam.Pose2(float(v[0]), float(v[1]), float(v[2]))
 
 
+def _covariance(cov: np.ndarray) -> np.ndarray:
+    c = np.asarray(cov, dtype=np.float64)
+    if c.shape != (3, 3) or not np.all(np.isfinite(c)) or not np.allclose(c, c.T) or np.linalg.eigvalsh(c)[0] <= 0:
+        raise ValueError(f"a loop's covariance must be a finite symmetric positive definite 3 x 3, got {cov!r}")
+    return 0.5 * (c + c.T)
+
+
 class PoseGraph:
     """Keyframe poses, their links and their iSAM2 solution (module docstring)."""
 
@@ -79,14 +86,8 @@ class PoseGraph:
         self._isam = gtsam.ISAM2(isam)
         self._odometry_noise = gtsam.noiseModel.Diagonal.Sigmas(
             np.array([p.odometry_sigma_xy_m, p.odometry_sigma_xy_m, p.odometry_sigma_yaw_rad]))
-        loop = gtsam.noiseModel.Diagonal.Sigmas(
-            np.array([p.loop_sigma_xy_m, p.loop_sigma_xy_m, p.loop_sigma_yaw_rad]))
-        if p.loop_kernel == "none":
-            self._loop_noise = loop
-        else:
-            kernel = {"cauchy": gtsam.noiseModel.mEstimator.Cauchy,
-                      "huber": gtsam.noiseModel.mEstimator.Huber}[p.loop_kernel]
-            self._loop_noise = gtsam.noiseModel.Robust.Create(kernel.Create(p.loop_kernel_width), loop)
+        self._loop_noise = self._robust(gtsam.noiseModel.Diagonal.Sigmas(
+            np.array([p.loop_sigma_xy_m, p.loop_sigma_xy_m, p.loop_sigma_yaw_rad])))
         self._anchor_noise = gtsam.noiseModel.Diagonal.Sigmas(_ANCHOR_SIGMAS)
         self._count = 0
         self._loops: list[tuple[int, int]] = []
@@ -94,6 +95,15 @@ class PoseGraph:
 
     def __len__(self) -> int:
         return self._count
+
+    def _robust(self, noise):
+        """``noise`` under the loop closures' ``loop_kernel`` (itself for ``none``)."""
+        p = self.params
+        if p.loop_kernel == "none":
+            return noise
+        kernel = {"cauchy": gtsam.noiseModel.mEstimator.Cauchy,
+                  "huber": gtsam.noiseModel.mEstimator.Huber}[p.loop_kernel]
+        return gtsam.noiseModel.Robust.Create(kernel.Create(p.loop_kernel_width), noise)
 
     @property
     def loops(self) -> list[tuple[int, int]]:
@@ -123,14 +133,18 @@ class PoseGraph:
         self._read_back()
         return key
 
-    def add_loop(self, i: int, j: int, relative_xyyaw: np.ndarray) -> None:
+    def add_loop(self, i: int, j: int, relative_xyyaw: np.ndarray, covariance: np.ndarray | None = None) -> None:
         """Close a loop: keyframe ``j`` measured from keyframe ``i`` at ``relative_xyyaw``
-        ``(3,)``; then re-solve (``closure_updates`` further iSAM2 updates) and refresh
-        every pose."""
+        ``(3,)``, with noise ``covariance`` ``(3, 3)`` (m^2, rad^2, in keyframe ``j``'s frame,
+        as GTSAM's ``BetweenFactorPose2`` measures its error; None: the ``loop_sigma_*``
+        params'), under ``loop_kernel``; then re-solve (``closure_updates`` further iSAM2
+        updates) and refresh every pose."""
         if not (0 <= i < self._count and 0 <= j < self._count and i != j):
             raise ValueError(f"a loop needs two different keyframes of 0..{self._count - 1}, got {i}, {j}")
+        noise = self._loop_noise if covariance is None else self._robust(
+            gtsam.noiseModel.Gaussian.Covariance(_covariance(covariance)))
         graph = gtsam.NonlinearFactorGraph()
-        graph.add(gtsam.BetweenFactorPose2(i, j, _pose2(relative_xyyaw, "relative_xyyaw"), self._loop_noise))
+        graph.add(gtsam.BetweenFactorPose2(i, j, _pose2(relative_xyyaw, "relative_xyyaw"), noise))
         self._isam.update(graph, gtsam.Values())
         for _ in range(self.params.closure_updates):
             self._isam.update()

@@ -28,6 +28,17 @@ peak of the window) needs a second branch-and-bound search per candidate and ref
 closures in any corridor; checking several closures for mutual consistency delays every
 closure by the ones it waits for.
 
+Why a closure's noise has its match's shape. A scan along a corridor fixes the robot across
+the corridor and hardly along it: the match's covariance (the refinement's, from the end
+points' residuals) is long along the corridor. Its scale is not to be trusted (a millimetre
+where the match is good, some millimetres along a corridor, against the centimetres a closure
+errs by), but its shape is. With one round noise of ``loop_sigma_xy_m`` (3 cm), two closures in
+a corridor of an unseen house (house 1002), matched 6.5 and 10 cm off along it at scores of
+0.55, pulled the estimate 18 cm off. So the closure's x-y noise is the match's covariance
+scaled until its best-constrained direction has ``loop_sigma_xy_m``, no direction above
+``loop_sigma_max_m`` (:func:`closure_covariance`), in the frame each use needs: the gate's in
+the older keyframe's, the graph's in the newer's.
+
 The map frame is the odometry frame at the first scan (``map -> odom`` starts as the identity),
 so with a perfect odometry the two coincide. Everything is deterministic: no random draws, and
 ties in the search fall to the first candidate.
@@ -101,6 +112,14 @@ class SlamParams(Params):
         True, "refuse a loop closure whose match disagrees with the graph's prediction of the "
         "relative pose by more than the chain of links between them allows (the Mahalanobis "
         "gate, loop_gate_chi2)")
+    loop_shape_from_match: bool = param(
+        True, "a loop closure's x-y noise takes the shape of its match's covariance (long along "
+        "a corridor), scaled so that its best-constrained direction has graph.loop_sigma_xy_m "
+        "(off: round, graph.loop_sigma_xy_m every way)",
+        source="doorway-explorer (docs/architecture.md Localization (SLAM))")
+    loop_sigma_max_m: float = param(
+        1.0, "largest standard deviation, in metres, a closure's shaped noise gives a direction "
+        "(the loop matcher's search window)", gt=0, finite=True)
     loop_gate_chi2: float = param(
         11.34, "largest squared Mahalanobis distance of a loop closure's match from the graph's "
         "predicted relative pose, under the covariance of the links between them and of a "
@@ -173,6 +192,34 @@ def chain_covariance(chain_xyyaw: np.ndarray, link_variance: np.ndarray) -> np.n
     a[:, 0, 0], a[:, 0, 1], a[:, 1, 0], a[:, 1, 1] = cos, -sin, sin, cos
     a[:, 0, 2], a[:, 1, 2], a[:, 2, 2] = -lever[:, 1], lever[:, 0], 1.0
     return np.einsum("kij,j,klj->il", a, np.asarray(link_variance, dtype=np.float64), a)
+
+
+def closure_covariance(match_covariance: np.ndarray, sigma_xy_m: float, sigma_yaw_rad: float,
+                       sigma_max_m: float) -> np.ndarray:
+    """``(3, 3)`` float64 noise of a loop closure (m^2, rad^2; the frame of
+    ``match_covariance``, the closing match's ``(3, 3)`` covariance): its x-y block has the
+    shape of the match's, scaled so that the least variance is ``sigma_xy_m^2``, each capped
+    at ``sigma_max_m^2``; the yaw's variance is ``sigma_yaw_rad^2``, with no cross terms (the
+    module docstring). A match covariance that is not finite or not positive gives the round
+    noise ``diag(sigma_xy_m^2, sigma_xy_m^2, sigma_yaw_rad^2)``."""
+    out = np.diag([sigma_xy_m ** 2, sigma_xy_m ** 2, sigma_yaw_rad ** 2])
+    m = np.asarray(match_covariance, dtype=np.float64)
+    if m.shape != (3, 3) or not np.all(np.isfinite(m)):
+        return out
+    vals, vecs = np.linalg.eigh(0.5 * (m[:2, :2] + m[:2, :2].T))
+    if not vals[0] > 0.0:
+        return out
+    ratio = np.minimum(vals / vals[0], (sigma_max_m / sigma_xy_m) ** 2)
+    out[:2, :2] = (vecs * (sigma_xy_m ** 2 * np.maximum(ratio, 1.0))) @ vecs.T
+    return out
+
+
+def rotated_covariance(covariance: np.ndarray, yaw_rad: float) -> np.ndarray:
+    """``(3, 3)`` ``covariance`` (m^2, rad^2) of a world-frame pose error seen in the frame of
+    a pose at heading ``yaw_rad``: ``A^T C A``, ``A`` the rotation by ``yaw_rad`` on x-y."""
+    c, s = math.cos(yaw_rad), math.sin(yaw_rad)
+    a = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    return a.T @ np.asarray(covariance, dtype=np.float64) @ a
 
 
 class Slam:
@@ -328,17 +375,19 @@ class Slam:
         spec = GridSpec((float(corner[0]), float(corner[1])), res, (side, side))
         return LikelihoodField.from_points(world, spec, self.params.likelihood_sigma_m, origins)
 
-    def loop_mahalanobis2(self, i: int, j: int, measured_xyyaw: np.ndarray) -> float:
+    def loop_mahalanobis2(self, i: int, j: int, measured_xyyaw: np.ndarray,
+                          closure_cov: np.ndarray | None = None) -> float:
         """Squared Mahalanobis distance of ``measured_xyyaw`` ``(3,)`` (keyframe ``j`` seen
         from keyframe ``i < j``, m, m, rad) from the graph's current estimate of that relative
         pose, under :func:`chain_covariance` of the links ``i .. j`` plus a closure's own
-        noise."""
+        noise ``closure_cov`` ``(3, 3)`` in ``i``'s frame (None: the round ``loop_sigma_*``)."""
         g = self.params.graph
         poses = self._graph.poses()
         rel = between(poses[i], poses[i:j + 1])  # (j - i + 1, 3) the chain in i's frame
         link = np.array([g.odometry_sigma_xy_m, g.odometry_sigma_xy_m, g.odometry_sigma_yaw_rad]) ** 2
-        loop = np.array([g.loop_sigma_xy_m, g.loop_sigma_xy_m, g.loop_sigma_yaw_rad]) ** 2
-        cov = chain_covariance(rel, link) + np.diag(loop)
+        loop = (np.diag(np.array([g.loop_sigma_xy_m, g.loop_sigma_xy_m, g.loop_sigma_yaw_rad]) ** 2)
+                if closure_cov is None else np.asarray(closure_cov, dtype=np.float64))
+        cov = chain_covariance(rel, link) + loop
         nu = np.asarray(measured_xyyaw, dtype=np.float64) - rel[-1]
         nu[2] = (nu[2] + math.pi) % (2 * math.pi) - math.pi
         return float(nu @ np.linalg.solve(cov, nu))
@@ -367,13 +416,18 @@ class Slam:
         match = match_points(field, points, poses[key], p.loop_matcher)
         timings = self.last_timings_ms
         measured = between(poses[target], match.pose_xyyaw)
+        g = p.graph
+        shaped = (closure_covariance(match.covariance, g.loop_sigma_xy_m, g.loop_sigma_yaw_rad,
+                                     p.loop_sigma_max_m) if p.loop_shape_from_match else None)
+        gate_cov = None if shaped is None else rotated_covariance(shaped, float(poses[target, 2]))
         if match.score < p.loop_min_score or (
-                p.loop_gate and self.loop_mahalanobis2(target, key, measured) > p.loop_gate_chi2):
+                p.loop_gate and self.loop_mahalanobis2(target, key, measured, gate_cov) > p.loop_gate_chi2):
             self._rejected += 1
             timings["closure_ms"] = 1e3 * (time.perf_counter() - t_closure)
             return False
         t0 = time.perf_counter()
-        self._graph.add_loop(target, key, measured)
+        self._graph.add_loop(target, key, measured,
+                             None if shaped is None else rotated_covariance(shaped, float(match.pose_xyyaw[2])))
         timings["optimise_ms"] = 1e3 * (time.perf_counter() - t0)
         timings["closure_ms"] = 1e3 * (time.perf_counter() - t_closure)
         return True

@@ -195,3 +195,32 @@ def test_the_replay_carries_the_ticks_between_scans_on_the_odometry(tmp_path, ga
     np.testing.assert_array_equal(run.estimate_xyyaw, [w.pose_xyyaw for w in want])
     assert (run.update_ms[1::2] == 0.0).all() and (run.score[1::2] == 0.0).all()
     assert replay.summary(frames, run)["ate_max_m"] < 0.02
+
+
+def test_a_closures_noise_has_its_matchs_shape():
+    from services.slam.slam import closure_covariance, rotated_covariance
+
+    s, y = 0.03, 0.015
+    # Along x 4 times the variance across: the least direction gets s^2, the other 4 s^2.
+    np.testing.assert_allclose(closure_covariance(np.diag([4e-6, 1e-6, 1e-7]), s, y, 1.0),
+                               np.diag([4 * s * s, s * s, y * y]), rtol=1e-12)
+    # The shape turns with the match's; its yaw row and column are the round noise's.
+    c, n = math.cos(0.5), math.sin(0.5)
+    r = np.array([[c, -n], [n, c]])
+    m = np.zeros((3, 3))
+    m[:2, :2] = r @ np.diag([4e-6, 1e-6]) @ r.T
+    m[2, 2], m[0, 2], m[2, 0] = 3e-7, 1e-7, 1e-7
+    want = np.zeros((3, 3))
+    want[:2, :2] = r @ np.diag([4 * s * s, s * s]) @ r.T
+    want[2, 2] = y * y
+    np.testing.assert_allclose(closure_covariance(m, s, y, 1.0), want, atol=1e-15)
+    # A direction the match leaves free is capped at sigma_max.
+    np.testing.assert_allclose(closure_covariance(np.diag([1e-6, 1.0, 1e-7]), s, y, 0.5),
+                               np.diag([s * s, 0.25, y * y]), rtol=1e-12)
+    # No shape to take: the round noise.
+    for bad in (np.diag([0.0, 1e-6, 1e-7]), np.full((3, 3), np.nan), np.eye(2)):
+        np.testing.assert_array_equal(closure_covariance(bad, s, y, 1.0), np.diag([s * s, s * s, y * y]))
+    # Seen from a pose turned a quarter: x and y swap, yaw stays.
+    np.testing.assert_allclose(rotated_covariance(np.diag([1.0, 2.0, 3.0]), math.pi / 2),
+                               np.diag([2.0, 1.0, 3.0]), atol=1e-15)
+    np.testing.assert_allclose(rotated_covariance(want, 0.5)[:2, :2], np.diag([4 * s * s, s * s]), atol=1e-15)

@@ -96,3 +96,29 @@ def test_bad_input_is_a_value_error():
         PoseGraphParams(loop_sigma_xy_m=0.0)
     with pytest.raises(ValueError, match="loop_kernel"):
         PoseGraphParams(loop_kernel="tukey")
+
+
+def test_a_closure_long_along_x_pulls_across_it_only():
+    # The closure says keyframe N is at (10, 0.2) where the links add up to (11, 0). With a
+    # round noise it pulls both ways; with its x variance 1 m^2 (a match along a corridor,
+    # slam.closure_covariance) it leaves x to the links (within a centimetre of 11: the links'
+    # 0.02 m against the closure's 1 m) and pulls y as the round one does (to 5 mm: the
+    # links' yaw noise couples y to the x each leaves).
+    so = sl = 0.02
+
+    def graph(cov):
+        g = PoseGraph(gaussian(so, sl))
+        g.add_keyframe(np.zeros(3))
+        for i in range(1, N + 1):
+            g.add_keyframe(np.array([1.1 * i, 0.0, 0.0]), np.array([1.1, 0.0, 0.0]))
+        g.add_loop(0, N, np.array([10.0, 0.2, 0.0]), cov)
+        return g.pose(N)
+
+    p = PoseGraphParams()
+    round_ = graph(None)
+    long_x = graph(np.diag([1.0, sl**2, p.loop_sigma_yaw_rad**2]))
+    assert round_[0] == pytest.approx(N * (1.1 + N) / (1 + N), abs=1e-3)  # 10.545
+    assert long_x[0] == pytest.approx(11.0, abs=0.01) and long_x[0] < 11.0
+    assert long_x[1] == pytest.approx(round_[1], abs=0.005) and long_x[1] > 0.15
+    with pytest.raises(ValueError, match="positive definite"):
+        graph(np.diag([1.0, -1.0, 1.0]))
