@@ -174,6 +174,7 @@ slam:
   loop_min_score: 0.5
   loop_gate: true
   loop_shape_from_match: true
+  loop_require_refined: true
   loop_sigma_max_m: 1.0
   loop_gate_chi2: 11.34
   matcher:

@@ -39,6 +39,14 @@ scaled until its best-constrained direction has ``loop_sigma_xy_m``, no directio
 ``loop_sigma_max_m`` (:func:`closure_covariance`), in the frame each use needs: the gate's in
 the older keyframe's, the graph's in the newer's.
 
+Why a closure's match must be refined. The search's best grid candidate and the
+least-squares refinement from it agree on a well-defined match; where the refinement slides
+further than two cells or rotation steps (or finds too few surfaces), the window held another
+basin about as good, and the match is ambiguous. Such a match closed a long loop of an
+unseen house (house 1005, keyframe 43 to 286, score 0.58) within the gate, which a long chain
+opens wide, and bent the graph's keyframes from 1.1 to 7.8 cm RMSE (the map's precision fell
+to 0.90). About one closure in a hundred is unrefined; ``loop_require_refined`` refuses them.
+
 The map frame is the odometry frame at the first scan (``map -> odom`` starts as the identity),
 so with a perfect odometry the two coincide. Everything is deterministic: no random draws, and
 ties in the search fall to the first candidate.
@@ -116,6 +124,11 @@ class SlamParams(Params):
         True, "a loop closure's x-y noise takes the shape of its match's covariance (long along "
         "a corridor), scaled so that its best-constrained direction has graph.loop_sigma_xy_m "
         "(off: round, graph.loop_sigma_xy_m every way)",
+        source="doorway-explorer (docs/architecture.md Localization (SLAM))")
+    loop_require_refined: bool = param(
+        True, "refuse a loop closure whose match the least-squares refinement did not confirm "
+        "(it slid more than two cells or rotation steps off the search's best candidate, or "
+        "found too few surfaces): the window held another basin as good",
         source="doorway-explorer (docs/architecture.md Localization (SLAM))")
     loop_sigma_max_m: float = param(
         1.0, "largest standard deviation, in metres, a closure's shaped noise gives a direction "
@@ -420,7 +433,7 @@ class Slam:
         shaped = (closure_covariance(match.covariance, g.loop_sigma_xy_m, g.loop_sigma_yaw_rad,
                                      p.loop_sigma_max_m) if p.loop_shape_from_match else None)
         gate_cov = None if shaped is None else rotated_covariance(shaped, float(poses[target, 2]))
-        if match.score < p.loop_min_score or (
+        if match.score < p.loop_min_score or (p.loop_require_refined and not match.refined) or (
                 p.loop_gate and self.loop_mahalanobis2(target, key, measured, gate_cov) > p.loop_gate_chi2):
             self._rejected += 1
             timings["closure_ms"] = 1e3 * (time.perf_counter() - t_closure)

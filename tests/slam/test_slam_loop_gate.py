@@ -224,3 +224,25 @@ def test_a_closures_noise_has_its_matchs_shape():
     np.testing.assert_allclose(rotated_covariance(np.diag([1.0, 2.0, 3.0]), math.pi / 2),
                                np.diag([2.0, 1.0, 3.0]), atol=1e-15)
     np.testing.assert_allclose(rotated_covariance(want, 0.5)[:2, :2], np.diag([4 * s * s, s * s]), atol=1e-15)
+
+
+def test_a_closure_the_refinement_did_not_confirm_is_refused(monkeypatch, gated):
+    # The same drive with every loop match reported unrefined (its search's pose standing, as
+    # when the refinement slides into another basin): no closure is accepted, and every
+    # candidate the gated run weighed is counted refused.
+    import dataclasses as dc
+
+    import services.slam.slam as slam_mod
+
+    real = slam_mod.match_points
+
+    def unrefined(field, points, prior, params):
+        m = real(field, points, prior, params)
+        return dc.replace(m, refined=False) if params is slam_mod.LOOP_MATCHER else m
+
+    monkeypatch.setattr(slam_mod, "match_points", unrefined)
+    slam, _, _ = drive(SlamParams())
+    assert gated[0].closures > 0 and slam.closures == 0
+    assert slam.rejected_closures >= gated[0].closures
+    off, _, _ = drive(SlamParams(loop_require_refined=False))
+    assert off.closures == gated[0].closures
