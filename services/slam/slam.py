@@ -128,7 +128,8 @@ class SlamParams(Params):
     loop_require_refined: bool = param(
         True, "refuse a loop closure whose match the least-squares refinement did not confirm "
         "(it slid more than two cells or rotation steps off the search's best candidate, or "
-        "found too few surfaces): the window held another basin as good",
+        "found too few surfaces): the window held another basin as good (with "
+        "loop_matcher.refine on)",
         source="doorway-explorer (docs/architecture.md Localization (SLAM))")
     loop_sigma_max_m: float = param(
         1.0, "largest standard deviation, in metres, a closure's shaped noise gives a direction "
@@ -433,7 +434,8 @@ class Slam:
         shaped = (closure_covariance(match.covariance, g.loop_sigma_xy_m, g.loop_sigma_yaw_rad,
                                      p.loop_sigma_max_m) if p.loop_shape_from_match else None)
         gate_cov = None if shaped is None else rotated_covariance(shaped, float(poses[target, 2]))
-        if match.score < p.loop_min_score or (p.loop_require_refined and not match.refined) or (
+        unconfirmed = p.loop_require_refined and p.loop_matcher.refine and not match.refined
+        if match.score < p.loop_min_score or unconfirmed or (
                 p.loop_gate and self.loop_mahalanobis2(target, key, measured, gate_cov) > p.loop_gate_chi2):
             self._rejected += 1
             timings["closure_ms"] = 1e3 * (time.perf_counter() - t_closure)

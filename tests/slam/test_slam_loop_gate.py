@@ -246,3 +246,7 @@ def test_a_closure_the_refinement_did_not_confirm_is_refused(monkeypatch, gated)
     assert slam.rejected_closures >= gated[0].closures
     off, _, _ = drive(SlamParams(loop_require_refined=False))
     assert off.closures == gated[0].closures
+    # A loop matcher that does not refine confirms nothing, and its closures are not refused
+    # for that: they close as the search finds them.
+    plain, _, _ = drive(SlamParams(loop_matcher=dc.replace(slam_mod.LOOP_MATCHER, refine=False)))
+    assert plain.closures > 0
