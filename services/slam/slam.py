@@ -45,7 +45,9 @@ further than two cells or rotation steps (or finds too few surfaces), the window
 basin about as good, and the match is ambiguous. Such a match closed a long loop of an
 unseen house (house 1005, keyframe 43 to 286, score 0.58) within the gate, which a long chain
 opens wide, and bent the graph's keyframes from 1.1 to 7.8 cm RMSE (the map's precision fell
-to 0.90). About one closure in a hundred is unrefined; ``loop_require_refined`` refuses them.
+to 0.90). A few closures in a hundred are unrefined (1 of 322 on house 1002; 7 to 10 of about
+290 fewer were accepted on houses 3 and 1007 once they were refused); ``loop_require_refined``
+refuses them.
 
 The map frame is the odometry frame at the first scan (``map -> odom`` starts as the identity),
 so with a perfect odometry the two coincide. Everything is deterministic: no random draws, and
