@@ -175,7 +175,6 @@ slam:
   loop_gate: true
   loop_shape_from_match: true
   loop_require_refined: true
-  loop_sigma_max_m: 1.0
   loop_gate_chi2: 11.34
   matcher:
     linear_window_m: 0.2

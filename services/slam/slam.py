@@ -35,8 +35,9 @@ where the match is good, some millimetres along a corridor, against the centimet
 errs by), but its shape is. With one round noise of ``loop_sigma_xy_m`` (3 cm), two closures in
 a corridor of an unseen house (house 1002), matched 6.5 and 10 cm off along it at scores of
 0.55, pulled the estimate 18 cm off. So the closure's x-y noise is the match's covariance
-scaled until its best-constrained direction has ``loop_sigma_xy_m``, no direction above
-``loop_sigma_max_m`` (:func:`closure_covariance`), in the frame each use needs: the gate's in
+scaled until its best-constrained direction has ``loop_sigma_xy_m``, no direction above the
+loop matcher's search window (``loop_matcher.linear_window_m``; :func:`closure_covariance`),
+in the frame each use needs: the gate's in
 the older keyframe's, the graph's in the newer's.
 
 Why a closure's match must be refined. The search's best grid candidate and the
@@ -133,9 +134,6 @@ class SlamParams(Params):
         "found too few surfaces): the window held another basin as good (with "
         "loop_matcher.refine on)",
         source="doorway-explorer (docs/architecture.md Localization (SLAM))")
-    loop_sigma_max_m: float = param(
-        1.0, "largest standard deviation, in metres, a closure's shaped noise gives a direction "
-        "(the loop matcher's search window)", gt=0, finite=True)
     loop_gate_chi2: float = param(
         11.34, "largest squared Mahalanobis distance of a loop closure's match from the graph's "
         "predicted relative pose, under the covariance of the links between them and of a "
@@ -434,7 +432,7 @@ class Slam:
         measured = between(poses[target], match.pose_xyyaw)
         g = p.graph
         shaped = (closure_covariance(match.covariance, g.loop_sigma_xy_m, g.loop_sigma_yaw_rad,
-                                     p.loop_sigma_max_m) if p.loop_shape_from_match else None)
+                                     p.loop_matcher.linear_window_m) if p.loop_shape_from_match else None)
         gate_cov = None if shaped is None else rotated_covariance(shaped, float(poses[target, 2]))
         unconfirmed = p.loop_require_refined and p.loop_matcher.refine and not match.refined
         if match.score < p.loop_min_score or unconfirmed or (
