@@ -13,19 +13,23 @@ generated at 1x, 2x and 4x the outer area (``house_size_m`` and its kin scaled b
 root of the factor on each axis: more and larger rooms), with the map's cells and the cells
 known at the end beside the ms per tick. The 1x point is stepped again, not taken from the
 schedules' run: that was the stack's first episode, and the row's points share their conditions. Run as ``python -m services.runner.bench [--window S]
-[--areas 1,2,4] [--set KEY=VALUE ...]``.
+[--areas 1,2,4] [--set KEY=VALUE ...] [--out DIR]``: the episodes' logs stay in ``DIR``, or
+without it in a temporary folder removed at the end.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
 import json
 import math
 import os
+import shutil
 import sys
 import tempfile
 import time
+from collections.abc import Iterator
 from pathlib import Path
 
 from services.runner.episode import run_episode, start_stack
@@ -129,7 +133,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--family", default="house")
     parser.add_argument("--seed", type=int, default=1)
     parser.add_argument("--window", type=float, default=120.0, help="sim seconds")
-    parser.add_argument("--out", help="folder for the runs (default: a temporary one)")
+    parser.add_argument("--out", help="folder for the runs, kept (default: a temporary one, removed)")
     parser.add_argument("--areas", default="1,2,4",
                         help="area factors of the cost-growth row, comma-separated ('' for none)")
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
@@ -141,7 +145,28 @@ def main(argv: list[str] | None = None) -> int:
             raise ValueError
     except ValueError:
         parser.error(f"--areas must be positive numbers separated by commas, got {args.areas!r}")
-    root = Path(args.out or tempfile.mkdtemp(prefix="doorway-bench-")).resolve()
+    with run_folder(args.out) as root:
+        return bench(args, areas, root)
+
+
+@contextlib.contextmanager
+def run_folder(out: str | None) -> Iterator[Path]:
+    """The folder the bench's runs go into: ``out`` (created, and kept), or without it a
+    temporary one, removed when the bench ends (each run leaves about 25 MB of logs there)."""
+    if out:
+        root = Path(out).resolve()
+        root.mkdir(parents=True, exist_ok=True)
+        yield root
+        return
+    root = Path(tempfile.mkdtemp(prefix="doorway-bench-")).resolve()
+    try:
+        yield root
+    finally:
+        shutil.rmtree(root, ignore_errors=True)
+
+
+def bench(args: argparse.Namespace, areas: list[float], root: Path) -> int:
+    """Step the schedules' episodes and the cost-growth row in ``root``; print the report."""
     common = [f"run.family={args.family}", f"run.layout_seed={args.seed}", f"run.seed={args.seed}",
               f"run.window_s={args.window}", "recorder.mcap.exclude_topics=[sim/rgbd]", *args.set]
     stack_dir = root / "stack"

@@ -1,10 +1,17 @@
-"""The loop benchmark's arithmetic (services.runner.bench), on a hand-made runtime.json."""
+"""The loop benchmark's arithmetic (services.runner.bench), on a hand-made runtime.json, and its run folder."""
 
 from __future__ import annotations
 
 import pytest
 
-from services.runner.bench import area_row, busy_ms, report_rows, scaled_layout, summarise
+from services.runner.bench import (
+    area_row,
+    busy_ms,
+    report_rows,
+    run_folder,
+    scaled_layout,
+    summarise,
+)
 from sim_bridge.layouts.model import Layout
 
 
@@ -50,3 +57,22 @@ def test_the_report_has_a_row_per_schedule_and_area():
     area = {"area_factor": 2.0, "real_time_factor": 5.1, "ms_per_tick": None}
     assert report_rows({"pipelined": sched}, [area]) == [
         ("pipelined", 5.9, 16.6, 34.0, 0.23), ("area x2", 5.1, None, None, None)]
+
+
+def test_run_folder_removes_a_temporary_folder_and_keeps_a_named_one(tmp_path):
+    with run_folder(None) as temp:
+        (temp / "stack").mkdir()
+        (temp / "stack" / "log.txt").write_text("x")
+        assert temp.is_dir()
+    assert not temp.exists()
+    named = tmp_path / "runs" / "bench"
+    with run_folder(str(named)) as root:
+        assert root == named.resolve() and root.is_dir()
+        (root / "log.txt").write_text("x")
+    assert (named / "log.txt").read_text() == "x"
+
+
+def test_run_folder_removes_a_temporary_folder_when_the_bench_fails():
+    with pytest.raises(RuntimeError), run_folder(None) as temp:
+        raise RuntimeError("stack failed")
+    assert not temp.exists()
