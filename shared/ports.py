@@ -62,7 +62,7 @@ def _bindable(host: str, port: int) -> bool:
     return True
 
 
-def _kernel_free_port(host: str) -> int:
+def _free_port(host: str) -> int:
     """A port free on ``host``: outside the kernel's ephemeral range where it leaves room
     (module docstring), else one the kernel names."""
     spans = outside_range(*ephemeral_range())
@@ -93,7 +93,7 @@ def reserve_free_port(host: str = "127.0.0.1", path: Path = RESERVATIONS) -> int
         now = time.time()
         held = {p: t for p, t in held.items() if now - t < RESERVE_S}
         for _ in range(MAX_TRIES):
-            port = _kernel_free_port(host)
+            port = _free_port(host)
             if port not in held:
                 break
         else:

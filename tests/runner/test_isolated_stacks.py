@@ -22,7 +22,7 @@ from shared.bus import BusParams, endpoint_port, resolve_router_port
 # ----------------------------------------------------------------------------- cores
 def test_a_port_handed_out_is_not_handed_out_again_until_its_reservation_expires(tmp_path, monkeypatch):
     offered = iter([5001, 5001, 5002, 5001])
-    monkeypatch.setattr(ports_mod, "_kernel_free_port", lambda host: next(offered))
+    monkeypatch.setattr(ports_mod, "_free_port", lambda host: next(offered))
     book = tmp_path / "ports.json"
     assert ports_mod.reserve_free_port(path=book) == 5001
     assert ports_mod.reserve_free_port(path=book) == 5002  # 5001 was offered again, refused
@@ -33,7 +33,7 @@ def test_a_port_handed_out_is_not_handed_out_again_until_its_reservation_expires
     book.write_text(json.dumps(held))
     assert ports_mod.reserve_free_port(path=book) == 5001
     book.write_text("not json")  # a damaged book is an empty one
-    monkeypatch.setattr(ports_mod, "_kernel_free_port", lambda host: 5003)
+    monkeypatch.setattr(ports_mod, "_free_port", lambda host: 5003)
     assert ports_mod.reserve_free_port(path=book) == 5003
 
 
@@ -67,10 +67,10 @@ def test_ports_are_chosen_outside_the_kernels_ephemeral_range(tmp_path, monkeypa
         free = taken + 1 if ports_mod._bindable("127.0.0.1", taken + 1) else taken - 1
         assert ports_mod._bindable("127.0.0.1", free) and not ports_mod._bindable("127.0.0.1", taken)
         monkeypatch.setattr(ports_mod, "outside_range", lambda a, b: [range(min(taken, free), max(taken, free) + 1)])
-        assert {ports_mod._kernel_free_port("127.0.0.1") for _ in range(10)} == {free}
+        assert {ports_mod._free_port("127.0.0.1") for _ in range(10)} == {free}
     # No room outside the range: the kernel names the port.
     monkeypatch.setattr(ports_mod, "outside_range", lambda a, b: [])
-    assert ports_mod._bindable("127.0.0.1", ports_mod._kernel_free_port("127.0.0.1"))
+    assert ports_mod._bindable("127.0.0.1", ports_mod._free_port("127.0.0.1"))
 
 
 def test_port_zero_is_resolved_once_for_router_and_connect_and_a_named_port_is_kept(monkeypatch):
