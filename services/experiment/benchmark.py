@@ -36,7 +36,7 @@ import json
 import math
 import re
 from collections.abc import Callable, Iterable
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -658,9 +658,36 @@ def compare(records: list[EpisodeRecord], a: str, b: str, window_s: float, *,
             "b_faster": st["wins"], "a_faster": st["losses"], "ties": st["ties"],
             "sign_p": st["sign_p"], "wilcoxon_p": stats.wilcoxon_p(d) if d.size else None,
             "t90_ratio_geomean": float(np.exp(log_r.mean())) if log_r.size else None,
+            "t90_ratio_median": float(np.exp(np.median(log_r))) if log_r.size else None,
             "t90_ratio_ci95": [math.exp(ci_r[0]), math.exp(ci_r[1])] if ci_r else None,
             "coverage_diff_mean": float(dc.mean()) if dc.size else None,
             "coverage_diff_ci95": list(ci_c) if ci_c else None}
+
+
+def faster_name(group: Iterable[str]) -> str:
+    """The name of the arm :func:`faster_of` makes of ``group``."""
+    return f"faster of {', '.join(group)}"
+
+
+def faster_of(records: list[EpisodeRecord], group: tuple[str, ...], window_s: float,
+              params: LabelParams = LabelParams()) -> list[EpisodeRecord]:
+    """An arm that on every (layout, seed) where each variant of ``group`` has metrics takes
+    the episode of the one with the least censored T90 (:func:`censored_t90`; a tie goes to
+    the one listed first), named :func:`faster_name`: "the faster of baseline and
+    proposed", against which a new strategy is judged pair by pair."""
+    by: dict[tuple[str, int], dict[str, EpisodeRecord]] = {}
+    for r in records:
+        if r.variant in group and r.metrics is not None:
+            by.setdefault((r.layout, r.seed), {})[r.variant] = r
+    name = faster_name(group)
+    out = []
+    for key in sorted(by):
+        found = by[key]
+        if len(found) < len(group):
+            continue
+        best = min(group, key=lambda v: censored_t90(found[v], window_s, params)[0])
+        out.append(replace(found[best], variant=name))
+    return out
 
 
 def comparison_pairs(variants: list[str], reference: str) -> list[tuple[str, str]]:
@@ -674,14 +701,25 @@ def comparison_pairs(variants: list[str], reference: str) -> list[tuple[str, str
 def summarise_records(records: list[EpisodeRecord], *, variants: list[str], families: list[str],
                       window_s: float, reference: str, pending: list | None = None,
                       params: LabelParams = LabelParams(), n_boot: int = 10_000,
-                      seed: int = 0) -> dict:
-    """Everything benchmark.json holds: settings, tables, comparisons, episodes."""
+                      seed: int = 0, faster: tuple[str, ...] = ()) -> dict:
+    """Everything benchmark.json holds: settings, tables, comparisons, episodes. With
+    ``faster`` (two or more of the variants), every other variant is also compared with
+    :func:`faster_of` them."""
     rng = np.random.default_rng(seed)
     fams = [f for f in families if any(r.family == f for r in records)]
+    pairs = comparison_pairs(variants, reference)
+    compared = records
+    if faster:
+        unknown = [v for v in faster if v not in variants]
+        if len(set(faster)) < 2 or unknown:
+            raise ValueError(f"--faster-of needs two or more of the variants {variants}, "
+                             f"got {list(faster)}")
+        compared = records + faster_of(records, tuple(faster), window_s, params)
+        pairs += [(faster_name(faster), v) for v in variants if v not in faster]
     comps = []
-    for a, b in comparison_pairs(variants, reference):
+    for a, b in pairs:
         for fam in [None, *fams] if len(fams) > 1 else [None]:
-            comps.append(compare(records, a, b, window_s, family=fam, rng=rng, n_boot=n_boot,
+            comps.append(compare(compared, a, b, window_s, family=fam, rng=rng, n_boot=n_boot,
                                  params=params))
     episodes = []
     for r in records:
@@ -698,7 +736,8 @@ def summarise_records(records: list[EpisodeRecord], *, variants: list[str], fami
             **{k: _num(m, k) for k in EPISODE_LOCALIZATION}})
     return {
         "schema": SUMMARY_SCHEMA, "variants": variants, "families": fams, "window_s": window_s,
-        "reference": reference, "label_params": asdict(params), "labels": list(LABELS),
+        "reference": reference, "faster_of": list(faster),
+        "label_params": asdict(params), "labels": list(LABELS),
         "episodes_labelled": len(records), "pending": [list(p) for p in (pending or [])],
         "tables": summary_tables(records, variants, fams, window_s, params),
         "comparisons": comps,
@@ -707,7 +746,8 @@ def summarise_records(records: list[EpisodeRecord], *, variants: list[str], fami
                      "t90_censoring": "an episode that never reached the success coverage counts "
                                       "as its window length",
                      "t90_ratio": "geometric mean of per-pair T90_b / T90_a; bootstrap interval "
-                                  "of the mean log ratio, exponentiated",
+                                  "of the mean log ratio, exponentiated; and the median of the "
+                                  "per-pair ratios",
                      "coverage_diff": "mean of per-pair coverage_final b - a"},
         "episodes": episodes,
     }
@@ -798,8 +838,8 @@ def to_markdown(s: dict, *, title: str = "Exploration benchmark", table4_md: str
                   f"{st['bootstrap_resamples']} resamples of the pairs, seed "
                   f"{st['bootstrap_seed']}.", "",
                   "| a | b | family | pairs | b faster / a faster / ties | sign p | Wilcoxon p "
-                  "| T90 ratio b/a [95 % CI] | Δ coverage b − a [95 % CI] |",
-                  "|---|---|---|---|---|---|---|---|---|"]
+                  "| T90 ratio b/a [95 % CI] | T90 ratio b/a, median | Δ coverage b − a [95 % CI] |",
+                  "|---|---|---|---|---|---|---|---|---|---|"]
         for c in comps:
             r, rc = c["t90_ratio_ci95"], c["coverage_diff_ci95"]
             ratio = _f(c["t90_ratio_geomean"]) + (f" [{_f(r[0])}, {_f(r[1])}]" if r else "")
@@ -807,7 +847,8 @@ def to_markdown(s: dict, *, title: str = "Exploration benchmark", table4_md: str
             fam = f"**{c['family']}**" if c["family"] == ALL else c["family"]
             lines.append(f"| {c['a']} | {c['b']} | {fam} | {c['n_pairs']} | {c['b_faster']} / "
                          f"{c['a_faster']} / {c['ties']} | {stats.fmt_p(c['sign_p'])} | "
-                         f"{stats.fmt_p(c['wilcoxon_p'])} | {ratio} | {dcov} |")
+                         f"{stats.fmt_p(c['wilcoxon_p'])} | {ratio} | "
+                         f"{_f(c.get('t90_ratio_median'))} | {dcov} |")
     else:
         lines.append("One strategy only: nothing to compare.")
     if table4_md:
@@ -906,7 +947,8 @@ def figure(records: list[EpisodeRecord], summary: dict, path: str | Path,
 def summarise_benchmark(root: str | Path, *, variants: list[str] | None = None,
                         reference: str | None = None, window_s: float | None = None,
                         params: LabelParams = LabelParams(), n_boot: int = 10_000, seed: int = 0,
-                        table4: bool = True, notes: Iterable[str] = ()) -> dict[str, Path]:
+                        table4: bool = True, notes: Iterable[str] = (),
+                        faster: tuple[str, ...] = ()) -> dict[str, Path]:
     """Label every episode of a benchmark folder and write benchmark.md, benchmark.json and
     benchmark.png (and Table 4 when baseline and proposed both have episodes); returns the
     written paths. The plan file, when present, names variants, layouts and the window."""
@@ -940,7 +982,7 @@ def summarise_benchmark(root: str | Path, *, variants: list[str] | None = None,
     records = [r for r in records if r.variant in variants]
     s = summarise_records(records, variants=list(variants), families=families, window_s=window,
                           reference=reference, pending=pending, params=params, n_boot=n_boot,
-                          seed=seed)
+                          seed=seed, faster=tuple(faster))
     written: dict[str, Path] = {}
     t4_md = None
     arms = ("baseline", "proposed")

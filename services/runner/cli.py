@@ -281,12 +281,17 @@ class _Stacks:
             self.drop(g)
 
 
+def _faster_of(args: argparse.Namespace) -> tuple[str, ...]:
+    """``--faster-of``'s variants, in order."""
+    return tuple(v.strip() for v in args.faster_of.split(",") if v.strip()) if args.faster_of else ()
+
+
 def _benchmark_summarise(args: argparse.Namespace, bm, notes=()) -> int:
     root = Path(args.out)
     variants = [v.strip() for v in args.variants.split(",")] if args.variants else None
     try:
         written = bm.summarise_benchmark(root, variants=variants, reference=args.reference,
-                                         notes=notes)
+                                         notes=notes, faster=_faster_of(args))
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
@@ -333,6 +338,10 @@ def cmd_benchmark(args: argparse.Namespace) -> int:
                 raise bm.BenchmarkInputError(
                     f"--port must be in 1024..{65536 - len(req.variants)} (one port per "
                     f"variant from it), got {port}")
+        faster = _faster_of(args)
+        if faster and (len(set(faster)) < 2 or not set(faster) <= set(req.variants)):
+            raise bm.BenchmarkInputError(f"--faster-of needs two or more of the variants "
+                                         f"{', '.join(req.variants)}, got {args.faster_of!r}")
     except bm.BenchmarkInputError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
@@ -478,6 +487,9 @@ def register(sub) -> None:
     b.add_argument("--variants", help=f"comma-separated (default {BENCHMARK_VARIANTS})")
     b.add_argument("--reference", help="compare each variant with this one (default the last), "
                    "or 'all' for every pair")
+    b.add_argument("--faster-of", metavar="A,B",
+                   help="also compare every other variant with the faster of these, pair by pair "
+                   "(e.g. baseline,proposed: a new strategy against the faster published arm)")
     b.add_argument("--window", help="episode length in sim seconds (default the suite's, or 600)")
     b.add_argument("--episode-seed", help="start pose and noise seed, the same in every variant "
                    "(default 1)")

@@ -452,3 +452,45 @@ def test_cli_runs_one_stack_for_the_strategies_and_resumes(tmp_path, monkeypatch
     capsys.readouterr()
     assert main([*argv[:-1], "--window", "60"]) == 2
     assert "holds a benchmark with window 30.0" in capsys.readouterr().err
+
+
+def record(variant: str, layout: str, t90: float | None, family: str = "house") -> bm.EpisodeRecord:
+    m = metrics(t90_s=t90, coverage_final=0.95 if t90 is not None else 0.5)
+    return bm.EpisodeRecord(variant, layout, family, 1, Path("."), m, None, bm.Label("ok", ""))
+
+
+def test_faster_of_takes_each_pairs_faster_episode_and_drops_incomplete_pairs():
+    recs = [record("baseline", "house-1", 100.0), record("proposed", "house-1", 80.0),
+            record("baseline", "house-2", 90.0), record("proposed", "house-2", None),  # 300 s
+            record("baseline", "house-3", 70.0), record("proposed", "house-3", 70.0),
+            record("baseline", "house-4", 50.0)]  # no proposed: no pair
+    best = bm.faster_of(recs, ("baseline", "proposed"), 300.0)
+    name = "faster of baseline, proposed"
+    assert [(r.variant, r.layout, r.metrics["t90_s"]) for r in best] == [
+        (name, "house-1", 80.0), (name, "house-2", 90.0), (name, "house-3", 70.0)]
+    assert best[2].metrics is recs[4].metrics  # the tie goes to the one listed first
+    assert recs[0].variant == "baseline"  # the records themselves are left as they were
+
+
+def test_the_faster_of_two_arms_is_compared_with_every_other_one(tmp_path):
+    recs = [record("baseline", "house-1", 100.0), record("proposed", "house-1", 80.0),
+            record("rooms", "house-1", 40.0),
+            record("baseline", "house-2", 90.0), record("proposed", "house-2", 120.0),
+            record("rooms", "house-2", 135.0),
+            record("baseline", "house-3", 200.0), record("proposed", "house-3", 100.0),
+            record("rooms", "house-3", 50.0)]
+    s = bm.summarise_records(recs, variants=["baseline", "proposed", "rooms"], families=["house"],
+                             window_s=300.0, reference="rooms", n_boot=200,
+                             faster=("baseline", "proposed"))
+    assert s["faster_of"] == ["baseline", "proposed"]
+    comp = next(c for c in s["comparisons"] if c["a"] == "faster of baseline, proposed")
+    assert (comp["b"], comp["n_pairs"], comp["b_faster"], comp["a_faster"]) == ("rooms", 3, 2, 1)
+    # per pair rooms / faster: 40 / 80, 135 / 90, 50 / 100 -> 0.5, 1.5, 0.5
+    assert comp["t90_ratio_median"] == pytest.approx(0.5)
+    assert comp["t90_ratio_geomean"] == pytest.approx((0.5 * 1.5 * 0.5) ** (1 / 3))
+    assert [c["a"] for c in s["comparisons"]].count("faster of baseline, proposed") == 1
+    with pytest.raises(ValueError, match="two or more of the variants"):
+        bm.summarise_records(recs, variants=["baseline", "proposed", "rooms"], families=["house"],
+                             window_s=300.0, reference="rooms", faster=("baseline", "nearest"))
+    md = bm.to_markdown(s)
+    assert "| faster of baseline, proposed | rooms | **all** | 3 | 2 / 1 / 0 |" in md

@@ -51,6 +51,9 @@ def test_a_bad_experiment_argument_is_one_line_and_exit_2(tmp_path):
 
 @pytest.mark.parametrize("argv, says", [
     (["benchmark", "--suite", "smoke", "--episode-seed", "-1"], "--episode-seed must be >= 0, got -1"),
+    (["benchmark", "--suite", "smoke", "--faster-of", "baseline,rooms"],
+     "--faster-of needs two or more of the variants nearest, explore_lite, baseline, proposed, "
+     "got 'baseline,rooms'"),
     (["up", "--router-port", "99999"], "a port must be in 1..65535, got 99999"),
     (["up", "--set", "bus.connect=[tcp/127.0.0.1:70000]"], "port of 'tcp/127.0.0.1:70000' must be in 0..65535"),
     (["status", "--router-port", "x"], "a port must be an integer, got 'x'"),
