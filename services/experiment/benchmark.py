@@ -658,7 +658,7 @@ def compare(records: list[EpisodeRecord], a: str, b: str, window_s: float, *,
             "b_faster": st["wins"], "a_faster": st["losses"], "ties": st["ties"],
             "sign_p": st["sign_p"], "wilcoxon_p": stats.wilcoxon_p(d) if d.size else None,
             "t90_ratio_geomean": float(np.exp(log_r.mean())) if log_r.size else None,
-            "t90_ratio_median": float(np.exp(np.median(log_r))) if log_r.size else None,
+            "t90_ratio_median": float(np.median(tb[pos] / ta[pos])) if log_r.size else None,
             "t90_ratio_ci95": [math.exp(ci_r[0]), math.exp(ci_r[1])] if ci_r else None,
             "coverage_diff_mean": float(dc.mean()) if dc.size else None,
             "coverage_diff_ci95": list(ci_c) if ci_c else None}

@@ -489,6 +489,11 @@ def test_the_faster_of_two_arms_is_compared_with_every_other_one(tmp_path):
     assert comp["t90_ratio_median"] == pytest.approx(0.5)
     assert comp["t90_ratio_geomean"] == pytest.approx((0.5 * 1.5 * 0.5) ** (1 / 3))
     assert [c["a"] for c in s["comparisons"]].count("faster of baseline, proposed") == 1
+    even = bm.summarise_records(recs[3:], variants=["baseline", "proposed", "rooms"],
+                                families=["house"], window_s=300.0, reference="rooms", n_boot=200,
+                                faster=("baseline", "proposed"))
+    two = next(c for c in even["comparisons"] if c["a"] == "faster of baseline, proposed")
+    assert two["t90_ratio_median"] == pytest.approx((1.5 + 0.5) / 2)  # 135 / 90, 50 / 100
     with pytest.raises(ValueError, match="two or more of the variants"):
         bm.summarise_records(recs, variants=["baseline", "proposed", "rooms"], families=["house"],
                              window_s=300.0, reference="rooms", faster=("baseline", "nearest"))
