@@ -472,7 +472,7 @@ def test_faster_of_takes_each_pairs_faster_episode_and_drops_incomplete_pairs():
     assert recs[0].variant == "baseline"  # the records themselves are left as they were
 
 
-def test_the_faster_of_two_arms_is_compared_with_every_other_one(tmp_path):
+def test_the_faster_of_two_arms_is_compared_with_every_other_one():
     recs = [record("baseline", "house-1", 100.0), record("proposed", "house-1", 80.0),
             record("rooms", "house-1", 40.0),
             record("baseline", "house-2", 90.0), record("proposed", "house-2", 120.0),
