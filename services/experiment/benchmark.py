@@ -669,6 +669,14 @@ def faster_name(group: Iterable[str]) -> str:
     return f"faster of {', '.join(group)}"
 
 
+def check_faster_of(faster: Iterable[str], variants: Iterable[str]) -> None:
+    """Raise :class:`BenchmarkInputError` unless ``faster`` names two or more of ``variants``."""
+    faster, variants = tuple(faster), tuple(variants)
+    if len(set(faster)) < 2 or not set(faster) <= set(variants):
+        raise BenchmarkInputError(f"--faster-of needs two or more of the variants "
+                                  f"{', '.join(variants)}, got {','.join(faster)!r}")
+
+
 def faster_of(records: list[EpisodeRecord], group: tuple[str, ...], window_s: float,
               params: LabelParams = LabelParams()) -> list[EpisodeRecord]:
     """An arm that on every (layout, seed) where each variant of ``group`` has metrics takes
@@ -710,10 +718,7 @@ def summarise_records(records: list[EpisodeRecord], *, variants: list[str], fami
     pairs = comparison_pairs(variants, reference)
     compared = records
     if faster:
-        unknown = [v for v in faster if v not in variants]
-        if len(set(faster)) < 2 or unknown:
-            raise ValueError(f"--faster-of needs two or more of the variants {variants}, "
-                             f"got {list(faster)}")
+        check_faster_of(faster, variants)
         compared = records + faster_of(records, tuple(faster), window_s, params)
         pairs += [(faster_name(faster), v) for v in variants if v not in faster]
     comps = []

@@ -25,7 +25,6 @@ import dataclasses
 import json
 import math
 import os
-import shutil
 import sys
 import tempfile
 import time
@@ -158,11 +157,8 @@ def run_folder(out: str | None) -> Iterator[Path]:
         root.mkdir(parents=True, exist_ok=True)
         yield root
         return
-    root = Path(tempfile.mkdtemp(prefix="doorway-bench-")).resolve()
-    try:
-        yield root
-    finally:
-        shutil.rmtree(root, ignore_errors=True)
+    with tempfile.TemporaryDirectory(prefix="doorway-bench-", ignore_cleanup_errors=True) as tmp:
+        yield Path(tmp).resolve()
 
 
 def bench(args: argparse.Namespace, areas: list[float], root: Path) -> int:

@@ -338,10 +338,8 @@ def cmd_benchmark(args: argparse.Namespace) -> int:
                 raise bm.BenchmarkInputError(
                     f"--port must be in 1024..{65536 - len(req.variants)} (one port per "
                     f"variant from it), got {port}")
-        faster = _faster_of(args)
-        if faster and (len(set(faster)) < 2 or not set(faster) <= set(req.variants)):
-            raise bm.BenchmarkInputError(f"--faster-of needs two or more of the variants "
-                                         f"{', '.join(req.variants)}, got {args.faster_of!r}")
+        if args.faster_of:
+            bm.check_faster_of(_faster_of(args), req.variants)
     except bm.BenchmarkInputError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
