@@ -41,6 +41,11 @@ class RobotParams(Params):
         0.05, "gap the planner keeps between the footprint and an obstacle: cells closer than "
         "footprint + clearance are not traversable for the navigator, the scheduler and the "
         "ground truth's reachable area", source="doorway-explorer (docs/architecture.md Robot)", finite=True, ge=0)
+    squeeze_radius_m: float = param(
+        1.0, "when no path or frontier is reachable at the clearance, the navigator and the "
+        "scheduler plan again with the footprint alone within this distance of the robot: the "
+        "way out of a pocket whose mapped exit narrowed (0 = never)",
+        source="doorway-explorer (docs/architecture.md Robot)", finite=True, ge=0)
 
     @property
     def passage_radius_m(self) -> float:

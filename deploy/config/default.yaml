@@ -61,6 +61,7 @@ robot:
   max_angular_accel_rps2: 3.2
   footprint_radius_m: 0.22
   clearance_m: 0.05
+  squeeze_radius_m: 1.0
 echo:
   reply: true
 sim:

@@ -166,6 +166,44 @@ class CostmapLayers:
     unknown: np.ndarray
 
 
+def squeeze_cost(
+    layers: CostmapLayers,
+    resolution_m: float,
+    params: CostmapParams,
+    footprint_radius_m: float,
+    centre_rc: tuple[int, int],
+    radius_m: float,
+) -> np.ndarray:
+    """``layers.cost`` ``(rows, cols)`` float64 with the cells within ``radius_m`` of
+    ``centre_rc`` (the robot's cell) where the footprint fits but the clearance does not (an
+    obstacle closer than the inscribed radius, farther than ``footprint_radius_m``) made
+    traversable at the highest finite cost (Nav2's 252).
+
+    Mapped walls grow by a cell where a scan grazes them, so a gap the robot drove through can
+    read narrower than the inscribed radius behind it: the robot then stands in a pocket with
+    no path out at the clearance, and exploration would end there (docs/architecture.md,
+    Robot). Unknown cells stay impassable where unknown space is not traversable."""
+    r0, c0 = (int(v) for v in centre_rc)
+    k = int(math.floor(radius_m / resolution_m))
+    rows, cols = layers.cost.shape
+    lo_r, hi_r = max(r0 - k, 0), min(r0 + k + 1, rows)
+    lo_c, hi_c = max(c0 - k, 0), min(c0 + k + 1, cols)
+    out = layers.cost.copy()
+    if lo_r >= hi_r or lo_c >= hi_c:
+        return out
+    rr, cc = np.ogrid[lo_r:hi_r, lo_c:hi_c]
+    fits = (
+        ((rr - r0) ** 2 + (cc - c0) ** 2 <= (radius_m / resolution_m) ** 2)
+        & (layers.nav2[lo_r:hi_r, lo_c:hi_c] == INSCRIBED)
+        & (layers.distance_m[lo_r:hi_r, lo_c:hi_c] > footprint_radius_m)
+    )
+    if not params.unknown_traversable:
+        fits &= ~layers.unknown[lo_r:hi_r, lo_c:hi_c]
+    top = (params.neutral_cost + params.cost_factor * MAX_NON_OBSTACLE) / params.neutral_cost
+    out[lo_r:hi_r, lo_c:hi_c][fits] = top
+    return out
+
+
 class DistanceCache:
     """The distance transform :func:`build_layers` computed last, by the lethal cells it came
     from, and its update for the next map.

@@ -8,6 +8,10 @@ Behaviour follows Nav2's default ``navigate_w_replanning_and_recovery`` tree:
 * the global path is replanned every ``replan_period_s`` and at once when it becomes blocked;
 * the controller is Regulated Pure Pursuit; the goal is reached within ``goal_tolerance_m`` of
   the planned path's end (the goal itself, or the reachable cell the planner moved it to);
+* a plan that finds no path at the clearance is tried again on the squeezed costmap
+  (:func:`~services.navigator.costmap.squeeze_cost`: the footprint alone within the robot's
+  ``squeeze_radius_m``), the way out of a pocket whose mapped exit narrowed; a squeezed path
+  is checked for blockage on the squeezed costmap it was planned on;
 * failures, each answered by the next recovery in turn (spin, wait, back up; run as commands
   over ticks until their angle, time or distance is done): no progress (less than
   ``progress_required_movement_m`` in ``progress_time_allowance_s``), a blocked path that cannot be
@@ -21,6 +25,7 @@ Behaviour follows Nav2's default ``navigate_w_replanning_and_recovery`` tree:
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 from dataclasses import dataclass, field
 
@@ -38,6 +43,7 @@ from .costmap import (
     ObstacleMemory,
     build_layers,
     obstacle_distance_at,
+    squeeze_cost,
 )
 from .planner import PlannerParams, PlanResult, path_blocked, plan
 from .pure_pursuit import RegulatedPurePursuit, RppParams
@@ -448,6 +454,11 @@ class Navigator:
             result = PlanResult("goal_outside_map")
         else:
             result = plan(self.layers.cost, start, goal, self.params.planner, spec)
+            if not result.found and self.robot.squeeze_radius_m > 0:
+                rc = (int(start[0]), int(start[1]))
+                squeezed = plan(self._squeeze_cost(rc), start, goal, self.params.planner, spec)
+                if squeezed.found:
+                    result = dataclasses.replace(squeezed, squeezed=True, squeeze_rc=rc)
         self.replans += 1
         if result.found:
             self.path = result
@@ -476,7 +487,14 @@ class Navigator:
         if self.path is None or not self.path.found:
             return True
         rest = self.path.path_rc[self.controller.closest_index :]
+        if self.path.squeezed:
+            return path_blocked(rest, self._squeeze_cost(self.path.squeeze_rc))
         return path_blocked(rest, self.layers.cost)
+
+    def _squeeze_cost(self, centre_rc: tuple[int, int]) -> np.ndarray:
+        """The costmap with the footprint's squeeze around ``centre_rc`` (costmap.squeeze_cost)."""
+        return squeeze_cost(self.layers, self.spec.resolution_m, self.params.costmap,
+                            self.robot.footprint_radius_m, centre_rc, self.robot.squeeze_radius_m)
 
     def _goal_reached(self, pose: np.ndarray) -> bool:
         if self.path is None or not self.path.found:

@@ -75,7 +75,9 @@ class PlanResult:
     plan), ``path_xy`` ``(K, 2)`` float64 world metres of their centres, ``length_m`` the
     polyline length, ``cost`` the MCP_Geometric cost in metres of free-space equivalent (equals
     ``length_m`` on free space; the start escape segment is counted by length only),
-    ``status`` one of :data:`PLAN_STATUSES`, ``goal_rc`` the cell actually planned to.
+    ``status`` one of :data:`PLAN_STATUSES`, ``goal_rc`` the cell actually planned to,
+    ``squeezed`` whether it was planned on a squeezed costmap
+    (:func:`services.navigator.costmap.squeeze_cost`) centred on ``squeeze_rc``.
     """
 
     status: str
@@ -85,6 +87,8 @@ class PlanResult:
     cost: float = float("inf")
     goal_rc: tuple[int, int] | None = None
     start_escaped: bool = False
+    squeezed: bool = False
+    squeeze_rc: tuple[int, int] | None = None
 
     @property
     def found(self) -> bool:

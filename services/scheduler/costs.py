@@ -37,7 +37,13 @@ import cv2
 import numpy as np
 from skimage.graph import MCP_Geometric
 
-from services.navigator.costmap import DEFAULT_INSCRIBED_M, CostmapParams, build_costmap
+from services.navigator.costmap import (
+    DEFAULT_INSCRIBED_M,
+    CostmapParams,
+    build_costmap,
+    build_layers,
+    squeeze_cost,
+)
 from services.scheduler.block_graph import BlockGraph
 from shared.grid import GridSpec
 from shared.params import Params, param
@@ -317,6 +323,7 @@ def path_costs(
     params: PathCostParams,
     cache: PathCostCache | None = None,
     inscribed_radius_m: float = DEFAULT_INSCRIBED_M,
+    squeeze: tuple[float, float] | None = None,
 ) -> PathCosts:
     """Path cost from the robot to every cell of an occupancy grid.
 
@@ -327,6 +334,10 @@ def path_costs(
     ``None``. ``cache`` (one per grid, e.g. per scheduler) carries the block graph from one
     call to the next; the result does not depend on it. ``inscribed_radius_m``: the robot's
     footprint plus clearance (:class:`shared.robot.RobotParams`), as the navigator plans.
+    ``squeeze`` ``(footprint_radius_m, radius_m)``: price paths on the squeezed costmap
+    (:func:`services.navigator.costmap.squeeze_cost`, the footprint alone within ``radius_m``
+    of the robot), as the navigator plans when no path keeps the clearance; it is built afresh
+    on the crop, without the cache.
     """
     if occupancy.shape != tuple(spec.shape):
         raise ValueError(
@@ -344,6 +355,15 @@ def path_costs(
     margin = math.ceil(params.crop_margin_m / res)
     r0, r1, c0, c1 = known_window(occupancy, robot_rc, margin)
     radius = math.ceil(params.start_search_radius_m / res)
+    if squeeze is not None:
+        layers = build_layers(occupancy[r0:r1, c0:c1], res, costmap_params, inscribed_radius_m)
+        local_rc = (robot_rc[0] - r0, robot_rc[1] - c0)
+        costmap = squeeze_cost(layers, res, costmap_params, squeeze[0], local_rc, squeeze[1])
+        start = nearest_traversable(costmap, local_rc, radius)
+        if start is None:
+            return PathCosts(out, None, (r0, r1, c0, c1))
+        out[r0:r1, c0:c1] = cost_distance(costmap, start, res, block)
+        return PathCosts(out, (start[0] + r0, start[1] + c0), (r0, r1, c0, c1))
     if block == 1:
         costmap = build_costmap(occupancy[r0:r1, c0:c1], res, costmap_params, inscribed_radius_m)
         start = nearest_traversable(costmap, (robot_rc[0] - r0, robot_rc[1] - c0), radius)

@@ -42,6 +42,11 @@ Rules:
   done.
 * **Small frontiers**: when no cluster reaches ``frontier.min_frontier_size_m``, clusters down
   to ``frontier.fallback_min_size_m`` are the candidates.
+* **Squeeze**: when no frontier is reachable at the navigator's inscribed radius (or the
+  robot's cell has no traversable cell near it), the frontiers reachable on the squeezed
+  costmap are the candidates (the footprint alone within the robot's ``squeeze_radius_m``,
+  :func:`~services.navigator.costmap.squeeze_cost`), as the navigator then plans: a robot in
+  a pocket whose mapped exit narrowed drives out instead of declaring done.
 * **Done** when no reachable frontier was found at every re-evaluation for ``done_confirm_s``
   (``done_pending`` meanwhile, the current goal held): a map update can cut a frontier off or
   break it up for a moment. With ``return_to_start`` the scheduler then sends one goal back to
@@ -56,6 +61,7 @@ from __future__ import annotations
 import dataclasses
 import logging
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -63,7 +69,7 @@ import numpy as np
 from services.navigator.costmap import CostmapParams, ObstacleMemory
 from services.navigator.navigator import NavigatorParams
 from services.scheduler import block_graph
-from services.scheduler.costs import PathCostCache, PathCostParams, path_costs
+from services.scheduler.costs import PathCostCache, PathCostParams, PathCosts, path_costs
 from services.scheduler.frontiers import FrontierParams, Frontiers, extract_frontiers
 from services.scheduler.rooms import (
     DoorwayMemory,
@@ -352,6 +358,7 @@ class Scheduler:
             "blacklist_expired": 0,
             "blacklist_retries": 0,
             "fallback_evaluations": 0,  # only clusters under min_frontier_size_m were left
+            "squeezed_evaluations": 0,  # frontiers reachable only on the squeezed costmap
         }
         # Every goal given up while the navigator still drove it, by why (SWITCH_REASONS).
         self.switches = dict.fromkeys(SWITCH_REASONS, 0)
@@ -506,11 +513,28 @@ class Scheduler:
             cost[r0:r1, c0:c1][near] = np.inf
         return cost
 
-    def _frontiers(self, occupancy: np.ndarray, spec: GridSpec, cost: np.ndarray) -> Frontiers:
-        """Frontier clusters reachable at ``cost``, blacklisted points excluded; clusters down
-        to ``frontier.fallback_min_size_m`` when none reaches the minimum size; when the
-        blacklist excludes every one (and ``retry_blacklisted_before_done``), its oldest
-        entries are forgotten until one is a candidate again."""
+    def _path_costs(self, planned: np.ndarray, spec: GridSpec, robot_xy: np.ndarray,
+                    squeezed: bool) -> PathCosts:
+        """Path costs from the robot on ``planned`` at the navigator's inscribed radius, or
+        (``squeezed``) on the squeezed costmap the navigator falls back to."""
+        return path_costs(
+            planned, spec, robot_xy, self.costmap, self.params.path_cost, cache=self._path_cache,
+            inscribed_radius_m=self.robot.passage_radius_m,
+            squeeze=((self.robot.footprint_radius_m, self.robot.squeeze_radius_m)
+                     if squeezed else None),
+        )
+
+    def _frontiers(
+        self, occupancy: np.ndarray, spec: GridSpec, cost: np.ndarray,
+        squeezed: Callable[[], PathCosts],
+    ) -> tuple[Frontiers, np.ndarray]:
+        """Frontier clusters reachable at ``cost``, blacklisted points excluded, and the costs
+        they were found at: clusters down to ``frontier.fallback_min_size_m`` when none
+        reaches the minimum size; when none is reachable at all, those reachable at the
+        ``squeezed()`` costs (the robot in a pocket whose mapped exit narrowed, as the
+        navigator plans then); when the blacklist excludes every one (and
+        ``retry_blacklisted_before_done``), its oldest entries are forgotten until one is a
+        candidate again."""
         fp = self.params.frontier
         sizes = (fp, dataclasses.replace(fp, min_frontier_size_m=fp.fallback_min_size_m))
         listed = bool(self._blacklist.shape[0])
@@ -519,9 +543,20 @@ class Scheduler:
             fr = extract_frontiers(occupancy, spec, masked, params)
             if len(fr):
                 self.counters["fallback_evaluations"] += i
-                return fr
+                return fr, cost
+        if self.robot.squeeze_radius_m > 0:
+            wide = squeezed()
+            if wide.start_rc is not None:
+                masked = self._mask_blacklist(wide.cost_m, spec) if listed else wide.cost_m
+                for i, params in enumerate(sizes):
+                    fr = extract_frontiers(occupancy, spec, masked, params)
+                    if len(fr):
+                        self.counters["fallback_evaluations"] += i
+                        self.counters["squeezed_evaluations"] += 1
+                        return fr, wide.cost_m
+                cost = wide.cost_m
         if not listed or not self.params.retry_blacklisted_before_done:
-            return fr
+            return fr, cost
         while self._blacklist.shape[0]:
             # Forget the oldest verdict first, until a frontier is a candidate again.
             k = int(np.argmin(self._blacklist[:, 2]))
@@ -532,8 +567,8 @@ class Scheduler:
                 fr = extract_frontiers(occupancy, spec, masked, params)
                 if len(fr):
                     self.counters["fallback_evaluations"] += i
-                    return fr
-        return fr
+                    return fr, cost
+        return fr, cost
 
     def resume(self, goal_id: int, xy, start_xy) -> None:
         """Take up an episode under way after a restart (from :meth:`reset`): keep driving
@@ -597,10 +632,7 @@ class Scheduler:
         self.counters["evaluations"] += 1
         self._expire_blacklist(t_s)
         # Paths on the map with the remembered obstacles, frontiers on the map as it reads.
-        costs = path_costs(
-            planned, spec, robot_xy, self.costmap, p.path_cost, cache=self._path_cache,
-            inscribed_radius_m=self.robot.passage_radius_m,
-        )
+        costs = self._path_costs(planned, spec, robot_xy, squeezed=False)
         nan = float("nan")
         base = {
             "t_s": t_s,
@@ -617,6 +649,10 @@ class Scheduler:
             "frontiers": None,
             "terms": None,
         }
+        if costs.start_rc is None and self.robot.squeeze_radius_m > 0:
+            costs = self._path_costs(planned, spec, robot_xy, squeezed=True)
+            if costs.start_rc is not None:
+                self.counters["squeezed_evaluations"] += 1
         if costs.start_rc is None:
             log.warning("no traversable cell near the robot at %s; holding the goal", robot_xy)
             return self._decision(base, "robot_cell_blocked")
@@ -631,7 +667,8 @@ class Scheduler:
                 self._add_to_blacklist(goal.xy, t_s, p.stall_blacklist_radius_m)
                 self._goal = None
                 event = "no_progress"
-        fr = self._frontiers(occupancy, spec, cost)
+        fr, cost = self._frontiers(occupancy, spec, cost, lambda: self._path_costs(
+            planned, spec, robot_xy, squeezed=True))
         if len(fr) == 0:
             if not np.any((occupancy >= 0) & (occupancy <= p.frontier.free_threshold)):
                 return self._decision(base, "waiting_for_map")  # nothing known yet: not done

@@ -17,6 +17,7 @@ from services.navigator.costmap import (
     costs_from_nav2,
     inflation_cost,
     nav2_cost,
+    squeeze_cost,
 )
 
 RES = 0.05
@@ -204,3 +205,39 @@ def test_capped_distance_cache_redoes_windows_with_the_whole_grids_values():
     assert cache.misses == 2
     with pytest.raises(ValueError, match="within the inflation radius"):
         build_layers(occ, 0.05, params, cache=DistanceCache(cap_m=params.inflation_radius_m / 2))
+
+
+def test_squeeze_opens_the_cells_the_footprint_fits_near_the_robot_only():
+    # Walls on columns 10 and 21: the free cells 11..20 lie 1..5 cells (0.05..0.25 m) from a
+    # wall, so at the inscribed radius 0.27 m none is traversable; between the walls the
+    # footprint (0.22 m) fits in columns 15 and 16 alone (0.25 m from both).
+    occ = np.zeros((60, 32), dtype=np.int8)
+    occ[:, 10] = occ[:, 21] = 100
+    params = CostmapParams()
+    layers = build_layers(occ, RES, params, 0.27)
+    assert not np.isfinite(layers.cost[:, 11:21]).any()
+    out = squeeze_cost(layers, RES, params, 0.22, (30, 15), 1.0)
+    top = (50.0 + 0.8 * 252) / 50.0  # NavFn weighting of Nav2's highest finite cost
+    opened = np.isfinite(out) & ~np.isfinite(layers.cost)
+    rows, cols = np.nonzero(opened)
+    # So do columns 5 and 26, 0.25 m outside the walls. Within 20 cells (1.0 m) of (30, 15),
+    # |dr| <= sqrt(400 - dc^2): 20 in column 15, 19 in 16, 17 in 5, 16 in 26.
+    assert set(cols.tolist()) == {5, 15, 16, 26}
+    for col, half in ((15, 20), (16, 19), (5, 17), (26, 16)):
+        assert sorted(rows[cols == col].tolist()) == list(range(30 - half, 31 + half)), col
+    np.testing.assert_allclose(out[opened], top)
+    unchanged = ~opened
+    np.testing.assert_array_equal(out[unchanged], layers.cost[unchanged])
+    assert not np.isfinite(layers.cost[:, 11:21]).any()  # the layers are not written
+
+
+def test_squeeze_keeps_unknown_cells_shut_where_unknown_is_not_traversable():
+    occ = np.full((60, 32), -1, dtype=np.int8)
+    occ[:, 10] = occ[:, 21] = 100
+    occ[:30] = np.where(occ[:30] < 0, 0, occ[:30])  # rows 0..29 known free
+    for traversable, expected_rows in ((True, 41), (False, 20)):
+        params = CostmapParams(unknown_traversable=traversable)
+        layers = build_layers(occ, RES, params, 0.27)
+        out = squeeze_cost(layers, RES, params, 0.22, (30, 15), 1.0)
+        opened = np.isfinite(out[:, 15]) & ~np.isfinite(layers.cost[:, 15])
+        assert int(opened.sum()) == expected_rows  # rows 10..50, or the known rows 10..29

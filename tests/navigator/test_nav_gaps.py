@@ -1,15 +1,18 @@
 """The navigator passes every gap the ground truth calls reachable: gaps of 0.60,
 0.75 and 0.90 m between obstacle faces, driven straight through and with a 90-degree turn into
-them, on the truth's own occupancy, with the configured robot (footprint plus clearance)."""
+them, on the truth's own occupancy, with the configured robot (footprint plus clearance); and
+out of a pocket whose mapped exit reads narrower than that, on the footprint alone."""
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
-from nav_worlds import drive
+from nav_worlds import clearance_m, drive, room
 
 from services.navigator.navigator import Navigator, NavigatorParams
-from shared.grid import OCCUPIED
+from shared.grid import OCCUPIED, GridSpec
 from shared.robot import RobotParams
 from sim_bridge.layouts import ground_truth as gtm
 from sim_bridge.layouts.model import Layout, Wall
@@ -89,3 +92,41 @@ def test_a_gap_narrower_than_footprint_and_clearance_is_neither_reachable_nor_pl
     nav.set_goal("g", goal)
     outs, _ = drive(nav, np.array(start), lambda t: occ, truth.spec, 30.0)
     assert outs[-1].status["state"] == "aborted"
+
+
+def pocket(gap_cells: int) -> tuple[np.ndarray, GridSpec]:
+    """A 6 x 4 m room split at x = 3 by a one-cell wall (column 60) with a gap of
+    ``gap_cells`` free cells centred on row 40 (y = 2): the map as a robot that came through a
+    wider gap would read it after the scans grew the gap's edges by a cell."""
+    occ, spec = room(6.0, 4.0)
+    occ[:, 60] = OCCUPIED
+    lo = 40 - gap_cells // 2
+    occ[lo : lo + gap_cells, 60] = 0
+    return occ, spec
+
+
+def test_a_robot_squeezes_out_of_a_pocket_whose_mapped_exit_narrowed():
+    # 9 free cells: the gap's middle cell lies 0.25 m from the cell centres of its edges,
+    # inside the inscribed radius (0.27 m) but clear of the footprint (0.22 m).
+    occ, spec = pocket(9)
+    start, goal = np.array([2.6, 2.025, 0.0]), (5.0, 2.0)
+    shut = Navigator(NavigatorParams(), dataclasses.replace(ROBOT, squeeze_radius_m=0.0))
+    shut.set_goal("g", goal)
+    outs, _ = drive(shut, start, lambda t: occ, spec, 10.0)
+    assert (outs[-1].status["state"], outs[-1].status["reason"]) == ("aborted", "unreachable")
+    nav = Navigator(NavigatorParams(), ROBOT)
+    nav.set_goal("g", goal)
+    outs, poses = drive(nav, start, lambda t: occ, spec, 60.0)
+    final = outs[-1].status
+    assert final["state"] == "succeeded", final
+    assert final["recoveries"] == 0
+    assert poses[-1][0] > 4.5
+    assert min(clearance_m(occ, spec, p[:2]) for p in poses) > ROBOT.footprint_radius_m
+
+
+def test_the_squeeze_reaches_only_squeeze_radius_from_the_robot():
+    occ, spec = pocket(9)
+    nav = Navigator(NavigatorParams(), ROBOT)
+    nav.set_goal("g", (5.0, 2.0))
+    outs, _ = drive(nav, np.array([1.0, 2.025, 0.0]), lambda t: occ, spec, 10.0)  # 2 m away
+    assert (outs[-1].status["state"], outs[-1].status["reason"]) == ("aborted", "unreachable")

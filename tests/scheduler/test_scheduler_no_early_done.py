@@ -12,6 +12,7 @@ from scheduler_grids import RES, cell_xy, corridor, spec_for
 from services.scheduler.frontiers import FrontierParams, extract_frontiers
 from services.scheduler.scheduling import Scheduler, SchedulerParams
 from shared.grid import FREE, OCCUPIED, UNKNOWN
+from shared.robot import RobotParams
 
 NO_ANCHORS = np.zeros((0, 3))
 SP = SchedulerParams()
@@ -199,3 +200,32 @@ def test_the_scheduler_remembers_obstacles_as_the_navigator_does():
     plain = Scheduler(obstacle_memory_s=0.0)
     plain.tick(0.0, shut, spec, pose(15, 40), NO_ANCHORS, None)
     assert plain.tick(1.0, open_, spec, pose(15, 40), NO_ANCHORS, None).state == "goal"
+
+
+def narrowed_exit() -> np.ndarray:
+    """A room (rows 5..45, cols 5..44 free) whose right wall (col 45) has an exit of 9 free
+    cells (rows 21..29) into unknown space: the exit's middle cell lies 0.25 m from the cell
+    centres of its edges, inside the inscribed radius (0.27 m), clear of the footprint."""
+    occ = np.full((51, 80), UNKNOWN, np.int8)
+    occ[4, 4:46] = occ[46, 4:46] = OCCUPIED
+    occ[4:47, 4] = occ[4:47, 45] = OCCUPIED
+    occ[5:46, 5:45] = FREE
+    occ[21:30, 45] = FREE
+    return occ
+
+
+def test_a_frontier_past_a_narrowed_exit_near_the_robot_is_a_goal_not_done():
+    occ = narrowed_exit()
+    spec = spec_for(occ)
+    robot = pose(25, 36)  # 0.45 m before the exit
+    sp = dataclasses.replace(SP, done_confirm_s=0.0)
+    shut = Scheduler(sp, robot=dataclasses.replace(RobotParams(), squeeze_radius_m=0.0))
+    assert shut.tick(0.0, occ, spec, robot, NO_ANCHORS, None).reason == "done"
+    s = Scheduler(sp)
+    d = s.tick(0.0, occ, spec, robot, NO_ANCHORS, None)
+    assert (d.state, d.reason) == ("goal", "new_goal:initial")
+    assert d.goal_xy_m[0] > 45 * RES and s.counters["squeezed_evaluations"] == 1
+    # 1.55 m from the exit, beyond squeeze_radius_m (1 m): the exit stays shut.
+    far = Scheduler(sp)
+    assert far.tick(0.0, occ, spec, pose(25, 14), NO_ANCHORS, None).reason == "done"
+    assert far.counters["squeezed_evaluations"] == 0
