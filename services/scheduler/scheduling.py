@@ -42,8 +42,8 @@ Rules:
   done.
 * **Small frontiers**: when no cluster reaches ``frontier.min_frontier_size_m``, clusters down
   to ``frontier.fallback_min_size_m`` are the candidates.
-* **Squeeze**: when no frontier is reachable at the navigator's inscribed radius (or the
-  robot's cell has no traversable cell near it), the frontiers reachable on the squeezed
+* **Squeeze**: when no frontier is reachable at the navigator's inscribed radius, blacklist
+  retried (or the robot's cell has no traversable cell near it), the frontiers reachable on the squeezed
   costmap are the candidates (the footprint alone within the robot's ``squeeze_radius_m``,
   :func:`~services.navigator.costmap.squeeze_cost`), as the navigator then plans: a robot in
   a pocket whose mapped exit narrowed drives out instead of declaring done.
@@ -530,45 +530,45 @@ class Scheduler:
     ) -> tuple[Frontiers, np.ndarray]:
         """Frontier clusters reachable at ``cost``, blacklisted points excluded, and the costs
         they were found at: clusters down to ``frontier.fallback_min_size_m`` when none
-        reaches the minimum size; when none is reachable at all, those reachable at the
-        ``squeezed()`` costs (the robot in a pocket whose mapped exit narrowed, as the
-        navigator plans then); when the blacklist excludes every one (and
+        reaches the minimum size; when the blacklist excludes every one (and
         ``retry_blacklisted_before_done``), its oldest entries are forgotten until one is a
-        candidate again."""
-        fp = self.params.frontier
-        sizes = (fp, dataclasses.replace(fp, min_frontier_size_m=fp.fallback_min_size_m))
-        listed = bool(self._blacklist.shape[0])
-        masked = self._mask_blacklist(cost, spec) if listed else cost
-        for i, params in enumerate(sizes):
-            fr = extract_frontiers(occupancy, spec, masked, params)
-            if len(fr):
-                self.counters["fallback_evaluations"] += i
-                return fr, cost
+        candidate again; when none is reachable even so, those reachable at the
+        ``squeezed()`` costs (the robot in a pocket whose mapped exit narrowed, as the
+        navigator plans then). The squeeze comes last, so that it changes nothing while a
+        frontier is reachable at the clearance."""
+        fr = self._candidates(occupancy, spec, cost)
+        if len(fr):
+            return fr, cost
+        if self.params.retry_blacklisted_before_done:
+            while self._blacklist.shape[0]:
+                # Forget the oldest verdict first, until a frontier is a candidate again.
+                k = int(np.argmin(self._blacklist[:, 2]))
+                self._blacklist = np.delete(self._blacklist, k, axis=0)
+                self.counters["blacklist_retries"] += 1
+                fr = self._candidates(occupancy, spec, cost)
+                if len(fr):
+                    return fr, cost
         if self.robot.squeeze_radius_m > 0:
             wide = squeezed()
             if wide.start_rc is not None:
-                masked = self._mask_blacklist(wide.cost_m, spec) if listed else wide.cost_m
-                for i, params in enumerate(sizes):
-                    fr = extract_frontiers(occupancy, spec, masked, params)
-                    if len(fr):
-                        self.counters["fallback_evaluations"] += i
-                        self.counters["squeezed_evaluations"] += 1
-                        return fr, wide.cost_m
-                cost = wide.cost_m
-        if not listed or not self.params.retry_blacklisted_before_done:
-            return fr, cost
-        while self._blacklist.shape[0]:
-            # Forget the oldest verdict first, until a frontier is a candidate again.
-            k = int(np.argmin(self._blacklist[:, 2]))
-            self._blacklist = np.delete(self._blacklist, k, axis=0)
-            self.counters["blacklist_retries"] += 1
-            masked = self._mask_blacklist(cost, spec) if self._blacklist.shape[0] else cost
-            for i, params in enumerate(sizes):
-                fr = extract_frontiers(occupancy, spec, masked, params)
-                if len(fr):
-                    self.counters["fallback_evaluations"] += i
-                    return fr, cost
+                found = self._candidates(occupancy, spec, wide.cost_m)
+                if len(found):
+                    self.counters["squeezed_evaluations"] += 1
+                    return found, wide.cost_m
         return fr, cost
+
+    def _candidates(self, occupancy: np.ndarray, spec: GridSpec, cost: np.ndarray) -> Frontiers:
+        """Frontier clusters reachable at ``cost`` away from the blacklist, down to
+        ``frontier.fallback_min_size_m`` when none reaches the minimum size."""
+        fp = self.params.frontier
+        masked = self._mask_blacklist(cost, spec) if self._blacklist.shape[0] else cost
+        for i, params in enumerate(
+                (fp, dataclasses.replace(fp, min_frontier_size_m=fp.fallback_min_size_m))):
+            fr = extract_frontiers(occupancy, spec, masked, params)
+            if len(fr):
+                self.counters["fallback_evaluations"] += i
+                return fr
+        return fr
 
     def resume(self, goal_id: int, xy, start_xy) -> None:
         """Take up an episode under way after a restart (from :meth:`reset`): keep driving
