@@ -199,7 +199,7 @@ def squeeze_cost(
     )
     if not params.unknown_traversable:
         fits &= ~layers.unknown[lo_r:hi_r, lo_c:hi_c]
-    top = (params.neutral_cost + params.cost_factor * MAX_NON_OBSTACLE) / params.neutral_cost
+    top = costs_from_nav2(np.array([MAX_NON_OBSTACLE], np.uint8), params)[0]
     out[lo_r:hi_r, lo_c:hi_c][fits] = top
     return out
 

@@ -526,14 +526,14 @@ class Scheduler:
 
     def _frontiers(
         self, occupancy: np.ndarray, spec: GridSpec, cost: np.ndarray,
-        squeezed: Callable[[], PathCosts],
+        squeezed: Callable[[], PathCosts] | None,
     ) -> tuple[Frontiers, np.ndarray]:
         """Frontier clusters reachable at ``cost``, blacklisted points excluded, and the costs
         they were found at: clusters down to ``frontier.fallback_min_size_m`` when none
         reaches the minimum size; when the blacklist excludes every one (and
         ``retry_blacklisted_before_done``), its oldest entries are forgotten until one is a
         candidate again; when none is reachable even so, those reachable at the
-        ``squeezed()`` costs (the robot in a pocket whose mapped exit narrowed, as the
+        ``squeezed()`` costs, unless None (the robot in a pocket whose mapped exit narrowed, as the
         navigator plans then). The squeeze comes last, so that it changes nothing while a
         frontier is reachable at the clearance."""
         fr = self._candidates(occupancy, spec, cost)
@@ -548,7 +548,7 @@ class Scheduler:
                 fr = self._candidates(occupancy, spec, cost)
                 if len(fr):
                     return fr, cost
-        if self.robot.squeeze_radius_m > 0:
+        if squeezed is not None and self.robot.squeeze_radius_m > 0:
             wide = squeezed()
             if wide.start_rc is not None:
                 found = self._candidates(occupancy, spec, wide.cost_m)
@@ -649,7 +649,8 @@ class Scheduler:
             "frontiers": None,
             "terms": None,
         }
-        if costs.start_rc is None and self.robot.squeeze_radius_m > 0:
+        squeezed_start = costs.start_rc is None and self.robot.squeeze_radius_m > 0
+        if squeezed_start:
             costs = self._path_costs(planned, spec, robot_xy, squeezed=True)
             if costs.start_rc is not None:
                 self.counters["squeezed_evaluations"] += 1
@@ -667,8 +668,9 @@ class Scheduler:
                 self._add_to_blacklist(goal.xy, t_s, p.stall_blacklist_radius_m)
                 self._goal = None
                 event = "no_progress"
-        fr, cost = self._frontiers(occupancy, spec, cost, lambda: self._path_costs(
-            planned, spec, robot_xy, squeezed=True))
+        # Costs already squeezed (the robot's cell) have nothing wider to fall back to.
+        fr, cost = self._frontiers(occupancy, spec, cost, None if squeezed_start else (
+            lambda: self._path_costs(planned, spec, robot_xy, squeezed=True)))
         if len(fr) == 0:
             if not np.any((occupancy >= 0) & (occupancy <= p.frontier.free_threshold)):
                 return self._decision(base, "waiting_for_map")  # nothing known yet: not done
