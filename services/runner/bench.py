@@ -31,7 +31,7 @@ import time
 from collections.abc import Iterator
 from pathlib import Path
 
-from services.runner.episode import run_episode, start_stack
+from services.runner.episode import EpisodeError, run_episode, start_stack
 from shared import config as cfg
 from shared import supervisor
 from shared.bench import print_report
@@ -145,7 +145,11 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError:
         parser.error(f"--areas must be positive numbers separated by commas, got {args.areas!r}")
     with run_folder(args.out) as root:
-        return bench(args, areas, root)
+        try:
+            return bench(args, areas, root)
+        except EpisodeError as exc:  # a stack that never came up, an episode that failed
+            print(f"error: {exc}", file=sys.stderr)
+            return 1
 
 
 @contextlib.contextmanager

@@ -1,9 +1,11 @@
-"""The loop benchmark's arithmetic (services.runner.bench), on a hand-made runtime.json, and its run folder."""
+"""The loop benchmark's arithmetic (services.runner.bench), on a hand-made runtime.json, its run
+folder, and its one-line error."""
 
 from __future__ import annotations
 
 import pytest
 
+from services.runner import bench as loop_bench
 from services.runner.bench import (
     area_row,
     busy_ms,
@@ -12,6 +14,7 @@ from services.runner.bench import (
     scaled_layout,
     summarise,
 )
+from services.runner.episode import EpisodeError
 from sim_bridge.layouts.model import Layout
 
 
@@ -76,3 +79,13 @@ def test_run_folder_removes_a_temporary_folder_when_the_bench_fails():
     with pytest.raises(RuntimeError), run_folder(None) as temp:
         raise RuntimeError("stack failed")
     assert not temp.exists()
+
+
+def test_a_stack_that_never_comes_up_is_one_line_and_exit_code_1(tmp_path, monkeypatch, capsys):
+    def failing(args, areas, root):
+        raise EpisodeError(f"perception never came alive; see {root / 'stack' / 'logs'}")
+
+    monkeypatch.setattr(loop_bench, "bench", failing)
+    assert loop_bench.main(["--areas", "", "--out", str(tmp_path)]) == 1
+    err = capsys.readouterr().err
+    assert err == f"error: perception never came alive; see {tmp_path.resolve() / 'stack' / 'logs'}\n"
