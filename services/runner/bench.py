@@ -148,7 +148,8 @@ def main(argv: list[str] | None = None) -> int:
         try:
             return bench(args, areas, root)
         except EpisodeError as exc:  # a stack that never came up, an episode that failed
-            print(f"error: {exc}", file=sys.stderr)
+            kept = "" if args.out else " (a temporary folder, removed: --out DIR keeps the logs)"
+            print(f"error: {exc}{kept}", file=sys.stderr)
             return 1
 
 

@@ -89,3 +89,8 @@ def test_a_stack_that_never_comes_up_is_one_line_and_exit_code_1(tmp_path, monke
     assert loop_bench.main(["--areas", "", "--out", str(tmp_path)]) == 1
     err = capsys.readouterr().err
     assert err == f"error: perception never came alive; see {tmp_path.resolve() / 'stack' / 'logs'}\n"
+    # Without --out the folder the message names is gone by the time it is read: say so.
+    assert loop_bench.main(["--areas", ""]) == 1
+    err = capsys.readouterr().err
+    assert err.startswith("error: perception never came alive; see ")
+    assert err.endswith(" (a temporary folder, removed: --out DIR keeps the logs)\n")
