@@ -533,8 +533,8 @@ class Scheduler:
         reaches the minimum size; when the blacklist excludes every one (and
         ``retry_blacklisted_before_done``), its oldest entries are forgotten until one is a
         candidate again; when none is reachable even so, those reachable at the
-        ``squeezed()`` costs, unless None (the robot in a pocket whose mapped exit narrowed, as the
-        navigator plans then). The squeeze comes last, so that it changes nothing while a
+        ``squeezed()`` costs (the robot in a pocket whose mapped exit narrowed, as the
+        navigator plans then; None: no squeeze). The squeeze comes last, so that it changes nothing while a
         frontier is reachable at the clearance."""
         fr = self._candidates(occupancy, spec, cost)
         if len(fr):
@@ -548,7 +548,7 @@ class Scheduler:
                 fr = self._candidates(occupancy, spec, cost)
                 if len(fr):
                     return fr, cost
-        if squeezed is not None and self.robot.squeeze_radius_m > 0:
+        if squeezed is not None:
             wide = squeezed()
             if wide.start_rc is not None:
                 found = self._candidates(occupancy, spec, wide.cost_m)
@@ -668,9 +668,11 @@ class Scheduler:
                 self._add_to_blacklist(goal.xy, t_s, p.stall_blacklist_radius_m)
                 self._goal = None
                 event = "no_progress"
-        # Costs already squeezed (the robot's cell) have nothing wider to fall back to.
-        fr, cost = self._frontiers(occupancy, spec, cost, None if squeezed_start else (
-            lambda: self._path_costs(planned, spec, robot_xy, squeezed=True)))
+        # No squeeze configured, or costs already squeezed (the robot's cell): nothing wider
+        # to fall back to.
+        may_squeeze = self.robot.squeeze_radius_m > 0 and not squeezed_start
+        fr, cost = self._frontiers(occupancy, spec, cost, (
+            lambda: self._path_costs(planned, spec, robot_xy, squeezed=True)) if may_squeeze else None)
         if len(fr) == 0:
             if not np.any((occupancy >= 0) & (occupancy <= p.frontier.free_threshold)):
                 return self._decision(base, "waiting_for_map")  # nothing known yet: not done
